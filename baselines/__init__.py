@@ -1,0 +1,1 @@
+"""Scripted policies behind one Policy protocol: DNN transport, Lloyd/CVT, assignment, hover, random."""

@@ -1,0 +1,511 @@
+"""DNN transport: target abstraction, barycentric weights, weight schedule and global set points.
+
+Paper Sections IV-V. Given a :class:`~swarm_cover_env.network.DNNGraph`:
+
+* final desired positions ``p_i`` (eqs. Di, pi) in layer order, mentors first: ``D_i`` is the set
+  of target samples in the closed simplex of the mentors' final positions and ``p_i`` their mean.
+  Leaders and uncooperative agents hold ``p_i = a_i`` (paper-decisions items 8-9). An empty
+  ``D_i`` (undefined in the paper) follows ``empty`` (item 11); a final simplex that would fold
+  is guarded by blending ``p_i`` toward the mentors' centroid until ``min ϖ >= ε`` (item 12);
+* initial and final barycentric weights ω, ϖ (eqs. init-weights, final-weights);
+* the schedule ``w(t) = (1 − β) ω + β ϖ`` with the quintic ``β = 10τ³ − 15τ⁴ + 6τ⁵`` (eq.
+  w-schedule);
+* the communication matrix ``L(t)`` (eq. L-def) and the global set points ``S(t)`` of Theorem 1,
+  obtained by forward substitution in layer order (``L̃22`` is unit lower-triangular);
+* the reference ``r_{i,d} = Σ_j w_ij(t) r_j`` from the mentors' actual positions (eq. rid).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+import warnings
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from swarm_cover_env._validation import as_finite_array
+from swarm_cover_env.network import (
+    DNNGraph,
+    Mode,
+    _barycentric,
+    _check_formation,
+    _convex_hull,
+    barycentric_inverse,
+    build_dnn,
+)
+
+__all__ = [
+    "EMPTY_RULES",
+    "TransportNetwork",
+    "build_network",
+    "closest_points_on_simplex",
+    "quintic",
+]
+
+EmptyRule = Literal["nearest", "centroid", "initial"]
+EMPTY_RULES = ("nearest", "centroid", "initial")
+DEGENERACY_EPS = 0.02  # ε of paper-decisions item 12: smallest final barycentric weight
+FLAT_TOL = 1e-10  # a final mentor simplex with a smaller volume ratio is flat: ϖ is undefined
+
+
+def quintic(t: Any, t0: float, tf: float) -> np.ndarray:
+    """The minimum-jerk schedule β(t) = 10τ³ − 15τ⁴ + 6τ⁵, τ = (t − t0)/(tf − t0) clamped to [0, 1].
+
+    Paper eq. (w-schedule); C² with β(t0) = 0, β(tf) = 1. Works elementwise on arrays.
+    """
+    tau = np.clip((np.asarray(t, dtype=np.float64) - t0) / (tf - t0), 0.0, 1.0)
+    return tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
+
+
+def closest_points_on_simplex(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Closest point of each simplex to each point, by enumerating faces.
+
+    Parameters
+    ----------
+    points
+        ``(K, n)`` query points.
+    vertices
+        ``(K, n+1, n)`` one simplex per point (or ``(n+1, n)`` shared by all).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(K, n)`` Euclidean projections onto the closed simplices.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    verts = np.broadcast_to(vertices, (len(pts), *np.shape(vertices)[-2:]))
+    n_vertices = verts.shape[1]
+    best = np.full(len(pts), np.inf)
+    out = np.zeros_like(pts)
+    for size in range(1, n_vertices + 1):
+        for face in itertools.combinations(range(n_vertices), size):
+            base = verts[:, face[0], :]
+            if size == 1:
+                proj = base
+            else:
+                span = verts[:, face[1:], :] - base[:, None, :]  # (K, s-1, n)
+                gram = np.einsum("kad,kbd->kab", span, span)
+                rhs = np.einsum("kad,kd->ka", span, pts - base)
+                coef = np.linalg.solve(gram, rhs[..., None])[..., 0]
+                valid = np.all(coef >= -1e-12, axis=1) & (coef.sum(axis=1) <= 1 + 1e-12)
+                proj = base + np.einsum("ka,kad->kd", coef, span)
+                proj = np.where(valid[:, None], proj, np.nan)
+            dist = np.linalg.norm(proj - pts, axis=1)
+            better = dist < best  # NaN (an invalid face) never compares true
+            best = np.where(better, dist, best)
+            out[better] = proj[better]
+    inside = _inside_simplices(pts, verts)
+    out[inside] = pts[inside]
+    return out
+
+
+def _inside_simplices(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    inverse, _ = barycentric_inverse(vertices)
+    return np.all(_barycentric(inverse, points) >= -1e-12, axis=1)
+
+
+def _samples_in_simplices(
+    tree: cKDTree, targets: np.ndarray, vertices: np.ndarray, inverse: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (simplex row, sample index) with the sample in the closed simplex (eq. Di)."""
+    centroid = vertices.mean(axis=1)
+    radius = np.linalg.norm(vertices - centroid[:, None, :], axis=2).max(axis=1)
+    hits = tree.query_ball_point(centroid, radius * (1 + 1e-9) + 1e-9)
+    lengths = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+    if lengths.sum() == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    owner = np.repeat(np.arange(len(hits)), lengths)
+    sample = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if len(h)])
+    lam = _barycentric(inverse[owner], targets[sample])
+    inside = np.all(lam >= -1e-12, axis=1)
+    return owner[inside], sample[inside]
+
+
+def _nearest_points(tree: cKDTree, targets: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """For each simplex, the point of it closest to the target set (empty rule "nearest").
+
+    The sample nearest the centroid at distance ρ bounds the search: any sample closer to the
+    simplex lies within ρ + R of the centroid, R the simplex's radius about its centroid.
+    """
+    centroid = vertices.mean(axis=1)
+    radius = np.linalg.norm(vertices - centroid[:, None, :], axis=2).max(axis=1)
+    rho, _ = tree.query(centroid)
+    hits = tree.query_ball_point(centroid, rho + radius + 1e-9)
+    lengths = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+    owner = np.repeat(np.arange(len(hits)), lengths)
+    sample = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+    proj = closest_points_on_simplex(targets[sample], vertices[owner])
+    dist = np.linalg.norm(proj - targets[sample], axis=1)
+    order = np.lexsort((sample, dist, owner))  # nearest first, ties to the lowest sample
+    first = order[np.r_[True, owner[order][1:] != owner[order][:-1]]]
+    return proj[first]
+
+
+@dataclass(frozen=True, eq=False)
+class TransportNetwork:
+    """The paper's DNN transport for one formation and target set (see :func:`build_network`).
+
+    Attributes
+    ----------
+    graph
+        The :class:`~swarm_cover_env.network.DNNGraph` (layers and mentors).
+    targets
+        ``(M, n)`` target samples ``D`` actually used (after any drop).
+    final_positions
+        ``(N, n)`` ``p_i`` (eq. pi) with the empty-D_i rule and degeneracy guard applied.
+    initial_weights, final_weights
+        ``(N, n+1)`` ω and ϖ aligned with ``graph.mentors`` (zero rows for non-cooperative agents).
+    target_counts
+        ``(N,)`` |D_i| (0 for leaders and uncooperative agents).
+    empty_target_agents
+        Sorted cooperative agents whose ``D_i`` was empty.
+    guarded_agents
+        Sorted cooperative agents whose ``p_i`` the degeneracy guard moved.
+    empty
+        The empty-D_i rule used.
+    t0, tf
+        Start and end of the weight schedule (s).
+    build_seconds
+        Wall time of the build (graph + abstraction + weights).
+    """
+
+    graph: DNNGraph
+    targets: np.ndarray
+    final_positions: np.ndarray
+    initial_weights: np.ndarray
+    final_weights: np.ndarray
+    target_counts: np.ndarray
+    empty_target_agents: np.ndarray
+    guarded_agents: np.ndarray
+    empty: str
+    t0: float
+    tf: float
+    build_seconds: float = 0.0
+    _layers: list[np.ndarray] = field(default_factory=list, repr=False)
+    _safe_mentors: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    _cooperative_mask: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+
+    # Convenience views of the graph ------------------------------------------------------
+    @property
+    def dim(self) -> int:
+        """Dimension n."""
+        return self.graph.dim
+
+    @property
+    def n_agents(self) -> int:
+        """Team size N."""
+        return self.graph.n_agents
+
+    @property
+    def positions(self) -> np.ndarray:
+        """``(N, n)`` initial positions ``a_i``."""
+        return self.graph.positions
+
+    @property
+    def leaders(self) -> np.ndarray:
+        """``V_0``: boundary agents and the core."""
+        return self.graph.leaders
+
+    @property
+    def boundary(self) -> np.ndarray:
+        """``V_B``."""
+        return self.graph.boundary
+
+    @property
+    def core(self) -> int:
+        """The core leader."""
+        return self.graph.core
+
+    @property
+    def uncooperative(self) -> np.ndarray:
+        """``V_u``."""
+        return self.graph.uncooperative
+
+    @property
+    def cooperative(self) -> np.ndarray:
+        """``V_c``."""
+        return self.graph.cooperative
+
+    @property
+    def layer(self) -> np.ndarray:
+        """``(N,)`` layer of each agent."""
+        return self.graph.layer
+
+    @property
+    def mentors(self) -> np.ndarray:
+        """``(N, n+1)`` mentors, -1 where none."""
+        return self.graph.mentors
+
+    @property
+    def depth(self) -> int:
+        """Number of mentee layers M."""
+        return self.graph.depth
+
+    # Schedule ----------------------------------------------------------------------------
+    def beta(self, t: float) -> float:
+        """β(t) of the quintic schedule."""
+        return float(quintic(t, self.t0, self.tf))
+
+    def weights(self, t: float) -> np.ndarray:
+        """``w(t) = (1 − β) ω + β ϖ``, ``(N, n+1)`` aligned with ``mentors`` (eq. w-schedule)."""
+        b = self.beta(t)
+        return (1.0 - b) * self.initial_weights + b * self.final_weights
+
+    def laplacian(self, t: float) -> sp.csr_matrix:
+        """The communication matrix ``L(t)`` (eq. L-def) as ``(N, N)`` CSR.
+
+        Diagonal −1; row i of a cooperative agent holds ``w_ij(t)`` at its mentors' columns.
+        """
+        w = self.weights(t)
+        coop = self.cooperative
+        rows = np.concatenate([np.arange(self.n_agents), np.repeat(coop, self.dim + 1)])
+        cols = np.concatenate([np.arange(self.n_agents), self.mentors[coop].ravel()])
+        vals = np.concatenate([-np.ones(self.n_agents), w[coop].ravel()])
+        return sp.csr_matrix((vals, (rows, cols)), shape=(self.n_agents, self.n_agents))
+
+    def offsets(self) -> np.ndarray:
+        """``O`` of Theorem 1 as ``(N, n)``: ``p_i`` for sources, 0 for cooperative agents."""
+        out = self.final_positions.copy()
+        out[self.cooperative] = 0.0
+        return out
+
+    def setpoints(self, t: float) -> np.ndarray:
+        """Global desired positions ``s_i(t)``, ``(N, n)`` (Theorem 1, eq. global-S).
+
+        Solves ``(I_n ⊗ L(t)) S + O = 0`` by forward substitution layer by layer (mentors are in
+        strictly lower layers); ``s(t0) = a`` and ``s(tf) = p``.
+        """
+        w = self.weights(t)
+        s = self.final_positions.copy()
+        for members in self._layers:
+            s[members] = np.einsum("kj,kjd->kd", w[members], s[self.mentors[members]])
+        return s
+
+    def reference(self, actual_positions: Any, t: float) -> np.ndarray:
+        """Desired positions ``r_{i,d}(t)`` from actual positions (paper eq. rid).
+
+        Parameters
+        ----------
+        actual_positions
+            ``(..., N, n)`` actual positions ``r_j(t)`` (any leading batch axes).
+        t
+            Time (s).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(..., N, n)``: ``Σ_j w_ij(t) r_j`` for cooperative agents, ``p_i`` for sources.
+
+        Raises
+        ------
+        ValueError
+            If the trailing shape is not ``(N, n)``.
+        """
+        actual = np.asarray(actual_positions, dtype=np.float64)
+        if actual.shape[-2:] != (self.n_agents, self.dim):
+            raise ValueError(
+                f"actual_positions must end in {(self.n_agents, self.dim)}, got {actual.shape}"
+            )
+        w = self.weights(t)
+        gathered = actual[..., self._safe_mentors, :]  # (..., N, n+1, n)
+        mixed = np.einsum("nk,...nkd->...nd", w, gathered)
+        return np.where(self._cooperative_mask[:, None], mixed, self.final_positions)
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for tables and JSON: N, N_B, core, depth, layer sizes, empty count, time."""
+        return {
+            "n_agents": self.n_agents,
+            "dim": self.dim,
+            "n_boundary": len(self.boundary),
+            "core": self.core,
+            "n_uncooperative": len(self.uncooperative),
+            "n_cooperative": len(self.cooperative),
+            "n_initial_simplices": len(self.graph.initial_simplices),
+            "depth": self.depth,
+            "layer_sizes": self.graph.layer_sizes.tolist(),
+            "n_targets": len(self.targets),
+            "n_empty_targets": len(self.empty_target_agents),
+            "empty_target_agents": self.empty_target_agents.tolist(),
+            "n_guarded": len(self.guarded_agents),
+            "mode": self.graph.mode,
+            "empty": self.empty,
+            "t0": self.t0,
+            "tf": self.tf,
+            "build_seconds": self.build_seconds,
+        }
+
+
+def _check_targets(targets: Any, positions: np.ndarray, drop_outside_targets: bool) -> np.ndarray:
+    dim = positions.shape[1]
+    tgt = as_finite_array(targets, "targets", ndim=2)
+    if tgt.shape[0] == 0:
+        raise ValueError("targets: the target set D is empty")
+    if tgt.shape[1] != dim:
+        raise ValueError(f"targets must be (M, {dim}) like positions, got {tgt.shape}")
+    equations = _convex_hull(positions).equations
+    extent = np.ptp(positions, axis=0).max()
+    outside = np.any(tgt @ equations[:, :-1].T + equations[:, -1] > 1e-9 * extent, axis=1)
+    if np.any(outside):
+        count = int(outside.sum())
+        if not drop_outside_targets:
+            first = int(np.flatnonzero(outside)[0])
+            raise ValueError(
+                f"targets: {count} of {len(tgt)} samples lie outside the leading polytope "
+                f"(Assumption 1), e.g. sample {first} at {tgt[first].tolist()}; pass "
+                "drop_outside_targets=True to drop them"
+            )
+        warnings.warn(
+            f"dropped {count} of {len(tgt)} target samples outside the leading "
+            "polytope (Assumption 1)",
+            UserWarning,
+            stacklevel=3,
+        )
+        tgt = tgt[~outside]
+        if len(tgt) == 0:
+            raise ValueError("targets: every sample lies outside the leading polytope")
+    return tgt
+
+
+def build_network(
+    positions: Any,
+    targets: Any,
+    uncooperative: Iterable[int] = (),
+    *,
+    mode: Mode = "prune",
+    empty: EmptyRule = "nearest",
+    t0: float = 0.0,
+    tf: float = 15.0,
+    epsilon: float = DEGENERACY_EPS,
+    drop_outside_targets: bool = False,
+    graph: DNNGraph | None = None,
+) -> TransportNetwork:
+    """Build the DNN transport of a formation toward a target set (paper Sections III-V).
+
+    Parameters
+    ----------
+    positions
+        ``(N, n)`` initial positions ``a_i`` (m), n in {2, 3}.
+    targets
+        ``(M, n)`` target samples ``D`` (m), inside the leading polytope (Assumption 1).
+    uncooperative
+        Indices of ``V_u`` (static, ``p_i = a_i``).
+    mode
+        Reading of Algorithm 2: ``"prune"`` (default) or ``"clamp-first"``.
+    empty
+        Rule for an empty ``D_i``: ``"nearest"`` (default: the point of the mentors' final simplex
+        closest to D), ``"centroid"`` (its centroid) or ``"initial"`` (ϖ = ω).
+    t0, tf
+        Weight schedule interval (s), ``tf > t0``.
+    epsilon
+        Smallest final barycentric weight kept by the degeneracy guard, in [0, 1/(n+1)).
+    drop_outside_targets
+        Drop samples outside the leading polytope with a warning instead of raising.
+    graph
+        A prebuilt graph to reuse (must match ``positions`` and ``uncooperative``).
+
+    Returns
+    -------
+    TransportNetwork
+
+    Raises
+    ------
+    ValueError
+        For bad positions (see :func:`~swarm_cover_env.network.build_dnn`), an empty or
+        mis-shaped target set, targets outside the leading polytope, an unknown rule, bad times,
+        or a mentor simplex that is flat in the final configuration (the agent is named).
+    """
+    started = time.perf_counter()
+    if empty not in EMPTY_RULES:
+        raise ValueError(f"empty must be one of {EMPTY_RULES}, got {empty!r}")
+    if not (np.isfinite(t0) and np.isfinite(tf) and tf > t0):
+        raise ValueError(f"need finite t0 < tf, got t0={t0}, tf={tf}")
+    if graph is None:
+        pts = _check_formation(positions)
+        tgt = _check_targets(targets, pts, drop_outside_targets)
+        graph = build_dnn(pts, tgt.mean(axis=0), uncooperative, mode=mode)
+    else:
+        tgt = _check_targets(targets, graph.positions, drop_outside_targets)
+    n = graph.dim
+    if not 0.0 <= epsilon < 1.0 / (n + 1):
+        raise ValueError(f"epsilon must be in [0, 1/(n+1)) = [0, {1 / (n + 1):.3f}), got {epsilon}")
+    a = graph.positions
+    mentors = graph.mentors
+    layers = graph.layer_members()
+    coop = graph.cooperative
+
+    initial_inverse, _ = barycentric_inverse(a[mentors[coop]])
+    omega = np.zeros((graph.n_agents, n + 1))
+    omega[coop] = _barycentric(initial_inverse, a[coop])
+
+    tree = cKDTree(tgt)
+    p = a.copy()  # leaders and uncooperative agents hold p_i = a_i
+    varpi = np.zeros_like(omega)
+    counts = np.zeros(graph.n_agents, dtype=np.int64)
+    empty_agents: list[np.ndarray] = []
+    guarded: list[np.ndarray] = []
+    for members in layers:
+        verts = p[mentors[members]]  # (m, n+1, n) mentors' final positions
+        inverse, volume = barycentric_inverse(verts)
+        flat = volume < FLAT_TOL
+        if np.any(flat):
+            agent = int(members[np.flatnonzero(flat)[0]])
+            raise ValueError(
+                f"agent {agent}: its mentors {mentors[agent].tolist()} are affinely dependent in "
+                "the final configuration, so its final weights are undefined; an uncooperative "
+                "mentor sits on a face of the others' final simplex (try mode='clamp-first')"
+            )
+        owner, sample = _samples_in_simplices(tree, tgt, verts, inverse)
+        count = np.bincount(owner, minlength=len(members))
+        sums = np.stack(
+            [np.bincount(owner, weights=tgt[sample, d], minlength=len(members)) for d in range(n)],
+            axis=1,
+        )
+        new_p = sums / np.maximum(count, 1)[:, None]
+        hollow = count == 0
+        if np.any(hollow):
+            empty_agents.append(members[hollow])
+            if empty == "nearest":
+                new_p[hollow] = _nearest_points(tree, tgt, verts[hollow])
+            elif empty == "centroid":
+                new_p[hollow] = verts[hollow].mean(axis=1)
+            else:
+                new_p[hollow] = np.einsum("kj,kjd->kd", omega[members[hollow]], verts[hollow])
+        weights = _barycentric(inverse, new_p)
+        low = weights.min(axis=1)
+        fix = low < epsilon
+        if np.any(fix):
+            # Blend toward the centroid (weights 1/(n+1)) just enough to lift min ϖ to ε.
+            share = ((epsilon - low[fix]) / (1.0 / (n + 1) - low[fix]))[:, None]
+            new_p[fix] = (1 - share) * new_p[fix] + share * verts[fix].mean(axis=1)
+            weights[fix] = (1 - share) * weights[fix] + share / (n + 1)
+            guarded.append(members[fix])
+        p[members] = new_p
+        varpi[members] = weights
+        counts[members] = count
+
+    coop_mask = np.zeros(graph.n_agents, dtype=bool)
+    coop_mask[coop] = True
+    return TransportNetwork(
+        graph=graph,
+        targets=tgt,
+        final_positions=p,
+        initial_weights=omega,
+        final_weights=varpi,
+        target_counts=counts,
+        empty_target_agents=np.sort(np.concatenate(empty_agents))
+        if empty_agents
+        else np.zeros(0, np.int64),
+        guarded_agents=np.sort(np.concatenate(guarded)) if guarded else np.zeros(0, np.int64),
+        empty=empty,
+        t0=float(t0),
+        tf=float(tf),
+        build_seconds=time.perf_counter() - started,
+        _layers=layers,
+        _safe_mentors=np.where(mentors >= 0, mentors, 0),
+        _cooperative_mask=coop_mask,
+    )
