@@ -1,1 +1,1 @@
-"""Scripted policies behind one Policy protocol: DNN transport, Lloyd/CVT, assignment, hover, random."""
+"""Scripted policies behind one Policy protocol: DNN, Lloyd/CVT, assignment, hover, random."""

@@ -70,6 +70,10 @@ class DNNGraph:
         mode).
     mentors
         ``(N, n+1)`` int64 mentor set ``N_i`` of each cooperative agent (-1 where none).
+    parent
+        ``(N,)`` int64: for an agent chosen as mentee of simplex Q, the mentee whose subdivision
+        created Q (-1 when Q is an initial simplex or for sources); Q lies inside that agent's
+        own mentor simplex, which lets the target abstraction search samples hierarchically.
     initial_simplices
         ``(N_L, n+1)`` int64 the initial fan/cone ``S_1 .. S_{N_L}``.
     """
@@ -82,6 +86,7 @@ class DNNGraph:
     layer: np.ndarray
     nominal_layer: np.ndarray
     mentors: np.ndarray
+    parent: np.ndarray
     initial_simplices: np.ndarray
 
     @property
@@ -142,32 +147,57 @@ class DNNGraph:
         return np.stack([self.mentors[coop].ravel(), mentees], axis=1)
 
 
+def _small_inverse(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form inverse and determinant of a batch of 2x2 or 3x3 matrices ``(..., n, n)``.
+
+    Rows with a zero determinant get a zero inverse (callers mask them by the determinant).
+    """
+    n = matrix.shape[-1]
+    if n == 2:
+        a, b = matrix[..., 0, 0], matrix[..., 0, 1]
+        c, d = matrix[..., 1, 0], matrix[..., 1, 1]
+        det = a * d - b * c
+        adj = np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2)
+    else:
+        r0, r1, r2 = matrix[..., 0, :], matrix[..., 1, :], matrix[..., 2, :]
+        c0, c1, c2 = np.cross(r1, r2), np.cross(r2, r0), np.cross(r0, r1)
+        det = np.einsum("...i,...i->...", r0, c0)
+        adj = np.stack([c0, c1, c2], axis=-1)  # columns are cofactor rows: adj = cof^T
+    safe = np.where(det != 0, det, 1.0)
+    return np.where((det != 0)[..., None, None], adj / safe[..., None, None], 0.0), det
+
+
 def barycentric_inverse(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Inverses of the augmented vertex matrices of a batch of simplices (paper eq. aug-rank).
 
     Parameters
     ----------
     vertices
-        ``(..., n+1, n)`` simplex vertices.
+        ``(..., n+1, n)`` simplex vertices, n in {2, 3}.
 
     Returns
     -------
     inverse
-        ``(..., n+1, n+1)``: ``inverse @ [x; 1]`` gives the barycentric coordinates of ``x``.
+        ``(..., n+1, n+1)``: ``inverse @ [x; 1]`` gives the barycentric coordinates of ``x``
+        (zero for a flat simplex).
     volume_ratio
-        ``(...,)`` |det| of the augmented matrix divided by the n-th power of the longest edge
+        ``(...,)`` |det| of the edge matrix divided by the n-th power of the longest edge
         from the first vertex: 0 for a flat simplex, order 1 for a well-shaped one.
     """
     n = vertices.shape[-1]
-    augmented = np.concatenate(
-        [np.swapaxes(vertices, -1, -2), np.ones((*vertices.shape[:-2], 1, n + 1))], axis=-2
-    )
-    det = np.linalg.det(augmented)
-    edges = vertices[..., 1:, :] - vertices[..., :1, :]
+    base = vertices[..., 0, :]
+    edges = vertices[..., 1:, :] - base[..., None, :]  # (..., n, n), row k = v_{k+1} - v_0
+    # Coordinates c with x - v0 = edges^T c, so c = (edges^T)^{-1} (x - v0).
+    inv_t, det = _small_inverse(np.swapaxes(edges, -1, -2))
+    offset = -np.einsum("...ij,...j->...i", inv_t, base)
+    inverse = np.zeros((*vertices.shape[:-2], n + 1, n + 1))
+    inverse[..., 1:, :n] = inv_t
+    inverse[..., 1:, n] = offset
+    inverse[..., 0, :n] = -inv_t.sum(axis=-2)
+    inverse[..., 0, n] = 1.0 - offset.sum(axis=-1)
     scale = np.max(np.linalg.norm(edges, axis=-1), axis=-1) ** n
     ratio = np.abs(det) / np.where(scale > 0, scale, 1.0)
-    safe = np.where((ratio > 1e-300)[..., None, None], augmented, np.eye(n + 1))
-    return np.linalg.inv(safe), ratio
+    return inverse, ratio
 
 
 def _barycentric(inverse: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -197,6 +227,7 @@ def _subdivide_round(
     members: np.ndarray,
     member_simplex: np.ndarray,
     candidate: np.ndarray,
+    creator: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One layer of Algorithm 1 over all open simplices at once.
 
@@ -212,6 +243,8 @@ def _subdivide_round(
         See ``members``.
     candidate
         ``(K,)`` bool, whether a member may be chosen as mentee this round.
+    creator
+        ``(S,)`` the mentee whose subdivision created each open simplex (-1 for the initial fan).
 
     Returns
     -------
@@ -220,8 +253,8 @@ def _subdivide_round(
     new_simplices, new_members, new_member_simplex
         The open set of the next round and its members (simplices without a candidate pass
         through unchanged; children with no members are closed).
-    passed
-        Bool per new simplex: True where it passed through unchanged.
+    new_creator
+        ``(S',)`` creator of each new open simplex (this round's mentee, or unchanged).
     """
     n = positions.shape[1]
     inverse, _ = barycentric_inverse(positions[simplices])
@@ -269,7 +302,8 @@ def _subdivide_round(
         lam_m = rest_lam[moving]
         mu_m = mu[row[moving]]
         ok_m = child_ok[row[moving]]
-        ratio = np.where(ok_m, lam_m / np.where(ok_m, mu_m, 1.0), np.inf)  # (k, n+1): λ_k/μ_k
+        # λ_k/μ_k; flat children (μ_k ≈ 0) get 0 and are masked out of the choice below
+        ratio = np.where(ok_m, lam_m / np.where(ok_m, mu_m, 1.0), 0.0)
         # alpha[k, c, j]: coordinate j of the point in child c (vertex c replaced by the mentee)
         alpha = lam_m[:, None, :] - mu_m[:, None, :] * ratio[:, :, None]
         diag = np.arange(n + 1)
@@ -287,14 +321,14 @@ def _subdivide_round(
     used = np.zeros(len(all_new), dtype=bool)
     used[new_member_simplex] = True
     remap = np.cumsum(used) - 1
-    passed_flag = np.arange(len(all_new)) < n_passed
+    new_creator = np.concatenate([creator[passed_ids], mentees[child_rows]])
     return (
         mentees,
         mentee_simplex,
         all_new[used],
         rest_members,
         remap[new_member_simplex],
-        passed_flag[used],
+        new_creator[used],
     )
 
 
@@ -400,11 +434,13 @@ def build_dnn(
     members = np.flatnonzero(~leader_mask)
     simplices = initial
     member_simplex = _locate_initial(pts, members, initial)
+    creator = np.full(len(simplices), -1, dtype=np.int64)
+    parent = np.full(n_agents, -1, dtype=np.int64)
 
     if mode == "clamp-first":
         while np.any(is_unc[members]):
-            inserted, _, simplices, members, member_simplex, _ = _subdivide_round(
-                pts, simplices, members, member_simplex, is_unc[members]
+            inserted, _, simplices, members, member_simplex, creator = _subdivide_round(
+                pts, simplices, members, member_simplex, is_unc[members], creator
             )
             if len(inserted) == 0:  # pragma: no cover - every uncooperative member is a candidate
                 raise RuntimeError("clamp-first insertion made no progress")
@@ -412,12 +448,14 @@ def build_dnn(
     level = 0
     while len(members):
         level += 1
-        mentees, mentee_simplex, next_simplices, members, member_simplex, _ = _subdivide_round(
-            pts, simplices, members, member_simplex, np.ones(len(members), dtype=bool)
+        everyone = np.ones(len(members), dtype=bool)
+        mentees, mentee_simplex, next_simplices, members, member_simplex, next_creator = (
+            _subdivide_round(pts, simplices, members, member_simplex, everyone, creator)
         )
         layer[mentees] = level
         mentors[mentees] = simplices[mentee_simplex]
-        simplices = next_simplices
+        parent[mentees] = creator[mentee_simplex]
+        simplices, creator = next_simplices, next_creator
 
     nominal_layer = layer.copy()
     if mode == "prune":
@@ -432,5 +470,6 @@ def build_dnn(
         layer=layer,
         nominal_layer=nominal_layer,
         mentors=mentors,
+        parent=parent,
         initial_simplices=initial,
     )

@@ -62,45 +62,68 @@ def quintic(t: Any, t0: float, tf: float) -> np.ndarray:
     return tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
 
 
-def closest_points_on_simplex(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
-    """Closest point of each simplex to each point, by enumerating faces.
+def _closest_on_segments(points: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    edge = end - start
+    length2 = np.einsum("...d,...d->...", edge, edge)
+    t = np.einsum("...d,...d->...", points - start, edge) / np.where(length2 > 0, length2, 1.0)
+    return start + np.clip(t, 0.0, 1.0)[..., None] * edge
+
+
+def closest_points_on_simplex(
+    points: Any, vertices: Any, *, known_outside: bool = False
+) -> np.ndarray:
+    """Euclidean projection of each point onto its closed simplex (2D triangle or 3D tetrahedron).
+
+    A point inside is its own projection; otherwise the projection lies on an edge (clamped
+    segment projection) or, in 3D, inside a triangular face (kept when its barycentric
+    coordinates in the face are non-negative).
 
     Parameters
     ----------
     points
         ``(K, n)`` query points.
     vertices
-        ``(K, n+1, n)`` one simplex per point (or ``(n+1, n)`` shared by all).
+        ``(K, n+1, n)`` one simplex per point, or ``(n+1, n)`` shared by all.
+    known_outside
+        Skip the inside test when the caller knows no point lies in its simplex.
 
     Returns
     -------
     numpy.ndarray
-        ``(K, n)`` Euclidean projections onto the closed simplices.
+        ``(K, n)`` projections.
     """
     pts = np.asarray(points, dtype=np.float64)
-    verts = np.broadcast_to(vertices, (len(pts), *np.shape(vertices)[-2:]))
+    verts = np.broadcast_to(
+        np.asarray(vertices, dtype=np.float64), (len(pts), *np.shape(vertices)[-2:])
+    )
     n_vertices = verts.shape[1]
     best = np.full(len(pts), np.inf)
     out = np.zeros_like(pts)
-    for size in range(1, n_vertices + 1):
-        for face in itertools.combinations(range(n_vertices), size):
-            base = verts[:, face[0], :]
-            if size == 1:
-                proj = base
-            else:
-                span = verts[:, face[1:], :] - base[:, None, :]  # (K, s-1, n)
-                gram = np.einsum("kad,kbd->kab", span, span)
-                rhs = np.einsum("kad,kd->ka", span, pts - base)
-                coef = np.linalg.solve(gram, rhs[..., None])[..., 0]
-                valid = np.all(coef >= -1e-12, axis=1) & (coef.sum(axis=1) <= 1 + 1e-12)
-                proj = base + np.einsum("ka,kad->kd", coef, span)
-                proj = np.where(valid[:, None], proj, np.nan)
-            dist = np.linalg.norm(proj - pts, axis=1)
-            better = dist < best  # NaN (an invalid face) never compares true
-            best = np.where(better, dist, best)
-            out[better] = proj[better]
-    inside = _inside_simplices(pts, verts)
-    out[inside] = pts[inside]
+
+    def consider(candidate: np.ndarray) -> None:
+        dist = np.einsum("kd,kd->k", candidate - pts, candidate - pts)
+        better = dist < best
+        best[better] = dist[better]
+        out[better] = candidate[better]
+
+    for i, j in itertools.combinations(range(n_vertices), 2):
+        consider(_closest_on_segments(pts, verts[:, i], verts[:, j]))
+    if pts.shape[1] == 3:
+        for face in itertools.combinations(range(n_vertices), 3):
+            a, b, c = (verts[:, f] for f in face)
+            normal = np.cross(b - a, c - a)
+            norm2 = np.einsum("kd,kd->k", normal, normal)
+            height = np.einsum("kd,kd->k", pts - a, normal) / np.where(norm2 > 0, norm2, 1.0)
+            foot = pts - height[:, None] * normal
+            # barycentric coordinates of the foot in the face, from sub-triangle areas
+            u = np.einsum("kd,kd->k", np.cross(c - b, foot - b), normal)
+            v = np.einsum("kd,kd->k", np.cross(a - c, foot - c), normal)
+            w = np.einsum("kd,kd->k", np.cross(b - a, foot - a), normal)
+            inside_face = (u >= 0) & (v >= 0) & (w >= 0) & (norm2 > 0)
+            consider(np.where(inside_face[:, None], foot, np.inf))
+    if not known_outside:
+        inside = _inside_simplices(pts, verts)
+        out[inside] = pts[inside]
     return out
 
 
@@ -109,41 +132,79 @@ def _inside_simplices(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return np.all(_barycentric(inverse, points) >= -1e-12, axis=1)
 
 
-def _samples_in_simplices(
-    tree: cKDTree, targets: np.ndarray, vertices: np.ndarray, inverse: np.ndarray
+def _ball_candidates(
+    tree: cKDTree, vertices: np.ndarray, extra: np.ndarray | float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs (simplex row, sample index) with the sample in the closed simplex (eq. Di)."""
+    """Pairs (simplex row, sample) for samples within the simplex's circumscribing ball + extra."""
     centroid = vertices.mean(axis=1)
     radius = np.linalg.norm(vertices - centroid[:, None, :], axis=2).max(axis=1)
-    hits = tree.query_ball_point(centroid, radius * (1 + 1e-9) + 1e-9)
+    hits = tree.query_ball_point(centroid, radius * (1 + 1e-9) + extra + 1e-9)
     lengths = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
     if lengths.sum() == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     owner = np.repeat(np.arange(len(hits)), lengths)
     sample = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if len(h)])
-    lam = _barycentric(inverse[owner], targets[sample])
-    inside = np.all(lam >= -1e-12, axis=1)
-    return owner[inside], sample[inside]
+    return owner, sample
 
 
-def _nearest_points(tree: cKDTree, targets: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+def _ragged_gather(
+    owners: np.ndarray, starts: np.ndarray, lengths: np.ndarray, values: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Expand ``values[starts[k] : starts[k] + lengths[k]]`` for each k, tagged by ``owners[k]``."""
+    total = int(lengths.sum())
+    owner = np.repeat(owners, lengths)
+    within = np.arange(total) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    return owner, values[np.repeat(starts, lengths) + within]
+
+
+def _nearest_points(
+    tree: cKDTree, targets: np.ndarray, vertices: np.ndarray, chunk_pairs: int = 2_000_000
+) -> np.ndarray:
     """For each simplex, the point of it closest to the target set (empty rule "nearest").
 
-    The sample nearest the centroid at distance ρ bounds the search: any sample closer to the
-    simplex lies within ρ + R of the centroid, R the simplex's radius about its centroid.
+    Exact. The simplices hold no sample (their D_i is empty), so projections lie on their
+    boundaries. The samples nearest the vertices and the centroid give an upper bound δ on the
+    simplex-to-set distance; a better sample lies within δ + R of the centroid (R the radius
+    about the centroid). Those candidates are screened with the facet-plane lower bound
+    ``max_j(−λ_j / |∇λ_j|)`` and only the survivors are projected exactly.
     """
+    k, n_vertices, dim = vertices.shape
     centroid = vertices.mean(axis=1)
     radius = np.linalg.norm(vertices - centroid[:, None, :], axis=2).max(axis=1)
-    rho, _ = tree.query(centroid)
-    hits = tree.query_ball_point(centroid, rho + radius + 1e-9)
-    lengths = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
-    owner = np.repeat(np.arange(len(hits)), lengths)
-    sample = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
-    proj = closest_points_on_simplex(targets[sample], vertices[owner])
-    dist = np.linalg.norm(proj - targets[sample], axis=1)
-    order = np.lexsort((sample, dist, owner))  # nearest first, ties to the lowest sample
-    first = order[np.r_[True, owner[order][1:] != owner[order][:-1]]]
-    return proj[first]
+    probes = np.concatenate([vertices, centroid[:, None, :]], axis=1).reshape(-1, dim)
+    _, probe_hit = tree.query(probes)
+    probe_owner = np.repeat(np.arange(k), n_vertices + 1)
+    probe_proj = closest_points_on_simplex(
+        targets[probe_hit], vertices[probe_owner], known_outside=True
+    )
+    probe_dist = np.linalg.norm(probe_proj - targets[probe_hit], axis=1).reshape(k, -1)
+    best_dist = probe_dist.min(axis=1)
+    best_point = probe_proj.reshape(k, n_vertices + 1, dim)[np.arange(k), probe_dist.argmin(axis=1)]
+    inverse, _ = barycentric_inverse(vertices)
+    gradient_norm = np.linalg.norm(inverse[..., :-1], axis=-1)  # (k, n+1)
+    scaled = inverse / np.where(gradient_norm > 0, gradient_norm, 1.0)[..., None]
+    reach = radius + best_dist + 1e-9
+    count = tree.query_ball_point(centroid, reach, return_length=True)
+    cuts = np.searchsorted(np.cumsum(count), np.arange(chunk_pairs, count.sum(), chunk_pairs))
+    for rows in np.split(np.arange(k), cuts + 1):
+        if len(rows) == 0:
+            continue
+        hits = tree.query_ball_point(centroid[rows], reach[rows])
+        owner = np.repeat(rows, count[rows])
+        sample = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+        bound = -_barycentric(scaled[owner], targets[sample]).min(axis=1)
+        keep = bound < best_dist[owner]
+        owner, sample = owner[keep], sample[keep]
+        if len(owner) == 0:
+            continue
+        proj = closest_points_on_simplex(targets[sample], vertices[owner], known_outside=True)
+        dist = np.linalg.norm(proj - targets[sample], axis=1)
+        order = np.lexsort((sample, dist, owner))  # nearest first, ties to the lowest sample
+        first = order[np.r_[True, owner[order][1:] != owner[order][:-1]]]
+        better = dist[first] < best_dist[owner[first]]
+        best_dist[owner[first][better]] = dist[first][better]
+        best_point[owner[first][better]] = proj[first][better]
+    return best_point
 
 
 @dataclass(frozen=True, eq=False)
@@ -448,7 +509,12 @@ def build_network(
     counts = np.zeros(graph.n_agents, dtype=np.int64)
     empty_agents: list[np.ndarray] = []
     guarded: list[np.ndarray] = []
-    for members in layers:
+    # D_i of the previous layer, as ragged rows: samples[start[i] : start[i] + count[i]].
+    prev_start = np.zeros(graph.n_agents, dtype=np.int64)
+    prev_samples = np.zeros(0, dtype=np.int64)
+    coop_mask = np.zeros(graph.n_agents, dtype=bool)
+    coop_mask[coop] = True
+    for level, members in enumerate(layers, start=1):
         verts = p[mentors[members]]  # (m, n+1, n) mentors' final positions
         inverse, volume = barycentric_inverse(verts)
         flat = volume < FLAT_TOL
@@ -459,8 +525,27 @@ def build_network(
                 "the final configuration, so its final weights are undefined; an uncooperative "
                 "mentor sits on a face of the others' final simplex (try mode='clamp-first')"
             )
-        owner, sample = _samples_in_simplices(tree, tgt, verts, inverse)
+        # A simplex created by a cooperative mentee c lies inside c's own final simplex (ϖ_c >= ε
+        # keeps p_c interior), so its samples are among D_c; others search the k-d tree.
+        parent = graph.parent[members]
+        nested = (parent >= 0) & coop_mask[np.maximum(parent, 0)]
+        nested &= graph.layer[np.maximum(parent, 0)] == level - 1
+        rows = np.flatnonzero(nested)
+        owner_n, sample_n = _ragged_gather(
+            rows, prev_start[parent[rows]], counts[parent[rows]], prev_samples
+        )
+        rest = np.flatnonzero(~nested)
+        owner_b, sample_b = _ball_candidates(tree, verts[rest])
+        owner = np.concatenate([owner_n, rest[owner_b]])
+        sample = np.concatenate([sample_n, sample_b])
+        lam = _barycentric(inverse[owner], tgt[sample])
+        keep = np.all(lam >= -1e-12, axis=1)
+        owner, sample = owner[keep], sample[keep]
+        order = np.argsort(owner, kind="stable")
+        owner, sample = owner[order], sample[order]
         count = np.bincount(owner, minlength=len(members))
+        prev_start[members] = np.cumsum(count) - count
+        prev_samples = sample
         sums = np.stack(
             [np.bincount(owner, weights=tgt[sample, d], minlength=len(members)) for d in range(n)],
             axis=1,
@@ -488,8 +573,6 @@ def build_network(
         varpi[members] = weights
         counts[members] = count
 
-    coop_mask = np.zeros(graph.n_agents, dtype=bool)
-    coop_mask[coop] = True
     return TransportNetwork(
         graph=graph,
         targets=tgt,

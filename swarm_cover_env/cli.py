@@ -1,0 +1,182 @@
+"""The ``swarm-cover`` command line.
+
+Subcommands:
+
+* ``network SCENARIO``: build the DNN transport, print its summary, write JSON and the
+  formation/layer pictures (paper Figs. 1-4 analogues).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_cover_env.scenarios import Scenario, available_scenarios, make_scenario
+from swarm_cover_env.transport import EMPTY_RULES, build_network
+
+__all__ = ["main", "parse_seeds"]
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Parse ``"0-19"``, ``"3"`` or ``"0,2,5-7"`` into a sorted list of distinct seeds.
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        If a part is not an integer or a range is reversed.
+    """
+    seeds: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            if "-" in part[1:]:
+                low, high = part.split("-", 1) if not part.startswith("-") else (part, part)
+                lo, hi = int(low), int(high)
+                if hi < lo:
+                    raise argparse.ArgumentTypeError(f"seed range {part!r} is reversed")
+                seeds.update(range(lo, hi + 1))
+            else:
+                seeds.add(int(part))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"bad seed list {text!r}: {part!r}") from None
+    return sorted(seeds)
+
+
+def _console() -> Any:
+    from rich.console import Console
+
+    return Console(highlight=False)
+
+
+def _scenario(args: argparse.Namespace, seed: int) -> Scenario:
+    try:
+        return make_scenario(args.scenario, seed=seed)
+    except (TypeError, ValueError) as exc:
+        raise SystemExit(f"swarm-cover: error: {exc}") from None
+
+
+def _write_json(path: str | None, payload: dict[str, Any]) -> None:
+    if path:
+        out = Path(path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(payload, indent=2, default=_json_default))
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def _cmd_network(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    scenario = _scenario(args, args.seed)
+    started = time.perf_counter()
+    net = build_network(
+        scenario.positions,
+        scenario.targets,
+        scenario.uncooperative,
+        mode=args.mode,
+        empty=args.empty,
+        tf=args.tf,
+    )
+    elapsed = time.perf_counter() - started
+    summary = {
+        "scenario": scenario.name,
+        "seed": args.seed,
+        **net.summary(),
+        "build_seconds": elapsed,
+    }
+    table = Table(title=f"DNN transport network: {scenario.name} (seed {args.seed})")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    rows = [
+        ("N (agents)", summary["n_agents"]),
+        ("dimension n", summary["dim"]),
+        ("N_B (boundary agents)", summary["n_boundary"]),
+        ("core leader", summary["core"]),
+        ("uncooperative |V_u|", summary["n_uncooperative"]),
+        ("cooperative |V_c|", summary["n_cooperative"]),
+        ("initial simplices N_L", summary["n_initial_simplices"]),
+        ("depth M", summary["depth"]),
+        ("layer sizes", " ".join(map(str, summary["layer_sizes"]))),
+        ("target samples |D|", summary["n_targets"]),
+        ("empty D_i", f"{summary['n_empty_targets']} {summary['empty_target_agents']}"),
+        ("guarded p_i", summary["n_guarded"]),
+        ("mode / empty rule", f"{summary['mode']} / {summary['empty']}"),
+        ("build time", f"{elapsed * 1e3:.1f} ms"),
+    ]
+    for name, value in rows:
+        table.add_row(name, str(value))
+    _console().print(table)
+    payload = {
+        **summary,
+        "boundary": net.boundary,
+        "uncooperative": net.uncooperative,
+        "layer": net.layer,
+        "mentors": net.mentors,
+        "initial_positions": net.positions,
+        "final_positions": net.final_positions,
+        "initial_weights": net.initial_weights,
+        "final_weights": net.final_weights,
+        "target_counts": net.target_counts,
+    }
+    _write_json(args.json, payload)
+    if args.plot:
+        from swarm_cover_env.render import plot_network
+
+        plot_network(net, args.plot, zone=scenario.zone, title=scenario.name)
+        _console().print(f"wrote {args.plot}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``swarm-cover`` argument parser with its subcommands."""
+    parser = argparse.ArgumentParser(
+        prog="swarm-cover",
+        description="DNN transport of UAS teams with cooperative and uncooperative agents.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    scen_help = f"scenario name ({', '.join(available_scenarios())}) or a .toml file"
+
+    net = sub.add_parser("network", help="build the DNN and draw it (paper Figs. 1-4)")
+    net.add_argument("scenario", help=scen_help)
+    net.add_argument("--seed", type=int, default=0, help="formation seed (default 0)")
+    net.add_argument(
+        "--mode",
+        choices=("prune", "clamp-first"),
+        default="prune",
+        help="reading of Algorithm 2 for uncooperative agents",
+    )
+    net.add_argument(
+        "--empty", choices=EMPTY_RULES, default="nearest", help="rule for an empty D_i"
+    )
+    net.add_argument("--tf", type=float, default=15.0, help="end of the weight schedule (s)")
+    net.add_argument("--plot", metavar="FILE", help="write the formation and layer picture")
+    net.add_argument("--json", metavar="FILE", help="write the network as JSON")
+    net.set_defaults(func=_cmd_network)
+
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``swarm-cover`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,37 @@
+"""Shared fixtures and hypothesis strategies."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from hypothesis import HealthCheck, settings
+from scipy.spatial import ConvexHull
+
+settings.register_profile(
+    "default", max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "ci", max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+def random_problem(seed: int, n_agents: int, dim: int, n_uncooperative: int):
+    """A random formation, targets inside its hull, and uncooperative interior agents."""
+    rng = np.random.default_rng(seed)
+    outer = rng.uniform(-30, 30, size=(n_agents - 3, dim))
+    # three strictly interior agents, so that a core always exists
+    inner = rng.dirichlet(np.ones(len(outer)), size=3) @ outer
+    positions = np.vstack([outer, inner])
+    hull = ConvexHull(positions)
+    interior = np.setdiff1d(np.arange(n_agents), hull.vertices)
+    centroid = positions[hull.vertices].mean(axis=0)
+    # Targets: a cloud shrunk toward a point inside the hull, so Assumption 1 holds.
+    anchor = centroid + 0.3 * (positions[rng.integers(n_agents)] - centroid)
+    weights = rng.dirichlet(np.ones(len(hull.vertices)), size=200)
+    cloud = weights @ positions[hull.vertices]
+    targets = anchor + 0.4 * (cloud - anchor)
+    k = min(n_uncooperative, len(interior) - 1)
+    unc = tuple(sorted(rng.choice(interior, size=k, replace=False).tolist())) if k else ()
+    return positions, targets, unc

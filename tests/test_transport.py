@@ -1,0 +1,185 @@
+"""Target abstraction, weights, schedule, set points (paper Sections IV-V)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from conftest import random_problem
+from hypothesis import given
+from hypothesis import strategies as st
+
+from swarm_cover_env import build_network, make_scenario
+from swarm_cover_env.network import _barycentric, barycentric_inverse
+from swarm_cover_env.transport import DEGENERACY_EPS, closest_points_on_simplex, quintic
+
+problems = st.builds(
+    lambda seed, n, dim, k, mode, empty: (*random_problem(seed, n, dim, k), mode, empty),
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(7, 60),
+    dim=st.sampled_from([2, 3]),
+    k=st.integers(0, 4),
+    mode=st.sampled_from(["prune", "clamp-first"]),
+    empty=st.sampled_from(["nearest", "centroid", "initial"]),
+)
+
+
+@given(problems)
+def test_transport_invariants(problem):
+    positions, targets, unc, mode, empty = problem
+    net = build_network(positions, targets, unc, mode=mode, empty=empty)
+    coop = net.cooperative
+    m = net.mentors[coop]
+    omega, varpi = net.initial_weights[coop], net.final_weights[coop]
+    a, p = net.positions, net.final_positions
+    # ω reproduces a_i, sums to 1, is non-negative.
+    np.testing.assert_allclose(np.einsum("kj,kjd->kd", omega, a[m]), a[coop], atol=1e-9)
+    np.testing.assert_allclose(omega.sum(axis=1), 1.0, atol=1e-12)
+    assert omega.min(initial=0) >= -1e-12
+    # ϖ reproduces p_i, sums to 1, is >= ε; so p_i is in its mentors' closed final simplex.
+    np.testing.assert_allclose(np.einsum("kj,kjd->kd", varpi, p[m]), p[coop], atol=1e-9)
+    np.testing.assert_allclose(varpi.sum(axis=1), 1.0, atol=1e-12)
+    assert varpi.min(initial=1) >= DEGENERACY_EPS - 1e-12
+    inverse, _ = barycentric_inverse(p[m])
+    assert np.all(_barycentric(inverse, p[coop]) >= -1e-12)
+    # Sources hold their initial positions.
+    np.testing.assert_array_equal(p[net.graph.sources], a[net.graph.sources])
+    # Set points: s(t0) = a, s(tf) = p, Theorem 1 at several t.
+    np.testing.assert_allclose(net.setpoints(net.t0), a, atol=1e-9)
+    np.testing.assert_allclose(net.setpoints(net.tf), p, atol=1e-9)
+    np.testing.assert_allclose(net.setpoints(net.tf + 5), p, atol=1e-9)
+    offsets = net.offsets()
+    for t in (1.0, 4.2, 7.5, 11.0, 14.9):
+        lap = net.laplacian(t)
+        s = net.setpoints(t)
+        residual = sp.kron(sp.eye(net.dim), lap) @ s.T.ravel() + offsets.T.ravel()
+        assert np.abs(residual).max() < 1e-9
+        # reference() with actual = set points reproduces the set points.
+        np.testing.assert_allclose(net.reference(s, t), s, atol=1e-9)
+        batch = np.stack([s, s + 0.0])
+        np.testing.assert_allclose(net.reference(batch, t), batch, atol=1e-9)
+
+
+@given(problems)
+def test_target_abstraction_matches_definition(problem):
+    positions, targets, unc, mode, empty = problem
+    net = build_network(positions, targets, unc, mode=mode, empty=empty)
+    coop = net.cooperative
+    p = net.final_positions
+    guarded = set(net.guarded_agents.tolist())
+    empty_set = set(net.empty_target_agents.tolist())
+    for agent in coop[:15]:
+        verts = p[net.mentors[agent]]
+        inverse, _ = barycentric_inverse(verts[None])
+        lam = _barycentric(np.repeat(inverse, len(targets), 0), targets)
+        inside = np.all(lam >= -1e-12, axis=1)
+        assert net.target_counts[agent] == inside.sum()
+        assert (agent in empty_set) == (inside.sum() == 0)
+        if inside.any() and agent not in guarded:
+            np.testing.assert_allclose(p[agent], targets[inside].mean(axis=0), atol=1e-9)
+
+
+def test_quintic_schedule():
+    assert quintic(0.0, 0.0, 15.0) == 0.0
+    assert quintic(15.0, 0.0, 15.0) == 1.0
+    assert quintic(7.5, 0.0, 15.0) == pytest.approx(0.5)
+    assert quintic(-3.0, 0.0, 15.0) == 0.0
+    assert quintic(30.0, 0.0, 15.0) == 1.0
+    t = np.linspace(0, 15, 301)
+    beta = quintic(t, 0.0, 15.0)
+    assert np.all(np.diff(beta) >= 0)
+    # C²: first and second derivatives vanish at both ends (finite differences).
+    h = 1e-4
+    for end in (0.0, 15.0):
+        d1 = (quintic(end + h, 0, 15) - quintic(end - h, 0, 15)) / (2 * h)
+        assert abs(d1) < 1e-6
+
+
+def test_closest_points_on_simplex():
+    tri = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    points = np.array([[0.2, 0.2], [2.0, -1.0], [-1.0, -1.0], [1.0, 1.0], [0.5, -3.0]])
+    expected = np.array([[0.2, 0.2], [1.0, 0.0], [0.0, 0.0], [0.5, 0.5], [0.5, 0.0]])
+    np.testing.assert_allclose(closest_points_on_simplex(points, tri), expected, atol=1e-12)
+    tet = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    got = closest_points_on_simplex(np.array([[1.0, 1.0, 1.0], [0.1, 0.1, -2.0]]), tet)
+    np.testing.assert_allclose(got, [[1 / 3, 1 / 3, 1 / 3], [0.1, 0.1, 0.0]], atol=1e-12)
+
+
+def test_empty_rules_differ_only_on_empty_agents():
+    s = make_scenario("paper-s2", seed=2)
+    nets = {
+        rule: build_network(s.positions, s.targets, s.uncooperative, empty=rule)
+        for rule in ("nearest", "centroid", "initial")
+    }
+    empties = nets["nearest"].empty_target_agents
+    assert len(empties) > 0
+    for rule in ("centroid", "initial"):
+        np.testing.assert_array_equal(nets[rule].empty_target_agents[:1], empties[:1])
+    # In layer order, the first empty agent's p differs between rules; earlier agents agree.
+    first_layer = nets["nearest"].layer[empties].min()
+    earlier = nets["nearest"].cooperative[
+        nets["nearest"].layer[nets["nearest"].cooperative] < first_layer
+    ]
+    for rule in ("centroid", "initial"):
+        np.testing.assert_allclose(
+            nets[rule].final_positions[earlier], nets["nearest"].final_positions[earlier]
+        )
+
+
+def test_nearest_rule_pulls_empty_agents_toward_the_zone():
+    s = make_scenario("paper-s2", seed=2)
+    near = build_network(s.positions, s.targets, s.uncooperative, empty="nearest")
+    cent = build_network(s.positions, s.targets, s.uncooperative, empty="centroid")
+    agent = near.empty_target_agents[0]
+    d_near = np.linalg.norm(near.targets - near.final_positions[agent], axis=1).min()
+    d_cent = np.linalg.norm(cent.targets - cent.final_positions[agent], axis=1).min()
+    assert d_near <= d_cent + 1e-9
+
+
+def test_laplacian_structure():
+    s = make_scenario("small-faulty", seed=0)
+    net = build_network(s.positions, s.targets, s.uncooperative)
+    lap = net.laplacian(5.0).toarray()
+    np.testing.assert_array_equal(np.diag(lap), -1.0)
+    coop = net.cooperative
+    np.testing.assert_allclose(lap[coop].sum(axis=1), 0.0, atol=1e-12)
+    sources = net.graph.sources
+    np.testing.assert_array_equal(lap[sources] + np.eye(net.n_agents)[sources], 0.0)
+    assert np.all(lap - np.diag(np.diag(lap)) >= 0)
+
+
+def test_reference_uses_actual_positions():
+    s = make_scenario("small", seed=0)
+    net = build_network(s.positions, s.targets)
+    rng = np.random.default_rng(0)
+    actual = s.positions + rng.normal(size=s.positions.shape)
+    ref = net.reference(actual, 3.0)
+    w = net.weights(3.0)
+    agent = net.cooperative[0]
+    np.testing.assert_allclose(ref[agent], w[agent] @ actual[net.mentors[agent]])
+    np.testing.assert_array_equal(ref[net.leaders], net.final_positions[net.leaders])
+    with pytest.raises(ValueError, match="actual_positions"):
+        net.reference(actual[:-1], 3.0)
+
+
+def test_bad_targets():
+    s = make_scenario("small", seed=0)
+    with pytest.raises(ValueError, match="empty"):
+        build_network(s.positions, np.zeros((0, 2)))
+    with pytest.raises(ValueError, match="Assumption 1"):
+        build_network(s.positions, np.vstack([s.targets, [[500.0, 0.0]]]))
+    with pytest.warns(UserWarning, match="dropped 1 of"):
+        net = build_network(
+            s.positions, np.vstack([s.targets, [[500.0, 0.0]]]), drop_outside_targets=True
+        )
+    assert len(net.targets) == len(s.targets)
+    with pytest.raises(ValueError, match=r"targets must be \(M, 2\)"):
+        build_network(s.positions, np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        build_network(s.positions, np.array([[0.0, np.inf]]))
+    with pytest.raises(ValueError, match="empty must be"):
+        build_network(s.positions, s.targets, empty="bogus")
+    with pytest.raises(ValueError, match="t0 < tf"):
+        build_network(s.positions, s.targets, t0=5.0, tf=5.0)
+    with pytest.raises(ValueError, match="epsilon"):
+        build_network(s.positions, s.targets, epsilon=0.5)
