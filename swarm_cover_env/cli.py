@@ -4,6 +4,9 @@ Subcommands:
 
 * ``network SCENARIO``: build the DNN transport, print its summary, write JSON and the
   formation/layer pictures (paper Figs. 1-4 analogues).
+* ``run SCENARIO``: build and fly the mission, print the convergence table, write JSON,
+  snapshots at t = 10 s and t = T (Figs. 5-8 analogues) and a GIF; ``--seeds 0-19`` flies
+  several formations at once and prints the distribution.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ def parse_seeds(text: str) -> list[int]:
 def _console() -> Any:
     from rich.console import Console
 
-    return Console(highlight=False)
+    return Console(highlight=False, width=None if sys.stdout.isatty() else 160)
 
 
 def _scenario(args: argparse.Namespace, seed: int) -> Scenario:
@@ -142,6 +145,131 @@ def _cmd_network(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from swarm_cover_env.mission import run_missions
+    from swarm_cover_env.sim import SimConfig
+
+    seeds = args.seeds if args.seeds is not None else [args.seed]
+    try:
+        config = SimConfig(dt=args.dt, reference=args.reference)
+    except ValueError as exc:
+        raise SystemExit(f"swarm-cover: error: {exc}") from None
+    if args.duration <= 0:
+        raise SystemExit(f"swarm-cover: error: --duration must be > 0, got {args.duration}")
+    _scenario(args, seeds[0])  # fail early on an unknown scenario
+    started = time.perf_counter()
+    results = run_missions(
+        args.scenario,
+        seeds,
+        duration=args.duration,
+        config=config,
+        mode=args.mode,
+        empty=args.empty,
+        tf=args.tf,
+    )
+    wall = time.perf_counter() - started
+    first = results[0]
+    table = Table(
+        title=f"DNN transport: {first.scenario.name}, T = {args.duration:g} s, "
+        f"dt = {args.dt:g} s, {args.reference} reference"
+    )
+    for column in (
+        "seed",
+        "rate",
+        "converged",
+        "not converged (E = empty D_i)",
+        "empty D_i",
+        "min sep [m]",
+        "t90 [s]",
+        "max |r-p| [m]",
+    ):
+        table.add_column(column, justify="right")
+    for res in results:
+        info = res.summary()
+        missed = (
+            " ".join(
+                f"{m['agent']}{'E' if m['empty_target_set'] else ''}" for m in info["not_converged"]
+            )
+            or "-"
+        )
+        t90 = "-" if info["time_to_90_s"] is None else f"{info['time_to_90_s']:.1f}"
+        table.add_row(
+            str(res.seed),
+            f"{res.rate:.2%}",
+            f"{info['n_converged']}/{info['n_cooperative']}",
+            missed,
+            str(info["n_empty_targets"]),
+            f"{res.min_separation:.2f}",
+            t90,
+            f"{res.max_final_error:.3f}",
+        )
+    console = _console()
+    console.print(table)
+    rates = np.array([r.rate for r in results])
+    distribution = {
+        "mean": float(rates.mean()),
+        "min": float(rates.min()),
+        "max": float(rates.max()),
+        "n_seeds": len(rates),
+    }
+    if len(results) > 1:
+        console.print(
+            f"convergence rate over {len(rates)} seeds: mean {rates.mean():.2%}, "
+            f"min {rates.min():.2%}, max {rates.max():.2%}"
+        )
+    console.print(f"wall time {wall:.2f} s for {len(results)} seed(s) (build + simulate)")
+    payload = {
+        "scenario": first.scenario.name,
+        "duration": args.duration,
+        "dt": args.dt,
+        "reference": args.reference,
+        "mode": args.mode,
+        "empty": args.empty,
+        "wall_seconds": wall,
+        "distribution": distribution,
+        "seeds": [r.summary() for r in results],
+    }
+    _write_json(args.json, payload)
+    if args.plot or args.gif:
+        from swarm_cover_env.metrics import converged
+        from swarm_cover_env.render import plot_snapshots, save_gif
+
+        zone = first.scenario.zone
+        if args.plot:
+            frames, times, conv = [], [], []
+            for when in (10.0, args.duration):
+                k = int(np.argmin(np.abs(first.times - when)))
+                frames.append(first.positions[k])
+                times.append(first.times[k])
+                inside = converged(first.positions[k], zone)
+                conv.append(inside | ~np.isin(np.arange(len(inside)), first.network.cooperative))
+            plot_snapshots(
+                first.network,
+                times,
+                frames,
+                args.plot,
+                zone=zone,
+                converged=conv,
+                title=first.scenario.name,
+            )
+            console.print(f"wrote {args.plot}")
+        if args.gif:
+            stride = max(1, len(first.times) // 60)
+            save_gif(
+                first.network,
+                first.times[::stride],
+                first.positions[::stride],
+                args.gif,
+                zone=zone,
+                rate=first.rate_over_time[::stride],
+                title=first.scenario.name,
+            )
+            console.print(f"wrote {args.gif}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``swarm-cover`` argument parser with its subcommands."""
     parser = argparse.ArgumentParser(
@@ -167,6 +295,31 @@ def build_parser() -> argparse.ArgumentParser:
     net.add_argument("--plot", metavar="FILE", help="write the formation and layer picture")
     net.add_argument("--json", metavar="FILE", help="write the network as JSON")
     net.set_defaults(func=_cmd_network)
+
+    run = sub.add_parser("run", help="fly the mission with the DNN transport (paper Sec. VII)")
+    run.add_argument("scenario", help=scen_help)
+    run.add_argument("--seed", type=int, default=0, help="formation seed (default 0)")
+    run.add_argument(
+        "--seeds",
+        type=parse_seeds,
+        default=None,
+        help="several seeds, e.g. 0-19, flown together; prints the distribution",
+    )
+    run.add_argument("--duration", type=float, default=25.0, help="mission length T (s)")
+    run.add_argument("--dt", type=float, default=0.01, help="physics step (s)")
+    run.add_argument(
+        "--reference",
+        choices=("exact", "hold"),
+        default="exact",
+        help="DNN reference at every RK stage (exact) or per step (hold)",
+    )
+    run.add_argument("--mode", choices=("prune", "clamp-first"), default="prune")
+    run.add_argument("--empty", choices=EMPTY_RULES, default="nearest")
+    run.add_argument("--tf", type=float, default=15.0, help="end of the weight schedule (s)")
+    run.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    run.add_argument("--plot", metavar="FILE", help="snapshots at t = 10 s and t = T")
+    run.add_argument("--gif", metavar="FILE", help="animated GIF of the first seed")
+    run.set_defaults(func=_cmd_run)
 
     return parser
 

@@ -204,7 +204,7 @@ def plot_network(
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=130)
+    fig.savefig(out, dpi=130, bbox_inches="tight")
     plt.close(fig)
     return out
 
@@ -281,7 +281,7 @@ def plot_snapshots(
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out
 
@@ -347,7 +347,7 @@ def save_gif(
     animation = FuncAnimation(fig, update, frames=len(times), blit=False)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    animation.save(out, writer=PillowWriter(fps=fps))
+    animation.save(out, writer=PillowWriter(fps=fps), dpi=72)
     plt.close(fig)
     return out
 

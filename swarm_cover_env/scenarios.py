@@ -458,8 +458,16 @@ def _fill_interior(
         return np.concatenate(out)[:count]
     side = float(np.max(high - low))
     engine = qmc.PoissonDisk(d=dim, radius=min_separation / side, rng=rng)
-    candidates = low + side * engine.fill_space()
+    # Bridson's sampler grows the set sequentially; a modest oversample of the box is enough
+    # (filling the whole box is several times slower). Fall back to a full fill if short.
+    probe = low + side * rng.random((4096, dim))
+    inside_fraction = max(inside(probe).mean(), 1e-3)
+    candidates = low + side * engine.random(int(np.ceil(2.0 * count / inside_fraction)) + 8)
     candidates = candidates[inside(candidates)]
+    if len(candidates) < count:
+        engine.reset()
+        candidates = low + side * engine.fill_space()
+        candidates = candidates[inside(candidates)]
     if len(candidates) < count:
         raise ValueError(
             f"min_separation={min_separation} m leaves room for {len(candidates)} interior agents,"

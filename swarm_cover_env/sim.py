@@ -1,0 +1,419 @@
+"""The batched closed-loop simulator core: B environments × N quadcopters, numpy only.
+
+Each agent runs the 14-state model (:mod:`~swarm_cover_env.dynamics`) under the
+feedback-linearizing tracking law (:mod:`~swarm_cover_env.control`). Desired positions come
+from any source:
+
+* the paper's DNN transport (default): leaders hold ``p_i``, uncooperative agents hold their
+  behaviour's target (static: ``p_i = a_i``), cooperative agents track
+  ``r_{i,d} = Σ_j w_ij(t) r_j`` from their mentors' *actual* positions (paper eq. rid);
+* an array given to :meth:`Simulator.step` (a policy's actions), held over the control period.
+
+Reference modes (:class:`SimConfig`): ``"exact"`` evaluates the DNN reference and the control
+at every RK4 stage, so the closed loop is the linear chain ``r⁗ = v`` to O(dt⁴); ``"hold"``
+computes the desired positions once per control period and holds them (the feedback
+linearization itself still runs at every stage), as an environment does with actions.
+
+Layout: the state lives in one ``(14, B·N)`` array (structure of arrays), so every component
+is a contiguous row and the model's ~150 elementwise operations run on long vectors; the public
+:attr:`Simulator.state` is a ``(B, N, 14)`` view of it. One code path serves B = 1 and B > 1.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from swarm_cover_env.control import Gains, SingularControlError, closed_loop_rates
+from swarm_cover_env.dynamics import STATE_DIM, QuadParams, hover_state
+from swarm_cover_env.transport import TransportNetwork
+
+__all__ = ["SimConfig", "Simulator", "SwarmReference", "Trajectory"]
+
+ReferenceMode = Literal["exact", "hold"]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulator settings.
+
+    Attributes
+    ----------
+    dt
+        Physics (RK4) step in seconds, > 0.
+    control_period
+        Period of :meth:`Simulator.step` in seconds (a whole multiple of ``dt``); None: ``dt``.
+    reference
+        ``"exact"`` (DNN reference at every RK stage) or ``"hold"`` (once per control period).
+    lam, lam_yaw
+        Closed-loop poles −λ (position) and −λψ (yaw), 1/s.
+    params
+        Quadcopter parameters and optional input limits.
+    singular
+        What a singular feedback linearization does: ``"flag"`` (u = 0, agent marked in
+        :attr:`Simulator.singular`) or ``"raise"``.
+
+    Raises
+    ------
+    ValueError
+        On a non-positive step, a period that is not a multiple of ``dt``, or an unknown mode.
+    """
+
+    dt: float = 0.01
+    control_period: float | None = None
+    reference: ReferenceMode = "exact"
+    lam: float = 2.0
+    lam_yaw: float = 2.0
+    params: QuadParams = field(default_factory=QuadParams)
+    singular: Literal["flag", "raise"] = "flag"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"SimConfig.dt must be finite and > 0, got {self.dt!r}")
+        if self.control_period is not None:
+            ratio = self.control_period / self.dt
+            if not (np.isfinite(ratio) and ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
+                raise ValueError(
+                    f"SimConfig.control_period={self.control_period} must be a positive whole "
+                    f"multiple of dt={self.dt}"
+                )
+        if self.reference not in ("exact", "hold"):
+            raise ValueError(
+                f"SimConfig.reference must be 'exact' or 'hold', got {self.reference!r}"
+            )
+        if self.singular not in ("flag", "raise"):
+            raise ValueError(f"SimConfig.singular must be 'flag' or 'raise', got {self.singular!r}")
+        Gains.from_poles(self.lam, self.lam_yaw)
+
+    @property
+    def substeps(self) -> int:
+        """RK4 steps per control period."""
+        return 1 if self.control_period is None else round(self.control_period / self.dt)
+
+    @property
+    def gains(self) -> Gains:
+        """Tracking-law gains from the poles."""
+        return Gains.from_poles(self.lam, self.lam_yaw)
+
+
+class SwarmReference:
+    """The DNN reference ``r_{i,d}(t)`` of B networks at once, on flat ``(3, B·N)`` positions.
+
+    Parameters
+    ----------
+    networks
+        B transport networks with the same N, n, t0 and tf.
+    altitude
+        Altitude h (m) of planar (n = 2) missions: z is held at h.
+
+    Raises
+    ------
+    ValueError
+        If the networks differ in N, n, t0 or tf.
+    """
+
+    def __init__(self, networks: Sequence[TransportNetwork], altitude: float = 10.0) -> None:
+        first = networks[0]
+        for k, net in enumerate(networks):
+            same = (net.n_agents, net.dim, net.t0, net.tf) == (
+                first.n_agents,
+                first.dim,
+                first.t0,
+                first.tf,
+            )
+            if not same:
+                raise ValueError(
+                    f"networks[{k}] has (N, n, t0, tf) = {(net.n_agents, net.dim, net.t0, net.tf)}"
+                    f", networks[0] has {(first.n_agents, first.dim, first.t0, first.tf)}"
+                )
+        self.networks = list(networks)
+        self.n_envs = len(networks)
+        self.n_agents = first.n_agents
+        self.dim = first.dim
+        self.t0, self.tf = first.t0, first.tf
+        self.altitude = float(altitude)
+        n_total = self.n_envs * self.n_agents
+        offsets = np.repeat(np.arange(self.n_envs) * self.n_agents, self.n_agents)
+        coop = np.concatenate([net.graph.roles == 2 for net in networks])
+        self.cooperative = np.flatnonzero(coop)  # flat indices of cooperative agents
+        mentors = np.concatenate([net.mentors for net in networks]) + offsets[:, None]
+        self.mentors = np.ascontiguousarray(mentors[self.cooperative].T)  # (n+1, Kc)
+        self._mentors_flat = self.mentors.ravel()
+        self._weights = np.empty_like(self.mentors, dtype=np.float64)
+        self._weights_t = np.nan
+        self.omega = np.ascontiguousarray(
+            np.concatenate([net.initial_weights for net in networks])[self.cooperative].T
+        )
+        self.varpi = np.ascontiguousarray(
+            np.concatenate([net.final_weights for net in networks])[self.cooperative].T
+        )
+        final = np.concatenate([net.final_positions for net in networks])
+        self.final = np.empty((3, n_total))
+        self.final[: self.dim] = final.T
+        if self.dim == 2:
+            self.final[2] = self.altitude
+        self.initial = np.empty((3, n_total))
+        self.initial[: self.dim] = np.concatenate([net.positions for net in networks]).T
+        if self.dim == 2:
+            self.initial[2] = self.altitude
+
+    def weights(self, t: float) -> np.ndarray:
+        """``(n+1, Kc)`` weights w(t) of the cooperative agents (cached for the last t)."""
+        if t != self._weights_t:
+            tau = min(1.0, max(0.0, (t - self.t0) / (self.tf - self.t0)))
+            beta = tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))  # quintic, as transport.quintic
+            np.multiply(self.omega, 1.0 - beta, out=self._weights)
+            self._weights += beta * self.varpi
+            self._weights_t = t
+        return self._weights
+
+    def __call__(
+        self, positions: np.ndarray, t: float, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Desired positions ``(3, B·N)`` from actual positions ``(3, B·N)`` at time t."""
+        out = self.final.copy() if out is None else out
+        if out is not self.final:
+            np.copyto(out, self.final)
+        w = self.weights(t)  # (n+1, Kc)
+        gathered = np.take(positions[: self.dim], self._mentors_flat, axis=1)
+        gathered = gathered.reshape(self.dim, self.dim + 1, -1)
+        gathered *= w
+        mixed = gathered[:, 0] + gathered[:, 1]
+        for k in range(2, self.dim + 1):
+            mixed += gathered[:, k]
+        out[: self.dim, self.cooperative] = mixed
+        return out
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A recorded flight.
+
+    Attributes
+    ----------
+    times
+        ``(F,)`` record times (s).
+    positions
+        ``(F, B, N, 3)`` positions (m).
+    velocities
+        ``(F, B, N, 3)`` velocities (m/s).
+    setpoints
+        ``(F, B, N, 3)`` ideal set points s(t) (Theorem 1), z = h in planar missions.
+    """
+
+    times: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    setpoints: np.ndarray
+
+
+class Simulator:
+    """Batched closed-loop simulation of B swarms of N quadcopters.
+
+    Parameters
+    ----------
+    networks
+        One :class:`~swarm_cover_env.transport.TransportNetwork` or a sequence of B with equal
+        N (the DNN reference). Agents start hovering at their initial positions (z = h in 2D).
+    config
+        :class:`SimConfig`.
+    altitude
+        Altitude h of planar missions (m).
+    initial_state
+        Optional ``(B, N, 14)`` initial states instead of hover.
+    reference_fn
+        Optional replacement of the DNN reference: ``f(positions (3, B·N), t) -> (3, B·N)``,
+        evaluated like the DNN reference (every stage in "exact" mode).
+
+    Attributes
+    ----------
+    t
+        Current time (s).
+    singular
+        ``(B, N)`` bool, agents whose feedback linearization hit the singularity guard.
+    saturated_steps
+        ``(B, N)`` int, RK stages in which an agent's input was clipped by the limits.
+    """
+
+    def __init__(
+        self,
+        networks: TransportNetwork | Sequence[TransportNetwork],
+        config: SimConfig | None = None,
+        *,
+        altitude: float = 10.0,
+        initial_state: np.ndarray | None = None,
+        reference_fn: Callable[[np.ndarray, float], np.ndarray] | None = None,
+    ) -> None:
+        nets = [networks] if isinstance(networks, TransportNetwork) else list(networks)
+        if not nets:
+            raise ValueError("networks must hold at least one TransportNetwork")
+        self.config = config or SimConfig()
+        self.reference = SwarmReference(nets, altitude)
+        self.reference_fn = reference_fn or self.reference
+        self.n_envs, self.n_agents = self.reference.n_envs, self.reference.n_agents
+        self._gains = self.config.gains
+        self._params = self.config.params
+        n_total = self.n_envs * self.n_agents
+        self._x = np.empty((STATE_DIM, n_total))
+        if initial_state is None:
+            self._x[:] = hover_state(self.reference.initial.T, self._params).T
+        else:
+            init = np.asarray(initial_state, dtype=np.float64)
+            expected = (self.n_envs, self.n_agents, STATE_DIM)
+            if init.shape != expected:
+                raise ValueError(f"initial_state must be {expected}, got {init.shape}")
+            if not np.all(np.isfinite(init)):
+                raise ValueError("initial_state must be finite")
+            self._x[:] = init.reshape(n_total, STATE_DIM).T
+        self.t = 0.0
+        self.singular = np.zeros((self.n_envs, self.n_agents), dtype=bool)
+        self.saturated_steps = np.zeros((self.n_envs, self.n_agents), dtype=np.int64)
+        self._k = [np.empty_like(self._x) for _ in range(4)]
+        self._stage = np.empty_like(self._x)
+        self._desired = np.empty((3, n_total))
+
+    # State views ---------------------------------------------------------------------
+    @property
+    def state(self) -> np.ndarray:
+        """``(B, N, 14)`` view of the state (do not resize)."""
+        return self._x.T.reshape(self.n_envs, self.n_agents, STATE_DIM)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """``(B, N, 3)`` copy of the positions (m)."""
+        return self._x[0:3].T.reshape(self.n_envs, self.n_agents, 3).copy()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """``(B, N, 3)`` copy of the velocities (m/s)."""
+        return self._x[3:6].T.reshape(self.n_envs, self.n_agents, 3).copy()
+
+    def setpoints(self, t: float | None = None) -> np.ndarray:
+        """``(B, N, 3)`` ideal set points s(t) of every env (z = h in planar missions)."""
+        t = self.t if t is None else t
+        out = np.empty((self.n_envs, self.n_agents, 3))
+        dim = self.reference.dim
+        for env, net in enumerate(self.reference.networks):
+            out[env, :, :dim] = net.setpoints(t)
+        if dim == 2:
+            out[..., 2] = self.reference.altitude
+        return out
+
+    # Integration ---------------------------------------------------------------------
+    def _rates(self, x: np.ndarray, t: float, held: np.ndarray | None, out: np.ndarray) -> None:
+        if held is not None:
+            desired = held
+        elif self.reference_fn is self.reference:
+            desired = self.reference(x[0:3], t, self._desired)
+        else:
+            desired = self.reference_fn(x[0:3], t)
+        _, bad, saturated, _ = closed_loop_rates(
+            x, desired, self._gains, self._params, singular=self.config.singular, out=out
+        )
+        if bad.any():
+            self.singular |= bad.reshape(self.n_envs, self.n_agents)
+        if saturated is not None:
+            self.saturated_steps += saturated.reshape(self.n_envs, self.n_agents)
+
+    def _rk4(self, dt: float, held: np.ndarray | None) -> None:
+        x, (k1, k2, k3, k4), stage, t = self._x, self._k, self._stage, self.t
+        self._rates(x, t, held, k1)
+        np.multiply(k1, 0.5 * dt, out=stage)
+        stage += x
+        self._rates(stage, t + 0.5 * dt, held, k2)
+        np.multiply(k2, 0.5 * dt, out=stage)
+        stage += x
+        self._rates(stage, t + 0.5 * dt, held, k3)
+        np.multiply(k3, dt, out=stage)
+        stage += x
+        self._rates(stage, t + dt, held, k4)
+        k2 += k3
+        k2 *= 2.0
+        k1 += k2
+        k1 += k4
+        k1 *= dt / 6.0
+        x += k1
+
+    def step(self, desired: np.ndarray | None = None) -> None:
+        """Advance one control period.
+
+        Parameters
+        ----------
+        desired
+            None: the configured reference (DNN by default; every RK stage in "exact" mode,
+            once per period in "hold" mode). Otherwise ``(B, N, 3)`` desired positions held
+            over the period (any policy).
+
+        Raises
+        ------
+        ValueError
+            If ``desired`` has the wrong shape or is not finite.
+        FloatingPointError
+            If the state became non-finite (the agents are named).
+        SingularControlError
+            With ``singular="raise"`` when the linearization is singular.
+        """
+        dt = self.config.dt
+        held: np.ndarray | None = None
+        if desired is not None:
+            arr = np.asarray(desired, dtype=np.float64)
+            if arr.shape != (self.n_envs, self.n_agents, 3):
+                raise ValueError(
+                    f"desired must be {(self.n_envs, self.n_agents, 3)}, got {arr.shape}"
+                )
+            if not np.all(np.isfinite(arr)):
+                bad = np.argwhere(~np.isfinite(arr))[0]
+                raise ValueError(
+                    f"desired is not finite at (env, agent, axis) = {tuple(int(b) for b in bad)}"
+                )
+            held = np.ascontiguousarray(arr.reshape(-1, 3).T)
+        elif self.config.reference == "hold":
+            held = self.reference_fn(self._x[0:3], self.t).copy()
+        for _ in range(self.config.substeps):
+            self._rk4(dt, held)
+            self.t += dt
+        if not np.all(np.isfinite(self._x)):
+            cols = np.flatnonzero(~np.all(np.isfinite(self._x), axis=0))
+            raise FloatingPointError(
+                f"state became non-finite for flat agent indices {cols[:10].tolist()} at "
+                f"t = {self.t:.3f} s"
+            )
+
+    def run(self, duration: float, record_every: float = 0.1) -> Trajectory:
+        """Simulate ``duration`` seconds from the current time and record the flight.
+
+        Parameters
+        ----------
+        duration
+            Seconds to simulate (rounded to whole control periods).
+        record_every
+            Recording interval (s), rounded to whole control periods; the first frame is the
+            current state.
+
+        Returns
+        -------
+        Trajectory
+        """
+        period = self.config.dt * self.config.substeps
+        steps = round(duration / period)
+        stride = max(1, round(record_every / period))
+        times, pos, vel, sps = [], [], [], []
+
+        def record() -> None:
+            times.append(self.t)
+            pos.append(self.positions)
+            vel.append(self.velocities)
+            sps.append(self.setpoints())
+
+        record()
+        for k in range(1, steps + 1):
+            self.step()
+            if k % stride == 0 or k == steps:
+                record()
+        return Trajectory(np.array(times), np.stack(pos), np.stack(vel), np.stack(sps))
+
+
+__all__ += ["SingularControlError"]
