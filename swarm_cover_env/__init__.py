@@ -11,6 +11,38 @@ from swarm_cover_env.transport import TransportNetwork, build_network
 
 __version__ = "0.1.0"
 
+
+def _register() -> None:
+    """Register the Gymnasium facades and the PettingZoo parallel envs (on import)."""
+    import gymnasium
+    import pettingzoo
+
+    variants = {
+        "": "small",
+        "PaperS1": "paper-s1",
+        "PaperS2": "paper-s2",
+        "SmallFaulty": "small-faulty",
+        "Paper3D": "paper-3d",
+    }
+    for suffix, scenario in variants.items():
+        env_id = f"SwarmCover{suffix}-v0"
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                env_id,
+                entry_point="swarm_cover_env.gym_env:SwarmCoverGymEnv",
+                kwargs={"scenario": scenario},
+            )
+        if env_id not in pettingzoo.parallel_registry:
+            pettingzoo.register(
+                "parallel",
+                env_id,
+                entry_point="swarm_cover_env.swarm_cover_v0:parallel_env",
+                kwargs={"scenario": scenario},
+            )
+
+
+_register()
+
 __all__ = [
     "DNNGraph",
     "Scenario",

@@ -274,6 +274,60 @@ class Simulator:
         self._k = [np.empty_like(self._x) for _ in range(4)]
         self._stage = np.empty_like(self._x)
         self._desired = np.empty((3, n_total))
+        self._override = np.zeros(n_total, dtype=bool)  # agents driven by set_overrides
+        self._override_desired = np.zeros((3, n_total))
+        self._stale = np.zeros(n_total, dtype=bool)  # agents whose broadcast is frozen
+        self._broadcast = np.zeros((3, n_total))
+        self._seen = np.empty((3, n_total))
+
+    # World-side control of individual agents (faults, scripted agents) --------------------
+    def set_overrides(self, mask: np.ndarray, desired: np.ndarray | None = None) -> None:
+        """Drive the agents in ``mask (B, N)`` to ``desired (B, N, 3)`` instead of the reference.
+
+        The override replaces the reference of those agents at every stage until changed;
+        pass an all-False mask to clear it.
+
+        Raises
+        ------
+        ValueError
+            On wrong shapes or non-finite desired positions of masked agents.
+        """
+        flat = np.asarray(mask, dtype=bool).reshape(-1)
+        if flat.size != self._override.size:
+            raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
+        if flat.any():
+            if desired is None:
+                raise ValueError("desired is required where mask is True")
+            arr = np.asarray(desired, dtype=np.float64).reshape(-1, 3).T
+            if arr.shape != self._override_desired.shape:
+                raise ValueError(f"desired must be {(self.n_envs, self.n_agents, 3)}")
+            if not np.all(np.isfinite(arr[:, flat])):
+                raise ValueError("desired positions of overridden agents must be finite")
+            self._override_desired[:, flat] = arr[:, flat]
+        self._override[:] = flat
+
+    def set_broadcast(self, mask: np.ndarray, positions: np.ndarray | None = None) -> None:
+        """Freeze what mentees see of the agents in ``mask (B, N)`` at ``positions (B, N, 3)``.
+
+        Models an agent that stops broadcasting ("silent"): its mentees keep using the last
+        broadcast position in their reference. An all-False mask restores live positions.
+        """
+        flat = np.asarray(mask, dtype=bool).reshape(-1)
+        if flat.size != self._stale.size:
+            raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
+        if flat.any():
+            arr = np.asarray(positions, dtype=np.float64).reshape(-1, 3).T
+            self._broadcast[:, flat] = arr[:, flat]
+        self._stale[:] = flat
+
+    def set_networks(self, networks: Sequence[TransportNetwork]) -> None:
+        """Replace the DNN of every env (same N), e.g. when faults become known mid-flight."""
+        reference = SwarmReference(list(networks), self.reference.altitude)
+        if (reference.n_envs, reference.n_agents) != (self.n_envs, self.n_agents):
+            raise ValueError("set_networks needs the same number of envs and agents")
+        if self.reference_fn is self.reference:
+            self.reference_fn = reference
+        self.reference = reference
 
     # State views ---------------------------------------------------------------------
     @property
@@ -304,12 +358,7 @@ class Simulator:
 
     # Integration ---------------------------------------------------------------------
     def _rates(self, x: np.ndarray, t: float, held: np.ndarray | None, out: np.ndarray) -> None:
-        if held is not None:
-            desired = held
-        elif self.reference_fn is self.reference:
-            desired = self.reference(x[0:3], t, self._desired)
-        else:
-            desired = self.reference_fn(x[0:3], t)
+        desired = held if held is not None else self._reference_now(x, t)
         _, bad, saturated, _ = closed_loop_rates(
             x, desired, self._gains, self._params, singular=self.config.singular, out=out
         )
@@ -317,6 +366,24 @@ class Simulator:
             self.singular |= bad.reshape(self.n_envs, self.n_agents)
         if saturated is not None:
             self.saturated_steps += saturated.reshape(self.n_envs, self.n_agents)
+
+    def _reference_now(self, x: np.ndarray, t: float, out: np.ndarray | None = None) -> np.ndarray:
+        """Reference ``(3, B·N)`` seen by the agents: stale broadcasts in, overrides applied."""
+        seen = x[0:3]
+        if self._stale.any():
+            np.copyto(self._seen, seen)
+            seen = self._seen
+            seen[:, self._stale] = self._broadcast[:, self._stale]
+        if self.reference_fn is self.reference:
+            desired = self.reference(seen, t, self._desired if out is None else out)
+        else:
+            desired = np.array(self.reference_fn(seen, t), dtype=np.float64)
+        return self._apply_overrides(desired)
+
+    def _apply_overrides(self, desired: np.ndarray) -> np.ndarray:
+        if self._override.any():
+            desired[:, self._override] = self._override_desired[:, self._override]
+        return desired
 
     def _rk4(self, dt: float, held: np.ndarray | None) -> None:
         x, (k1, k2, k3, k4), stage, t = self._x, self._k, self._stage, self.t
@@ -345,7 +412,8 @@ class Simulator:
         desired
             None: the configured reference (DNN by default; every RK stage in "exact" mode,
             once per period in "hold" mode). Otherwise ``(B, N, 3)`` desired positions held
-            over the period (any policy).
+            over the period (any policy). Agents under :meth:`set_overrides` follow their
+            override either way.
 
         Raises
         ------
@@ -369,9 +437,9 @@ class Simulator:
                 raise ValueError(
                     f"desired is not finite at (env, agent, axis) = {tuple(int(b) for b in bad)}"
                 )
-            held = np.ascontiguousarray(arr.reshape(-1, 3).T)
+            held = self._apply_overrides(np.ascontiguousarray(arr.reshape(-1, 3).T))
         elif self.config.reference == "hold":
-            held = self.reference_fn(self._x[0:3], self.t).copy()
+            held = self._reference_now(self._x, self.t, out=np.empty((3, self._x.shape[1])))
         for _ in range(self.config.substeps):
             self._rk4(dt, held)
             self.t += dt

@@ -1,0 +1,361 @@
+"""Uncooperative behaviours and their schedules: fault injection for swarms.
+
+A :class:`FaultSpec` names the faulty agents (explicitly, or a count / fraction drawn with the
+episode's generator), a behaviour ``mode``, an ``onset`` time and the network's
+``awareness``. :class:`FaultSchedule` turns resolved specs into what the simulator needs at
+each control step: desired-position overrides, frozen broadcasts and crash events.
+
+Modes (after onset; before it the agent is cooperative):
+
+=============  ==============================================================================
+static         holds its initial position ``a_i`` (the paper's uncooperative agent)
+freeze         holds the position it had at onset
+drift          moves at constant velocity (``speed`` m/s, random horizontal direction)
+random-walk    desired position performs a Gaussian random walk (``speed`` m/s^½ scale)
+adversarial    flies away from the target zone centre at ``speed`` m/s, dragging its mentees
+silent         flies on with its own reference but stops broadcasting: mentees see its
+               position at onset
+crash          loses thrust at onset, falls and is terminated at the ground
+=============  ==============================================================================
+
+Awareness: ``"known"``: at onset the network is rebuilt as the Actual DNN with the faulty agents
+in ``V_u`` (paper Scenario 2 when onset = 0); ``"unknown"``: the Nominal DNN stays and mentees
+keep following the faulty agent (or its stale broadcast).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["AWARENESS", "FAULT_MODES", "FaultSchedule", "FaultSpec", "parse_fault_spec"]
+
+FAULT_MODES = ("static", "freeze", "drift", "random-walk", "adversarial", "silent", "crash")
+AWARENESS = ("known", "unknown")
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """Which agents fail, how, when, and whether the network knows.
+
+    Attributes
+    ----------
+    mode
+        One of :data:`FAULT_MODES`.
+    agents
+        Explicit agent indices (interior, non-core agents only), or None to draw.
+    count
+        Number of agents to draw with the episode's generator (if ``agents`` is None).
+    fraction
+        Fraction of the eligible agents to draw (if ``agents`` and ``count`` are None).
+    onset
+        Time (s) at which the fault starts, >= 0.
+    awareness
+        ``"known"`` or ``"unknown"``.
+    speed
+        Speed scale (m/s) of drift, random-walk and adversarial modes, >= 0.
+
+    Raises
+    ------
+    ValueError
+        On an unknown mode or awareness, no selector or several, or out-of-range numbers.
+    """
+
+    mode: str = "static"
+    agents: tuple[int, ...] | None = None
+    count: int | None = None
+    fraction: float | None = None
+    onset: float = 0.0
+    awareness: str = "known"
+    speed: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in FAULT_MODES:
+            raise ValueError(f"FaultSpec.mode must be one of {FAULT_MODES}, got {self.mode!r}")
+        if self.awareness not in AWARENESS:
+            raise ValueError(
+                f"FaultSpec.awareness must be one of {AWARENESS}, got {self.awareness!r}"
+            )
+        chosen = [
+            name for name in ("agents", "count", "fraction") if getattr(self, name) is not None
+        ]
+        if len(chosen) != 1:
+            raise ValueError(
+                f"FaultSpec needs exactly one of agents, count, fraction; got {chosen or 'none'}"
+            )
+        if self.agents is not None:
+            object.__setattr__(self, "agents", tuple(int(a) for a in self.agents))
+        if self.count is not None and (int(self.count) != self.count or self.count < 0):
+            raise ValueError(f"FaultSpec.count must be a whole number >= 0, got {self.count}")
+        if self.fraction is not None and not 0.0 <= self.fraction <= 1.0:
+            raise ValueError(f"FaultSpec.fraction must be in [0, 1], got {self.fraction}")
+        if not (np.isfinite(self.onset) and self.onset >= 0):
+            raise ValueError(f"FaultSpec.onset must be finite and >= 0, got {self.onset}")
+        if not (np.isfinite(self.speed) and self.speed >= 0):
+            raise ValueError(f"FaultSpec.speed must be finite and >= 0, got {self.speed}")
+
+    def resolve(self, eligible: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The faulty agents: explicit ones (checked against ``eligible``) or drawn from it.
+
+        Raises
+        ------
+        ValueError
+            If a named agent is not eligible (a leader, out of range) or too many are asked.
+        """
+        eligible = np.asarray(eligible, dtype=np.int64)
+        if self.agents is not None:
+            bad = [a for a in self.agents if a not in set(eligible.tolist())]
+            if bad:
+                raise ValueError(
+                    f"FaultSpec.agents: agent {bad[0]} cannot be faulty (only "
+                    "interior non-core agents can; leaders are boundary/core)"
+                )
+            if len(set(self.agents)) != len(self.agents):
+                raise ValueError("FaultSpec.agents repeats an agent")
+            return np.array(sorted(self.agents), dtype=np.int64)
+        count = int(self.count) if self.count is not None else round(self.fraction * len(eligible))  # type: ignore[operator]
+        if count > len(eligible):
+            raise ValueError(
+                f"FaultSpec asks for {count} faulty agents, only {len(eligible)} are eligible"
+            )
+        return np.sort(rng.choice(eligible, size=count, replace=False))
+
+
+def parse_fault_spec(value: FaultSpec | dict[str, Any] | str) -> FaultSpec:
+    """A FaultSpec from itself, a dict of its fields, or ``"mode:count[@onset][:unknown]"``.
+
+    Examples: ``"static:5"``, ``"freeze:3@5"``, ``"silent:0.1@2:unknown"`` (a fraction when
+    the number has a decimal point).
+
+    Raises
+    ------
+    ValueError
+        If the text does not parse or a field is invalid.
+    TypeError
+        If the value is of another type.
+    """
+    if isinstance(value, FaultSpec):
+        return value
+    if isinstance(value, dict):
+        return FaultSpec(**value)
+    if not isinstance(value, str):
+        raise TypeError(
+            f"a fault spec must be a FaultSpec, dict or str, got {type(value).__name__}"
+        )
+    parts = value.split(":")
+    if len(parts) not in (2, 3):
+        raise ValueError(f"fault spec {value!r} must look like 'mode:count[@onset][:unknown]'")
+    mode, amount = parts[0], parts[1]
+    onset = 0.0
+    if "@" in amount:
+        amount, onset_text = amount.split("@", 1)
+        onset = float(onset_text)
+    awareness = parts[2] if len(parts) == 3 else "known"
+    try:
+        number: dict[str, Any] = (
+            {"fraction": float(amount)} if "." in amount else {"count": int(amount)}
+        )
+    except ValueError:
+        raise ValueError(f"fault spec {value!r}: {amount!r} is not a count or fraction") from None
+    return FaultSpec(mode=mode, onset=onset, awareness=awareness, **number)
+
+
+@dataclass
+class FaultSchedule:
+    """Runtime state of the faults of one swarm.
+
+    Parameters
+    ----------
+    agents
+        ``(F,)`` faulty agents; ``modes``, ``onsets``, ``aware``, ``speeds`` per agent.
+    initial_positions
+        ``(N, 3)`` initial positions (z = h in planar missions).
+    zone_center
+        ``(3,)`` centre of the target zone (z = h in planar missions).
+    planar
+        Whether motion is planar (drift and walks stay horizontal).
+    rng
+        The episode's generator (directions and walks).
+    """
+
+    agents: np.ndarray
+    modes: list[str]
+    onsets: np.ndarray
+    aware: np.ndarray
+    speeds: np.ndarray
+    initial_positions: np.ndarray
+    zone_center: np.ndarray
+    planar: bool
+    rng: np.random.Generator
+    active: np.ndarray = field(init=False)
+    onset_positions: np.ndarray = field(init=False)
+    desired: np.ndarray = field(init=False)
+    directions: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.agents)
+        self.active = np.zeros(n, dtype=bool)
+        self.onset_positions = np.zeros((n, 3))
+        self.desired = np.zeros((n, 3))
+        direction = self.rng.normal(size=(n, 3))
+        if self.planar:
+            direction[:, 2] = 0.0
+        norm = np.linalg.norm(direction, axis=1, keepdims=True)
+        self.directions = direction / np.where(norm > 0, norm, 1.0)
+
+    @classmethod
+    def from_specs(
+        cls,
+        specs: Iterable[tuple[FaultSpec, np.ndarray]],
+        initial_positions: np.ndarray,
+        zone_center: np.ndarray,
+        planar: bool,
+        rng: np.random.Generator,
+    ) -> FaultSchedule:
+        """Build from resolved ``(spec, agents)`` pairs; an agent named twice keeps the first.
+
+        Raises
+        ------
+        ValueError
+            If an agent appears in two specs.
+        """
+        agents, modes, onsets, aware, speeds = [], [], [], [], []
+        for spec, chosen in specs:
+            for agent in chosen.tolist():
+                if agent in agents:
+                    raise ValueError(f"agent {agent} is named by two fault specs")
+                agents.append(agent)
+                modes.append(spec.mode)
+                onsets.append(spec.onset)
+                aware.append(spec.awareness == "known")
+                speeds.append(spec.speed)
+        return cls(
+            np.array(agents, dtype=np.int64),
+            modes,
+            np.array(onsets, float),
+            np.array(aware, bool),
+            np.array(speeds, float),
+            np.asarray(initial_positions, float),
+            np.asarray(zone_center, float),
+            planar,
+            rng,
+        )
+
+    def extend(self, other: FaultSchedule) -> None:
+        """Append the faults of ``other`` (mid-episode injection).
+
+        Raises
+        ------
+        ValueError
+            If an agent is already faulty.
+        """
+        clash = np.intersect1d(self.agents, other.agents)
+        if len(clash):
+            raise ValueError(f"agent {int(clash[0])} is already faulty")
+        for name in (
+            "agents",
+            "onsets",
+            "aware",
+            "speeds",
+            "active",
+            "onset_positions",
+            "desired",
+            "directions",
+        ):
+            setattr(self, name, np.concatenate([getattr(self, name), getattr(other, name)]))
+        self.modes = self.modes + other.modes
+
+    def known_agents(self, t: float) -> np.ndarray:
+        """Faulty agents whose fault the network knows at time t (built into V_u)."""
+        return self.agents[self.aware & (self.onsets <= t + 1e-9)]
+
+    def step(
+        self, t: float, positions: np.ndarray, period: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Advance the behaviours to time t.
+
+        Parameters
+        ----------
+        t
+            Current time (s).
+        positions
+            ``(N, 3)`` actual positions.
+        period
+            Control period (s), the random-walk time step.
+
+        Returns
+        -------
+        override_agents, override_desired
+            Agents driven by the world and their desired positions ``(k, 3)``.
+        silent_agents
+            Agents whose broadcast is frozen (their onset positions are in
+            :attr:`onset_positions`).
+        new_crashes
+            Agents whose crash starts now.
+        """
+        starting = ~self.active & (self.onsets <= t + 1e-9)
+        if np.any(starting):
+            self.onset_positions[starting] = positions[self.agents[starting]]
+            self.desired[starting] = self.onset_positions[starting]
+            self.active |= starting
+        modes = np.array(self.modes, dtype=object)
+        elapsed = np.maximum(t - self.onsets, 0.0)[:, None]
+        for mode in ("static", "freeze", "drift", "random-walk", "adversarial"):
+            sel = self.active & (modes == mode)
+            if not np.any(sel):
+                continue
+            if mode == "static":
+                self.desired[sel] = self.initial_positions[self.agents[sel]]
+            elif mode == "freeze":
+                self.desired[sel] = self.onset_positions[sel]
+            elif mode == "drift":
+                self.desired[sel] = (
+                    self.onset_positions[sel]
+                    + self.directions[sel] * self.speeds[sel, None] * elapsed[sel]
+                )
+            elif mode == "random-walk":
+                kick = self.rng.normal(size=(int(sel.sum()), 3))
+                if self.planar:
+                    kick[:, 2] = 0.0
+                self.desired[sel] += kick * self.speeds[sel, None] * np.sqrt(period)
+            else:  # adversarial: straight away from the zone centre
+                away = self.onset_positions[sel] - self.zone_center
+                if self.planar:
+                    away[:, 2] = 0.0
+                norm = np.linalg.norm(away, axis=1, keepdims=True)
+                away = away / np.where(norm > 0, norm, 1.0)
+                self.desired[sel] = (
+                    self.onset_positions[sel] + away * self.speeds[sel, None] * elapsed[sel]
+                )
+        driven = self.active & np.isin(
+            modes, ["static", "freeze", "drift", "random-walk", "adversarial"]
+        )
+        silent = self.active & (modes == "silent")
+        crashes = starting & (modes == "crash")
+        return self.agents[driven], self.desired[driven], self.agents[silent], self.agents[crashes]
+
+    def describe(self) -> list[dict[str, Any]]:
+        """Per faulty agent: id, mode, onset, awareness, active."""
+        return [
+            {
+                "agent": int(a),
+                "mode": m,
+                "onset": float(o),
+                "awareness": "known" if k else "unknown",
+                "active": bool(act),
+            }
+            for a, m, o, k, act in zip(
+                self.agents, self.modes, self.onsets, self.aware, self.active, strict=True
+            )
+        ]
+
+
+def eligible_agents(roles: np.ndarray, exclude: Sequence[int] = ()) -> np.ndarray:
+    """Agents that may be faulty: cooperative ones (role 2), minus ``exclude``."""
+    return np.setdiff1d(np.flatnonzero(roles == 2), np.asarray(exclude, dtype=np.int64))
+
+
+__all__ += ["eligible_agents"]

@@ -1,0 +1,338 @@
+"""The PettingZoo env, its Gymnasium facade, faults and conformance suites."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render_test
+
+import swarm_cover_env
+from swarm_cover_env import swarm_cover_v0
+from swarm_cover_env.env import EnvConfig, SwarmCoverEnv
+from swarm_cover_env.faults import FaultSpec, parse_fault_spec
+from swarm_cover_env.mission import run_missions
+
+
+def rollout(env, steps, seed=0, use_reference=True, options=None):
+    obs, infos = env.reset(seed=seed, options=options)
+    history = []
+    for _ in range(steps):
+        if not env.agents:
+            break
+        actions = {
+            a: infos[a]["reference_action"] if use_reference else env.action_space(a).sample()
+            for a in env.agents
+        }
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        history.append((obs, rewards, terms, truncs))
+    return history
+
+
+@pytest.mark.filterwarnings("error")
+def test_parallel_api():
+    parallel_api_test(swarm_cover_v0.parallel_env(scenario="small-faulty"), num_cycles=60)
+
+
+@pytest.mark.filterwarnings("error")
+def test_aec_api_checks_observations_in_space():
+    api_test(swarm_cover_v0.env(scenario="small"), num_cycles=30)
+
+
+@pytest.mark.filterwarnings("error")
+def test_render_modes():
+    render_test(
+        lambda render_mode=None: swarm_cover_v0.env(scenario="small", render_mode=render_mode)
+    )
+    env = swarm_cover_v0.parallel_env(scenario="small", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 10
+    env.close()
+
+
+@pytest.mark.filterwarnings("error")
+def test_max_cycles():
+    max_cycles_test(swarm_cover_v0)
+
+
+def test_determinism_over_100_steps():
+    a = rollout(
+        SwarmCoverEnv(scenario="small-faulty", faults=("random-walk:2@1",)),
+        100,
+        7,
+        use_reference=True,
+    )
+    b = rollout(
+        SwarmCoverEnv(scenario="small-faulty", faults=("random-walk:2@1",)),
+        100,
+        7,
+        use_reference=True,
+    )
+    assert len(a) == len(b) == 100
+    for (oa, ra, ta, ua), (ob, rb, tb, ub) in zip(a, b, strict=True):
+        assert oa.keys() == ob.keys()
+        for k in oa:
+            np.testing.assert_array_equal(oa[k], ob[k])
+        assert ra == rb and ta == tb and ua == ub
+    c = rollout(SwarmCoverEnv(scenario="small-faulty", faults=("random-walk:2@1",)), 10, 8)
+    assert any(not np.array_equal(a[9][0][k], c[9][0][k]) for k in a[9][0])
+
+
+def test_observations_stay_in_space_with_random_actions():
+    env = SwarmCoverEnv(scenario="small", faults=("crash:1@2", "drift:1@1"))
+    obs, _ = env.reset(seed=3)
+    space = env.observation_space("uas_0")
+    assert all(space.contains(o) for o in obs.values())
+    for _ in range(80):
+        if not env.agents:
+            break
+        obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+        assert all(space.contains(o) for o in obs.values())
+    assert env.observation_space("uas_0") is env.observation_space("uas_1")
+
+
+def test_roles_and_overrides_in_infos():
+    env = SwarmCoverEnv(scenario="small-faulty")
+    _, infos = env.reset(seed=0)
+    roles = [infos[a]["role"] for a in env.possible_agents]
+    assert roles.count("boundary") == 8 and roles.count("core") == 1
+    assert roles.count("uncooperative") == 2
+    for a in env.possible_agents:
+        assert infos[a]["controlled"] == (infos[a]["role"] == "cooperative")
+        assert infos[a]["action_overridden"] == (not infos[a]["controlled"])
+    # Actions of world-driven agents are ignored: random actions for them change nothing.
+    env2 = SwarmCoverEnv(scenario="small-faulty")
+    _, _infos2 = env2.reset(seed=0)
+    base = {a: infos[a]["reference_action"] for a in env.agents}
+    noisy = {
+        a: (np.ones(2, np.float32) if not infos[a]["controlled"] else base[a]) for a in env.agents
+    }
+    o1, *_ = env.step(base)
+    o2, *_ = env2.step(noisy)
+    for a in o1:
+        np.testing.assert_array_equal(o1[a], o2[a])
+
+
+def test_reference_actions_reproduce_the_dnn_on_paper_s1():
+    env = SwarmCoverEnv(scenario="paper-s1")
+    for seed in range(2):
+        rollout(env, 1000, options={"formation_seed": seed})
+        assert env.team_metrics()["convergence_rate"] == 1.0
+
+
+@pytest.mark.slow
+def test_reference_actions_match_swarm_cover_run():
+    env = SwarmCoverEnv(scenario="paper-s1")
+    for seed in range(2, 5):
+        rollout(env, 1000, options={"formation_seed": seed})
+        assert env.team_metrics()["convergence_rate"] == 1.0
+    env = SwarmCoverEnv(scenario="paper-s2")
+    env_rates = []
+    for seed in range(5):
+        rollout(env, 1000, options={"formation_seed": seed})
+        env_rates.append(env.team_metrics()["convergence_rate"])
+    sim_rates = [r.rate for r in run_missions("paper-s2", range(5))]
+    assert abs(np.mean(env_rates) - np.mean(sim_rates)) <= 0.02
+
+
+def test_residual_mode_zero_is_the_dnn():
+    env = SwarmCoverEnv(scenario="small", action=swarm_cover_env.env.ActionConfig(mode="residual"))
+    _obs, infos = env.reset(seed=1)
+    assert all(np.all(infos[a]["reference_action"] == 0) for a in env.agents)
+    while env.agents:
+        env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert env.team_metrics()["convergence_rate"] == 1.0
+
+
+# Faults -------------------------------------------------------------------------------------
+def test_freeze_holds_position_after_onset():
+    env = SwarmCoverEnv(scenario="small")
+    env.reset(seed=0, options={"faults": [FaultSpec(mode="freeze", count=1, onset=2.0)]})
+    agent = int(env.faults.agents[0])
+    for _ in range(20):
+        env.step(
+            {a: np.zeros(2, np.float32) for a in env.agents if env.controlled[env.agent_index[a]]}
+        )
+    at_onset = env.faults.onset_positions[0].copy()
+    for _ in range(100):
+        env.step(
+            {a: np.zeros(2, np.float32) for a in env.agents if env.controlled[env.agent_index[a]]}
+        )
+    assert np.linalg.norm(env.sim.positions[0, agent] - at_onset) < 0.05
+    assert not env.controlled[agent]
+
+
+def test_static_known_fault_prunes_edges():
+    env = SwarmCoverEnv(scenario="small")
+    _, infos = env.reset(seed=0, options={"faults": ["static:3"]})
+    faulty = env.faults.agents
+    assert np.all(env.network.mentors[faulty] == -1)
+    assert not np.isin(env.network.graph.edges()[:, 1], faulty).any()
+    assert all(infos[f"uas_{a}"]["role"] == "uncooperative" for a in faulty)
+
+
+def test_unknown_fault_keeps_nominal_dnn():
+    env = SwarmCoverEnv(scenario="small")
+    env.reset(seed=0, options={"faults": ["static:2:unknown"]})
+    assert np.all(env.network.mentors[env.faults.agents] >= 0)
+
+
+def test_silent_agent_mentees_see_stale_position():
+    env = SwarmCoverEnv(scenario="small", action=swarm_cover_env.env.ActionConfig(mode="residual"))
+    env.reset(seed=0)
+    mentors = env.network.mentors
+    # a cooperative agent that mentors someone
+    candidates = [a for a in env.network.cooperative if np.isin(a, mentors).any()]
+    silent = int(candidates[0])
+    env.reset(
+        seed=0,
+        options={
+            "faults": [FaultSpec(mode="silent", agents=(silent,), onset=1.0, awareness="unknown")]
+        },
+    )
+    for _ in range(60):
+        env.step(
+            {a: np.zeros(2, np.float32) for a in env.agents if env.controlled[env.agent_index[a]]}
+        )
+    stale = env.faults.onset_positions[0]
+    live = env.sim.positions[0, silent]
+    assert np.linalg.norm(live - stale) > 0.5  # it flew on
+    mentee = int(np.flatnonzero((mentors == silent).any(axis=1))[0])
+    w = env.network.weights(env.sim.t)[mentee]
+    seen = env.sim.positions[0][:, :2].copy()
+    seen[silent] = stale[:2]
+    expected = w @ seen[mentors[mentee]]
+    ref = env._reference()[mentee, :2]
+    np.testing.assert_allclose(ref, expected, atol=1e-9)
+
+
+def test_crash_terminates_the_agent():
+    env = SwarmCoverEnv(scenario="small")
+    env.reset(seed=0, options={"faults": ["crash:1@0.5"]})
+    agent = f"uas_{int(env.faults.agents[0])}"
+    terminated_at = None
+    for step in range(200):
+        acts = {a: np.zeros(2, np.float32) for a in env.agents}
+        _, _, terms, _, _ = env.step(acts)
+        if terms.get(agent):
+            terminated_at = step
+            break
+    assert terminated_at is not None
+    assert agent not in env.agents
+
+
+def test_same_seed_same_faults_and_injection():
+    a, b = (
+        SwarmCoverEnv(scenario="paper-s1", faults=("drift:0.1",)),
+        SwarmCoverEnv(scenario="paper-s1", faults=("drift:0.1",)),
+    )
+    a.reset(seed=5)
+    b.reset(seed=5)
+    np.testing.assert_array_equal(a.faults.agents, b.faults.agents)
+    assert len(a.faults.agents) == 8  # 10 % of 78 cooperative agents
+    a.step({n: np.zeros(2, np.float32) for n in a.agents})
+    chosen = a.inject_fault("adversarial:2")
+    assert len(chosen) == 2 and not np.intersect1d(chosen, a.faults.agents[:8]).size
+    assert all(not a.controlled[c] for c in chosen)
+
+
+def test_fault_spec_parsing_and_errors():
+    spec = parse_fault_spec("silent:0.1@2:unknown")
+    assert spec.mode == "silent" and spec.fraction == 0.1 and spec.onset == 2.0
+    assert spec.awareness == "unknown"
+    with pytest.raises(ValueError, match="mode"):
+        FaultSpec(mode="explode", count=1)
+    with pytest.raises(ValueError, match="exactly one"):
+        FaultSpec(mode="static")
+    env = SwarmCoverEnv(scenario="small")
+    with pytest.raises(ValueError, match="cannot be faulty"):
+        env.reset(seed=0, options={"faults": [FaultSpec(agents=(0,))]})  # a boundary agent
+
+
+# Bad input ----------------------------------------------------------------------------------
+def test_bad_actions_name_the_agent():
+    env = SwarmCoverEnv(scenario="small")
+    _, infos = env.reset(seed=0)
+    good = {a: np.zeros(2, np.float32) for a in env.agents}
+    ctrl = next(a for a in env.agents if infos[a]["controlled"])
+    with pytest.raises(ValueError, match="unknown agent key 'uas_99'"):
+        env.step({**good, "uas_99": np.zeros(2)})
+    missing = dict(good)
+    del missing[ctrl]
+    with pytest.raises(ValueError, match=f"missing action for controlled agent '{ctrl}'"):
+        env.step(missing)
+    with pytest.raises(ValueError, match=f"action of '{ctrl}' is not finite"):
+        env.step({**good, ctrl: np.array([np.nan, 0.0])})
+    with pytest.raises(ValueError, match=f"action of '{ctrl}' must have shape"):
+        env.step({**good, ctrl: np.zeros(3)})
+    with pytest.raises(ValueError, match="must be numeric"):
+        env.step({**good, ctrl: np.array(["a", "b"])})
+
+
+def test_in_range_actions_are_not_altered_out_of_range_clipped():
+    env = SwarmCoverEnv(scenario="small")
+    env.reset(seed=0)
+    acts = {a: np.array([0.3, -0.7], np.float32) for a in env.agents}
+    env.step(acts)
+    ctrl = np.flatnonzero(env.controlled)
+    np.testing.assert_array_equal(
+        env._last_actions[ctrl],
+        np.tile([0.3, -0.7], (len(ctrl), 1)).astype(np.float32).astype(np.float64),
+    )
+    env.step({a: np.array([5.0, -5.0]) for a in env.agents})
+    np.testing.assert_array_equal(env._last_actions[ctrl], np.tile([1.0, -1.0], (len(ctrl), 1)))
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="dt"):
+        SwarmCoverEnv(dt=-1)
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        SwarmCoverEnv(colour="red")
+    with pytest.raises(ValueError, match="render_mode"):
+        SwarmCoverEnv(render_mode="ascii")
+    with pytest.raises(ValueError, match="local_mix"):
+        EnvConfig(reward=swarm_cover_env.env.RewardConfig(local_mix=2.0))
+    with pytest.raises(ValueError, match="mode must be one of"):
+        SwarmCoverEnv().reset(options={"faults": ["explode:1"]})
+
+
+# Gymnasium facade ---------------------------------------------------------------------------
+def test_gym_make_and_checkers():
+    from gymnasium.utils.env_checker import check_env as gym_check
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    env = gym.make("SwarmCover-v0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check(env.unwrapped, skip_render_check=True)
+        sb3_check(env.unwrapped, warn=True)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    total = 0.0
+    done = False
+    while not done:
+        obs, reward, term, trunc, info = env.step(info["reference_action"])
+        total += reward
+        done = term or trunc
+    assert info["metrics"]["convergence_rate"] == 1.0
+    # The DNN must earn clearly more than hovering in place (zero offsets).
+    env.reset(seed=0)
+    hover, done = 0.0, False
+    while not done:
+        _, reward, term, trunc, hover_info = env.step(np.zeros(env.action_space.shape, np.float32))
+        hover += reward
+        done = term or trunc
+    assert hover_info["metrics"]["convergence_rate"] < 0.5
+    assert total > hover + 0.05, (total, hover)
+
+
+def test_pettingzoo_registry():
+    import pettingzoo
+
+    spec = pettingzoo.parallel_registry["SwarmCoverPaperS2-v0"]
+    assert spec.kwargs == {"scenario": "paper-s2"}
+    assert "SwarmCoverPaperS2-v0" in gym.registry
