@@ -447,6 +447,7 @@ class SwarmCoverEnv(ParallelEnv):
         )
         self._max_density = float(max(1, counts.max()))
         self._apply_faults()
+        self._coverage_cache: tuple[Any, float] = (None, 0.0)
         self._coverage0 = self._coverage_cost()
         self._coverage_prev = self._coverage0
         self._last_actions = np.zeros((self.n_agents, self.dim))
@@ -566,23 +567,34 @@ class SwarmCoverEnv(ParallelEnv):
                     f"agent {name!r} is done (terminated or truncated) and takes no action"
                 )
         controlled = self.controlled
+        present: list[int] = []
+        arrays: list[np.ndarray] = []
         for name in self.agents:
             i = self.agent_index[name]
             if name not in actions:
                 if controlled[i]:
                     raise ValueError(f"missing action for controlled agent {name!r}")
                 continue
-            raw = actions[name]
-            arr = np.asarray(raw)
-            if arr.dtype.kind not in "fiu":
-                raise ValueError(f"action of {name!r} must be numeric, got dtype {arr.dtype}")
-            if arr.shape != (self.dim,):
-                raise ValueError(
-                    f"action of {name!r} must have shape ({self.dim},), got {arr.shape}"
+            arr = np.asarray(actions[name])
+            if arr.shape != (self.dim,) or arr.dtype.kind not in "fiu":
+                what = (
+                    f"must be numeric, got dtype {arr.dtype}"
+                    if arr.dtype.kind not in "fiu"
+                    else f"must have shape ({self.dim},), got {arr.shape}"
                 )
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"action of {name!r} is not finite: {arr.tolist()}")
-            out[i] = np.clip(arr, -1.0, 1.0)
+                raise ValueError(f"action of {name!r} {what}")
+            present.append(i)
+            arrays.append(arr)
+        if arrays:
+            stacked = np.array(arrays, dtype=np.float64)
+            finite = np.isfinite(stacked).all(axis=1)
+            if not finite.all():
+                k = int(np.argmin(finite))
+                raise ValueError(
+                    f"action of {self.possible_agents[present[k]]!r} is not "
+                    f"finite: {stacked[k].tolist()}"
+                )
+            out[present] = np.clip(stacked, -1.0, 1.0)
         return out
 
     def _reference(self) -> np.ndarray:
@@ -667,11 +679,17 @@ class SwarmCoverEnv(ParallelEnv):
 
     # Observations, rewards, infos ---------------------------------------------------------
     def _coverage_cost(self) -> float:
+        """Lloyd cost: mean squared distance from each target sample to its nearest agent."""
+        key = (self.step_count, int(self.alive.sum()))
+        if self._coverage_cache[0] == key:
+            return self._coverage_cache[1]
         pos = self.sim.positions[0][self.alive, : self.dim]
         if len(pos) == 0:
             return float(self._coverage0)
         dist, _ = cKDTree(pos).query(self.scenario.targets)
-        return float(np.mean(dist**2))
+        cost = float(np.mean(dist**2))
+        self._coverage_cache = (key, cost)
+        return cost
 
     def _rewards(self, actions: np.ndarray) -> np.ndarray:
         cfg = self.config.reward

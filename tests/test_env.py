@@ -336,3 +336,9 @@ def test_pettingzoo_registry():
     spec = pettingzoo.parallel_registry["SwarmCoverPaperS2-v0"]
     assert spec.kwargs == {"scenario": "paper-s2"}
     assert "SwarmCoverPaperS2-v0" in gym.registry
+    env = pettingzoo.make("parallel", "SwarmCoverPaperS2-v0", max_cycles=5)
+    assert env.n_agents == 100 and env.max_cycles == 5
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, _, truncs, _ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert all(truncs.values()) and not env.agents
