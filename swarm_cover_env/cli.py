@@ -7,6 +7,8 @@ Subcommands:
 * ``run SCENARIO``: build and fly the mission, print the convergence table, write JSON,
   snapshots at t = 10 s and t = T (Figs. 5-8 analogues) and a GIF; ``--seeds 0-19`` flies
   several formations at once and prints the distribution.
+* ``eval SCENARIO --policies dnn,lloyd,assignment,hover --seeds 0-19 [--faults SPEC]``:
+  every policy on the same seeds and faults; table with 95 % intervals, CSV/JSON, plots.
 """
 
 from __future__ import annotations
@@ -270,6 +272,84 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from rich.progress import Progress
+    from rich.table import Table
+
+    from baselines.harness import METRICS, evaluate, summarize
+    from baselines.policies import POLICIES
+    from swarm_cover_env.faults import parse_fault_spec
+
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    unknown = [p for p in policies if p not in POLICIES]
+    if unknown or not policies:
+        raise SystemExit(
+            f"swarm-cover: error: unknown policy {unknown or policies}; known: {sorted(POLICIES)}"
+        )
+    try:
+        faults = [parse_fault_spec(f) for f in (args.faults or [])]
+    except (TypeError, ValueError) as exc:
+        raise SystemExit(f"swarm-cover: error: --faults: {exc}") from None
+    _scenario(args, args.seeds[0])
+    total = len(policies) * len(args.seeds)
+    with Progress(console=_console(), transient=True) as progress:
+        task = progress.add_task("evaluating", total=total)
+
+        def advance(row: dict[str, Any]) -> None:
+            progress.update(task, advance=1, description=f"{row['policy']} seed {row['seed']}")
+
+        rows = evaluate(
+            args.scenario,
+            policies,
+            args.seeds,
+            faults=faults,
+            csv_path=args.csv,
+            resume=args.resume,
+            on_result=advance,
+        )
+    if args.resume and args.csv:
+        import csv
+
+        with open(args.csv) as handle:
+            rows = [
+                {k: (v if k == "policy" else float(v)) for k, v in r.items()}
+                for r in csv.DictReader(handle)
+            ]
+    summary = summarize(rows)
+    title = (
+        f"{args.scenario}: {len(args.seeds)} seeds, faults "
+        f"{', '.join(args.faults) if args.faults else 'none'}; mean ± 95 % CI half-width"
+    )
+    table = Table(title=title)
+    table.add_column("policy")
+    for name in METRICS:
+        table.add_column(METRICS[name][0], justify="right")
+    for policy, stats in summary.items():
+        cells = []
+        for name in METRICS:
+            s = stats[name]
+            cells.append(
+                "-" if s["n"] == 0 else f"{s['mean']:.3g} ± {(s['high'] - s['low']) / 2:.2g}"
+            )
+        table.add_row(policy, *cells)
+    _console().print(table)
+    payload = {
+        "scenario": args.scenario,
+        "seeds": args.seeds,
+        "policies": policies,
+        "faults": args.faults or [],
+        "summary": summary,
+        "episodes": [{k: v for k, v in r.items()} for r in rows],
+    }
+    _write_json(args.json, payload)
+    if args.plot and rows and "times" in rows[0]:
+        from swarm_cover_env.render import plot_evaluation
+
+        plot_evaluation(rows, summary, args.plot, title=title)
+        _console().print(f"wrote {args.plot}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``swarm-cover`` argument parser with its subcommands."""
     parser = argparse.ArgumentParser(
@@ -320,6 +400,33 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--plot", metavar="FILE", help="snapshots at t = 10 s and t = T")
     run.add_argument("--gif", metavar="FILE", help="animated GIF of the first seed")
     run.set_defaults(func=_cmd_run)
+
+    ev = sub.add_parser("eval", help="compare policies on matched seeds and faults")
+    ev.add_argument("scenario", help=scen_help)
+    ev.add_argument(
+        "--policies",
+        default="dnn,lloyd,assignment,hover",
+        help="comma-separated: dnn, dnn-centroid, lloyd, assignment, hover, random",
+    )
+    ev.add_argument(
+        "--seeds",
+        type=parse_seeds,
+        default=parse_seeds("0-9"),
+        help="seeds, e.g. 0-19 (formation and faults)",
+    )
+    ev.add_argument(
+        "--faults",
+        action="append",
+        metavar="SPEC",
+        help="fault spec mode:count[@onset][:unknown], e.g. static:5; repeatable",
+    )
+    ev.add_argument("--json", metavar="FILE", help="write summary and episodes as JSON")
+    ev.add_argument("--csv", metavar="FILE", help="append one row per episode as it finishes")
+    ev.add_argument(
+        "--resume", action="store_true", help="skip (policy, seed) pairs already in --csv"
+    )
+    ev.add_argument("--plot", metavar="FILE", help="rate over time and final metrics")
+    ev.set_defaults(func=_cmd_eval)
 
     return parser
 

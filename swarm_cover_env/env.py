@@ -618,6 +618,36 @@ class SwarmCoverEnv(ParallelEnv):
         desired[ctrl, :n] = cand[ctrl]
         return desired
 
+    def agent_positions(self) -> np.ndarray:
+        """``(N, n)`` copy of the agents' actual positions (m), planar missions x-y only."""
+        return self.sim.positions[0][:, : self.dim].copy()
+
+    def action_for_desired(self, desired: np.ndarray) -> np.ndarray:
+        """``(N, n)`` float32 actions that command ``desired (N, n)`` positions in this mode.
+
+        The inverse of the action map, clipped to [-1, 1] (a desired position farther than the
+        mode allows is approached along the same direction).
+
+        Raises
+        ------
+        ValueError
+            If ``desired`` is not ``(N, n)`` or not finite.
+        """
+        want = np.asarray(desired, dtype=np.float64)
+        if want.shape != (self.n_agents, self.dim) or not np.all(np.isfinite(want)):
+            raise ValueError(
+                f"desired must be a finite ({self.n_agents}, {self.dim}) array, "
+                f"got shape {want.shape}"
+            )
+        mode = self.config.action.mode
+        if mode == "offset":
+            act = (want - self.agent_positions()) / self.config.action.max_offset
+        elif mode == "residual":
+            act = (want - self._reference()[:, : self.dim]) / self.config.action.max_offset
+        else:
+            act = (want - self.scenario.zone.center) / self._scale
+        return np.clip(act, -1.0, 1.0).astype(np.float32)
+
     def reference_actions(self) -> np.ndarray:
         """``(N, n)`` float32 actions reproducing the DNN reference (clipped to [-1, 1])."""
         ref = self._reference()[:, : self.dim]

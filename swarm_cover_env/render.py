@@ -26,6 +26,7 @@ __all__ = [
     "ROLE_COLORS",
     "draw_formation",
     "draw_layers",
+    "plot_evaluation",
     "plot_network",
     "plot_snapshots",
     "save_gif",
@@ -348,6 +349,50 @@ def save_gif(
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     animation.save(out, writer=PillowWriter(fps=fps), dpi=72)
+    plt.close(fig)
+    return out
+
+
+def plot_evaluation(
+    rows: Sequence[dict[str, Any]],
+    summary: dict[str, dict[str, dict[str, float]]],
+    path: str | Path,
+    *,
+    title: str = "",
+) -> Path:
+    """Convergence rate against time per policy (mean over seeds) and final-metric bars."""
+    plt = _pyplot()
+    fig, (left, *bars) = plt.subplots(1, 4, figsize=(18, 4.5))
+    for policy in summary:
+        sub = [r for r in rows if r["policy"] == policy]
+        length = min(len(r["times"]) for r in sub)
+        times = np.asarray(sub[0]["times"][:length])
+        mean = np.mean([r["rates"][:length] for r in sub], axis=0)
+        left.plot(times, mean, label=policy)
+    left.set_xlabel("t [s]")
+    left.set_ylabel("convergence rate (mean over seeds)")
+    left.set_ylim(0, 1.05)
+    left.legend(fontsize=8)
+    left.set_title(title, fontsize=9)
+    names = list(summary)
+    for ax, metric, label in zip(
+        bars,
+        ("rate", "coverage", "w2"),
+        ("final convergence rate", "coverage cost H_T/H_0", "W2 to targets [m]"),
+        strict=True,
+    ):
+        means = [summary[p][metric]["mean"] for p in names]
+        err = [
+            [m - summary[p][metric]["low"] for p, m in zip(names, means, strict=True)],
+            [summary[p][metric]["high"] - m for p, m in zip(names, means, strict=True)],
+        ]
+        ax.bar(names, means, yerr=err, capsize=4, color="tab:blue", alpha=0.8)
+        ax.set_title(label)
+        ax.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out
 

@@ -1,0 +1,201 @@
+"""Baseline policies, the evaluation harness, and the completed metrics."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from baselines.harness import evaluate, run_episode, summarize
+from baselines.policies import POLICIES, AssignmentPolicy, LloydPolicy, Policy, make_policy
+from swarm_cover_env import metrics
+from swarm_cover_env.env import SwarmCoverEnv
+
+
+@pytest.fixture(scope="module")
+def small_results():
+    return {
+        r["policy"]: r
+        for r in evaluate("small", ["dnn", "assignment", "hover", "random", "dnn-centroid"], [0])
+    }
+
+
+def test_protocol():
+    for name in POLICIES:
+        policy = make_policy(name)
+        assert isinstance(policy, Policy)
+        assert policy.name == name and policy.description
+    with pytest.raises(ValueError, match="known"):
+        make_policy("teleport")
+
+
+def test_dnn_and_assignment_converge_fully(small_results):
+    assert small_results["dnn"]["rate"] == 1.0
+    assert small_results["dnn-centroid"]["rate"] == 1.0
+    assert small_results["assignment"]["rate"] == 1.0
+
+
+def test_hover_stays_put(small_results):
+    assert small_results["hover"]["path_length"] < 1e-6
+    assert small_results["hover"]["coverage"] == pytest.approx(1.0)
+
+
+def test_random_is_seeded():
+    a = evaluate("small", ["random"], [3])[0]
+    b = evaluate("small", ["random"], [3])[0]
+    c = evaluate("small", ["random"], [4])[0]
+    assert a["rates"] == b["rates"] and a["path_length"] == b["path_length"]
+    assert a["path_length"] != c["path_length"]
+
+
+def test_lloyd_coverage_cost_is_non_increasing():
+    env = SwarmCoverEnv(scenario="small")
+    policy = LloydPolicy()
+    obs, infos = env.reset(seed=0, options={"formation_seed": 0})
+    policy.reset(env, 0)
+    costs = [metrics.coverage_cost(env.agent_positions(), env.scenario.targets)]
+    while env.agents:
+        obs, _, _, _, infos = env.step(policy.act(obs, infos))
+        costs.append(metrics.coverage_cost(env.agent_positions(), env.scenario.targets))
+    costs = np.array(costs)
+    assert costs[-1] < 0.7 * costs[0]
+    # non-increasing up to a small relative tolerance for the quadcopters' tracking lag
+    assert np.all(np.diff(costs) <= 1e-3 * costs[0]), np.diff(costs).max()
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_assignment_matches_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-5, 5, (6, 2))
+    goals = rng.uniform(-5, 5, (6, 2))
+    cost = np.sum((start[:, None] - goals[None]) ** 2, axis=2)
+    best = min(sum(cost[i, p[i]] for i in range(6)) for p in itertools.permutations(range(6)))
+    from scipy.optimize import linear_sum_assignment
+
+    rows, cols = linear_sum_assignment(cost)
+    assert cost[rows, cols].sum() == pytest.approx(best)
+
+
+def test_assignment_policy_goals_are_an_optimal_matching():
+    env = SwarmCoverEnv(scenario="small")
+    env.reset(seed=1, options={"formation_seed": 1})
+    policy = AssignmentPolicy()
+    policy.reset(env, 1)
+    agents = np.flatnonzero(env.controlled)
+    start, goal = policy.start[agents], policy.goal[agents]
+    chosen = np.sum((start - goal) ** 2)
+    # No pairwise swap of goals lowers the total squared distance (2-opt optimality).
+    for i, j in itertools.combinations(range(len(agents)), 2):
+        swapped = (
+            chosen
+            - np.sum((start[[i, j]] - goal[[i, j]]) ** 2)
+            + np.sum((start[[i, j]] - goal[[j, i]]) ** 2)
+        )
+        assert swapped >= chosen - 1e-9
+    np.testing.assert_allclose(policy.desired()[agents], start)  # β(0) = 0
+
+
+def test_harness_matches_formations_and_faults():
+    env = SwarmCoverEnv(scenario="small")
+    seen = {}
+    for name in ("dnn", "hover", "lloyd"):
+        row = run_episode(env, make_policy(name), 5, faults=["freeze:2@3"])
+        seen[name] = (row["faulty"], env.scenario.positions.copy())
+    faulty = [v[0] for v in seen.values()]
+    assert faulty[0] == faulty[1] == faulty[2] and len(faulty[0]) == 2
+    np.testing.assert_array_equal(seen["dnn"][1], seen["lloyd"][1])
+
+
+def test_metrics_known_answers():
+    samples = np.array([[0.0, 0.0], [2.0, 0.0]])
+    assert metrics.coverage_cost(np.array([[0.0, 0.0], [2.0, 0.0]]), samples) == 0.0
+    assert metrics.coverage_cost(np.array([[1.0, 0.0]]), samples) == pytest.approx(1.0)
+    # W2 between two equal sets shifted by (3, 4) is 5.
+    pts = np.random.default_rng(0).uniform(size=(50, 2))
+    assert metrics.wasserstein2(pts, pts + [3.0, 4.0]) == pytest.approx(5.0)
+    assert metrics.wasserstein2(pts, pts) == pytest.approx(0.0)
+    traj = np.array([[[0.0, 0.0], [5.0, 0.0]], [[3.0, 4.0], [5.0, 0.5]]])
+    np.testing.assert_allclose(metrics.path_length(traj), [5.0, 0.5])
+    assert metrics.collision_pairs(traj, 1.0) == 0
+    assert metrics.collision_pairs(traj, 4.1) == 1  # frame 2: distance 4.03
+
+
+def test_summary_interval():
+    rows = [
+        {
+            "policy": "p",
+            **dict.fromkeys(
+                (
+                    "rate",
+                    "time_to_90",
+                    "coverage",
+                    "w2",
+                    "min_separation",
+                    "collisions",
+                    "path_length",
+                    "policy_ms",
+                ),
+                v,
+            ),
+        }
+        for v in (1.0, 2.0, 3.0)
+    ]
+    s = summarize(rows)["p"]["rate"]
+    assert s["mean"] == 2.0 and s["low"] < 2.0 < s["high"]
+    assert s["high"] - s["mean"] == pytest.approx(4.303 * 1.0 / np.sqrt(3), rel=1e-3)
+
+
+def test_eval_cli_csv_json_and_resume(tmp_path):
+    out_csv, out_json, plot = tmp_path / "e.csv", tmp_path / "e.json", tmp_path / "e.png"
+    cmd = [
+        sys.executable,
+        "-m",
+        "swarm_cover_env.cli",
+        "eval",
+        "small",
+        "--policies",
+        "dnn,hover",
+        "--seeds",
+        "0-1",
+        "--csv",
+        str(out_csv),
+        "--json",
+        str(out_json),
+        "--plot",
+        str(plot),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr
+    with out_csv.open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert [(r["policy"], r["seed"]) for r in rows] == [
+        ("dnn", "0"),
+        ("dnn", "1"),
+        ("hover", "0"),
+        ("hover", "1"),
+    ]
+    assert all(float(r["rate"]) == 1.0 for r in rows if r["policy"] == "dnn")
+    data = json.loads(out_json.read_text())
+    assert data["summary"]["dnn"]["rate"]["mean"] == 1.0
+    assert data["summary"]["hover"]["path_length"]["mean"] < 1e-6
+    assert plot.stat().st_size > 10_000
+    # Resume: nothing left to run, the CSV keeps its four rows.
+    proc = subprocess.run(
+        [*cmd, "--resume"], capture_output=True, text=True, timeout=600, check=False
+    )
+    assert proc.returncode == 0, proc.stderr
+    with out_csv.open() as handle:
+        assert len(list(csv.DictReader(handle))) == 4
+    bad = subprocess.run(
+        [sys.executable, "-m", "swarm_cover_env.cli", "eval", "small", "--policies", "teleport"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert bad.returncode != 0 and "teleport" in bad.stderr
