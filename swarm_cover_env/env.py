@@ -447,6 +447,7 @@ class SwarmCoverEnv(ParallelEnv):
         )
         self._max_density = float(max(1, counts.max()))
         self._apply_faults()
+        self._frame_cache: dict[str, Any] | None = None
         self._coverage_cache: tuple[Any, float] = (None, 0.0)
         self._coverage0 = self._coverage_cost()
         self._coverage_prev = self._coverage0
@@ -528,6 +529,8 @@ class SwarmCoverEnv(ParallelEnv):
         return chosen
 
     def _apply_faults(self) -> None:
+        if len(self.faults.agents) == 0:
+            return  # nothing to drive, freeze or rebuild
         positions = self.sim.positions[0]
         period = self.config.control_period
         driven, desired, silent, crashes = self.faults.step(self.sim.t, positions, period)
@@ -683,6 +686,7 @@ class SwarmCoverEnv(ParallelEnv):
         self._last_actions = parsed
         self.sim.step(self._desired_from_actions(parsed)[None])
         self.step_count += 1
+        self._frame_cache = None
         self._apply_faults()
         state = self.sim.state[0]
         crashed = (
@@ -702,12 +706,30 @@ class SwarmCoverEnv(ParallelEnv):
         obs_out = {a: obs[a] for a in self.agents}
         infos_out = {a: infos[a] for a in self.agents}
         self.alive &= ~crashed
+        self._frame_cache = None
         self.agents = [a for a in self.agents if not (terminations[a] or truncations[a])]
         if self.render_mode == "human":
             self.render()
         return obs_out, rewards_out, terminations, truncations, infos_out
 
     # Observations, rewards, infos ---------------------------------------------------------
+    def _frame(self) -> dict[str, Any]:
+        """Per-step shared geometry: positions, one k-d tree of live agents, zone membership.
+
+        Computed once per step (invalidated by :meth:`step` and :meth:`reset`), so rewards,
+        observations and metrics do not rebuild trees.
+        """
+        if self._frame_cache is None:
+            pos = self.sim.positions[0]
+            live = np.flatnonzero(self.alive)
+            self._frame_cache = {
+                "pos": pos,
+                "live": live,
+                "tree": cKDTree(pos[live, : self.dim]) if len(live) else None,
+                "inside": metrics.converged(pos, self.scenario.zone, self.config.reward.margin),
+            }
+        return self._frame_cache
+
     def _coverage_cost(self) -> float:
         """Lloyd cost: mean squared distance from each target sample to its nearest agent."""
         key = (self.step_count, int(self.alive.sum()))
@@ -727,14 +749,13 @@ class SwarmCoverEnv(ParallelEnv):
         cost = self._coverage_cost()
         coverage = cfg.coverage * (self._coverage_prev - cost) / max(self._coverage0, 1e-12)
         self._coverage_prev = cost
-        pos = self.sim.positions[0]
-        inside = metrics.converged(pos, self.scenario.zone, cfg.margin)
-        pairs = cKDTree(pos).query_pairs(cfg.safety_distance, output_type="ndarray")
-        close = (
-            np.bincount(pairs.ravel(), minlength=self.n_agents)
-            if len(pairs)
-            else np.zeros(self.n_agents)
-        )
+        frame = self._frame()
+        inside = frame["inside"]
+        close = np.zeros(self.n_agents)
+        if frame["tree"] is not None:
+            pairs = frame["tree"].query_pairs(cfg.safety_distance, output_type="ndarray")
+            if len(pairs):
+                close = np.bincount(frame["live"][pairs.ravel()], minlength=self.n_agents)
         local = (
             cfg.in_zone * inside - cfg.collision * close - cfg.effort * np.sum(actions**2, axis=1)
         ) / steps
@@ -764,10 +785,11 @@ class SwarmCoverEnv(ParallelEnv):
         rel[~has] = 0.0
         parts += [rel.reshape(self.n_agents, -1), has[:, None].astype(float)]
         neigh = np.zeros((self.n_agents, 2 * k * n))
-        live = np.flatnonzero(self.alive)
+        frame = self._frame()
+        live = frame["live"]
         if k and len(live) > 1:
             kk = min(k, len(live) - 1)
-            _, idx = cKDTree(r[live]).query(r, k=kk + 1)
+            _, idx = frame["tree"].query(r, k=kk + 1)
             idx = live[np.atleast_2d(idx)[:, 1:]] if kk > 0 else idx
             dpos = (r[idx] - r[:, None, :]) / scale
             dvel = (v[idx] - v[:, None, :]) / vs
@@ -782,8 +804,11 @@ class SwarmCoverEnv(ParallelEnv):
             if counts.sum()
             else np.zeros(0, np.int64)
         )
-        sums = np.zeros((self.n_agents, n))
-        np.add.at(sums, owner, self.scenario.targets[flat])
+        sensed = self.scenario.targets[flat]
+        sums = np.stack(
+            [np.bincount(owner, weights=sensed[:, d], minlength=self.n_agents) for d in range(n)],
+            axis=1,
+        )
         centroid = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], r)
         parts += [(centroid - r) / cfg.sensing_radius, (counts / self._max_density)[:, None]]
         t = self.sim.t
@@ -812,19 +837,19 @@ class SwarmCoverEnv(ParallelEnv):
 
     def team_metrics(self) -> dict[str, float]:
         """Convergence rate (cooperative agents of the current DNN), coverage cost, min sep."""
-        pos = self.sim.positions[0]
+        frame = self._frame()
         coop = self.network.cooperative
         coop = coop[~np.isin(coop, self.faults.agents[self.faults.active])]
-        rate = float(
-            metrics.convergence_rate(pos, self.scenario.zone, coop, self.config.reward.margin)
-        )
+        rate = float(frame["inside"][coop].mean()) if len(coop) else 1.0
+        min_sep = float("inf")
+        if len(frame["live"]) > 1:
+            dist, _ = frame["tree"].query(frame["tree"].data, k=2)
+            min_sep = float(dist[:, 1].min())
         return {
             "time": self.sim.t,
             "convergence_rate": rate,
             "coverage_cost": self._coverage_cost(),
-            "min_separation": float(metrics.min_separation(pos[self.alive]))
-            if self.alive.sum() > 1
-            else float("inf"),
+            "min_separation": min_sep,
         }
 
     def _infos(self) -> dict[str, dict[str, Any]]:

@@ -50,6 +50,22 @@ def _pyplot() -> Any:
     return plt
 
 
+def _scatter_roles(ax: Any, xy: np.ndarray, roles: np.ndarray, size: float, width: float) -> None:
+    """Scatter points coloured by role code, one legend entry per present role."""
+    for code, name in enumerate(ROLE_NAMES):
+        mask = roles == code
+        if np.any(mask):
+            ax.scatter(
+                *xy[mask].T,
+                s=size,
+                c=ROLE_COLORS[name],
+                label=name,
+                zorder=3,
+                edgecolors="k",
+                linewidths=width,
+            )
+
+
 def _draw_zone(ax: Axes, zone: TargetZone | None, targets: np.ndarray, margin: float) -> None:
     if targets is not None and len(targets):
         ax.scatter(targets[:, 0], targets[:, 1], s=1, c="0.75", zorder=0, label="target samples")
@@ -107,20 +123,7 @@ def draw_formation(
         ax.add_collection(
             LineCollection(segments, colors="0.2", linewidths=0.4, alpha=0.5, zorder=2)
         )
-    roles = net.graph.roles
-    for code, name in enumerate(ROLE_NAMES):
-        mask = roles == code
-        if np.any(mask):
-            ax.scatter(
-                pos[mask, 0],
-                pos[mask, 1],
-                s=22,
-                c=ROLE_COLORS[name],
-                label=name,
-                zorder=3,
-                edgecolors="k",
-                linewidths=0.3,
-            )
+    _scatter_roles(ax, pos[:, :2], net.graph.roles, 22, 0.3)
     if len(faulty):
         idx = np.asarray(faulty)
         ax.scatter(
@@ -158,19 +161,7 @@ def draw_layers(ax: Axes, net: TransportNetwork) -> None:
     pairs = net.graph.edges()
     segments = np.stack([xy[pairs[:, 0]], xy[pairs[:, 1]]], axis=1)
     ax.add_collection(LineCollection(segments, colors="0.3", linewidths=0.3, alpha=0.4))
-    for code, name in enumerate(ROLE_NAMES):
-        mask = roles == code
-        if np.any(mask):
-            ax.scatter(
-                xy[mask, 0],
-                xy[mask, 1],
-                s=14,
-                c=ROLE_COLORS[name],
-                label=name,
-                zorder=3,
-                edgecolors="k",
-                linewidths=0.2,
-            )
+    _scatter_roles(ax, xy, roles, 14, 0.2)
     ax.set_xticks(range(net.depth + 1))
     ax.set_xticklabels([f"layer {k}\n({n})" for k, n in enumerate(net.graph.layer_sizes)])
     ax.set_yticks([])

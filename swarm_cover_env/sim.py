@@ -27,6 +27,7 @@ from typing import Literal
 
 import numpy as np
 
+from swarm_cover_env._validation import as_finite_array
 from swarm_cover_env.control import Gains, SingularControlError, closed_loop_rates
 from swarm_cover_env.dynamics import STATE_DIM, QuadParams, hover_state
 from swarm_cover_env.transport import TransportNetwork
@@ -427,15 +428,10 @@ class Simulator:
         dt = self.config.dt
         held: np.ndarray | None = None
         if desired is not None:
-            arr = np.asarray(desired, dtype=np.float64)
+            arr = as_finite_array(desired, "desired")
             if arr.shape != (self.n_envs, self.n_agents, 3):
                 raise ValueError(
                     f"desired must be {(self.n_envs, self.n_agents, 3)}, got {arr.shape}"
-                )
-            if not np.all(np.isfinite(arr)):
-                bad = np.argwhere(~np.isfinite(arr))[0]
-                raise ValueError(
-                    f"desired is not finite at (env, agent, axis) = {tuple(int(b) for b in bad)}"
                 )
             held = self._apply_overrides(np.ascontiguousarray(arr.reshape(-1, 3).T))
         elif self.config.reference == "hold":
