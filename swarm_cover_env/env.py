@@ -735,10 +735,10 @@ class SwarmCoverEnv(ParallelEnv):
         key = (self.step_count, int(self.alive.sum()))
         if self._coverage_cache[0] == key:
             return self._coverage_cache[1]
-        pos = self.sim.positions[0][self.alive, : self.dim]
-        if len(pos) == 0:
+        tree = self._frame()["tree"]
+        if tree is None:
             return float(self._coverage0)
-        dist, _ = cKDTree(pos).query(self.scenario.targets)
+        dist, _ = tree.query(self.scenario.targets)
         cost = float(np.mean(dist**2))
         self._coverage_cache = (key, cost)
         return cost
@@ -796,19 +796,23 @@ class SwarmCoverEnv(ParallelEnv):
             block = np.concatenate([dpos, dvel], axis=2).reshape(self.n_agents, -1)
             neigh[:, : block.shape[1]] = block
         parts.append(neigh)
-        hits = self._sample_tree.query_ball_point(r, cfg.sensing_radius)
-        counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=self.n_agents)
-        owner = np.repeat(np.arange(self.n_agents), counts)
-        flat = (
-            np.concatenate([np.asarray(h, np.int64) for h in hits])
-            if counts.sum()
-            else np.zeros(0, np.int64)
-        )
-        sensed = self.scenario.targets[flat]
-        sums = np.stack(
-            [np.bincount(owner, weights=sensed[:, d], minlength=self.n_agents) for d in range(n)],
-            axis=1,
-        )
+        # Targets sensed by each agent: one sparse distance query between the two trees.
+        counts = np.zeros(self.n_agents)
+        sums = np.zeros((self.n_agents, n))
+        if frame["tree"] is not None:
+            pairs = self._sample_tree.sparse_distance_matrix(
+                frame["tree"], cfg.sensing_radius, output_type="ndarray"
+            )
+            owner = live[pairs["j"]]
+            counts = np.bincount(owner, minlength=self.n_agents).astype(float)
+            sensed = self.scenario.targets[pairs["i"]]
+            sums = np.stack(
+                [
+                    np.bincount(owner, weights=sensed[:, d], minlength=self.n_agents)
+                    for d in range(n)
+                ],
+                axis=1,
+            )
         centroid = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], r)
         parts += [(centroid - r) / cfg.sensing_radius, (counts / self._max_density)[:, None]]
         t = self.sim.t
