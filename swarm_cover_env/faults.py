@@ -15,7 +15,8 @@ random-walk    desired position performs a Gaussian random walk (``speed`` m/s^Â
 adversarial    flies away from the target zone centre at ``speed`` m/s, dragging its mentees
 silent         flies on with its own reference but stops broadcasting: mentees see its
                position at onset
-crash          loses thrust at onset, falls and is terminated at the ground
+crash          loses thrust at onset, falls and is terminated at the ground; when known, its
+               mentees use its last position before the crash
 =============  ==============================================================================
 
 Awareness: ``"known"``: at onset the network is rebuilt as the Actual DNN with the faulty agents
@@ -292,7 +293,7 @@ class FaultSchedule:
             Agents driven by the world and their desired positions ``(k, 3)``.
         silent_agents
             Agents whose broadcast is frozen (their onset positions are in
-            :attr:`onset_positions`).
+            :attr:`onset_positions`): silent agents, and crashed agents the network knows.
         new_crashes
             Agents whose crash starts now.
         """
@@ -333,7 +334,9 @@ class FaultSchedule:
         driven = self.active & np.isin(
             modes, ["static", "freeze", "drift", "random-walk", "adversarial"]
         )
-        silent = self.active & (modes == "silent")
+        # A known crash is cut out of the network: its mentees use its last good position
+        # instead of following it to the ground (unknown crashes drag their mentees down).
+        silent = self.active & ((modes == "silent") | ((modes == "crash") & self.aware))
         crashes = starting & (modes == "crash")
         return self.agents[driven], self.desired[driven], self.agents[silent], self.agents[crashes]
 

@@ -12,15 +12,16 @@ name           dim  formation              target zone                          
 =============  ===  =====================  ======================================  ========
 paper-s1       2    95 agents, 16-gon      disc r=20 m at (8, 5), 1 m grid         0
 paper-s2       2    100 agents, 14-gon     disc r=20 m at (8, 5), 1 m grid         5
-paper-3d       3    80 agents, icosahedron ball r=15 m at (5, 3, 2), 2 m grid      0
-paper-3d-u     3    80 agents, icosahedron ball r=15 m at (5, 3, 2), 2 m grid      4
+paper-3d       3    80 agents, icosahedron ball r=15 m at (5, 3, 62), 2 m grid     0
+paper-3d-u     3    80 agents, icosahedron ball r=15 m at (5, 3, 62), 2 m grid     4
 small          2    20 agents, 8-gon       disc r=8 m at (2, 1), 1 m grid          0
 small-faulty   2    24 agents, 8-gon       disc r=8 m at (2, 1), 1 m grid          2
 =============  ===  =====================  ======================================  ========
 
 The paper-s* geometry follows ``shared/docs/paper-decisions.md`` items 18-19: boundary agents on a
 regular polygon of radius 50 m, interior agents Poisson-disk sampled (minimum separation 4 m,
-kept 2 m inside the edges). A scenario can also be loaded from a TOML file, see
+kept 2 m inside the edges). The 3D formations are centred 60 m above the ground (z = 0), so
+every agent starts airborne. A scenario can also be loaded from a TOML file, see
 :func:`load_scenario_file`.
 """
 
@@ -728,10 +729,11 @@ def _spatial(
     zone_radius: float,
     spacing: float,
     n_uncooperative: int,
+    center: tuple[float, float, float] = (0.0, 0.0, 60.0),
 ) -> Scenario:
     rng = np.random.default_rng(seed)
     positions = polytope_formation(
-        n_agents, radius, rng, boundary=boundary, min_separation=min_separation
+        n_agents, radius, rng, boundary=boundary, min_separation=min_separation, center=center
     )
     zone = Ball(np.asarray(zone_center, float), zone_radius)
     targets = zone.grid_samples(spacing)
@@ -758,7 +760,7 @@ _PAPER_3D = {
     "radius": 50.0,
     "boundary": "icosahedron",
     "min_separation": 6.0,
-    "zone_center": (5.0, 3.0, 2.0),
+    "zone_center": (5.0, 3.0, 62.0),
     "zone_radius": 15.0,
     "spacing": 2.0,
 }

@@ -225,6 +225,15 @@ def test_crash_terminates_the_agent():
     assert agent not in env.agents
 
 
+def test_known_crash_does_not_drag_mentees_down_in_3d():
+    env = SwarmCoverEnv(scenario="paper-3d")
+    _, infos = env.reset(seed=1, options={"faults": ["crash:2@3"]})
+    while env.agents:
+        _, _, _, _, infos = env.step({a: infos[a]["reference_action"] for a in env.agents})
+    assert int((~env.alive).sum()) == 2
+    assert set(np.flatnonzero(~env.alive)) == set(env.faults.agents.tolist())
+
+
 def test_same_seed_same_faults_and_injection():
     a, b = (
         SwarmCoverEnv(scenario="paper-s1", faults=("drift:0.1",)),

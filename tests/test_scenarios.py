@@ -38,6 +38,8 @@ def test_named_scenarios(name):
     assert a.uncooperative == b.uncooperative
     assert np.all(a.zone.contains(a.targets))
     assert a.dim in (2, 3)
+    if a.dim == 3:
+        assert a.positions[:, 2].min() > 0  # airborne: the ground is z = 0
 
 
 def test_seed_changes_formation():
