@@ -237,8 +237,9 @@ def closed_loop_rates(
     qx = -stheta * ptd - thetad * psid
     qy = ctheta * phid * psid
     qz = -ctheta * ptd
-    hx = qy * bz - qz * by + thetad * cz - wz * cy - u4 * by
-    hy = qz * bx - qx * bz + wz * cx - wx * cz + u4 * bx
+    qzu = qz + u4  # q'×b and u4 (e3×b) share the b_y and b_x factors
+    hx = qy * bz - qzu * by + thetad * cz - wz * cy
+    hy = qzu * bx - qx * bz + wz * cx - wx * cz
     hz = qx * by - qy * bx + wx * cy - thetad * cx
     c_x = ex - alpha * bx - gamma * cx - p * hx
     c_y = ey - alpha * by - gamma * cy - p * hy
@@ -251,26 +252,34 @@ def closed_loop_rates(
         p_div, c_div = np.where(bad, 1.0, p), np.where(bad, 1.0, cphi)
     else:
         p_div, c_div = p, cphi
-    u = np.empty((4, *np.shape(p)))
-    u[0] = bx * c_x + by * c_y + bz * c_z
+    u1 = bx * c_x + by * c_y + bz * c_z
     if scale != 1.0:
-        u[0] /= scale
-    u[1] = (-sphi * (stheta * c_x + ctheta * c_z) - cphi * c_y) / p_div
-    u[2] = (ctheta * c_x - stheta * c_z) / (p_div * c_div)
-    u[3] = u4
-    if any_bad:
-        u[:, bad] = 0.0
+        u1 /= scale
+    u2 = -sphi * (stheta * c_x + ctheta * c_z)
+    u2 -= cphi * c_y
+    u2 /= p_div
+    u3 = ctheta * c_x - stheta * c_z
+    u3 /= p_div * c_div
+    u = None
     saturated = None
-    if params.has_limits:
-        limit = np.array(
-            [
-                np.inf if params.max_thrust_snap is None else params.max_thrust_snap,
-                *([np.inf if params.max_angular_accel is None else params.max_angular_accel] * 3),
-            ]
-        ).reshape((4,) + (1,) * (u.ndim - 1))
-        clipped = np.clip(u, -limit, limit)
-        saturated = np.any(clipped != u, axis=0)
-        u = clipped
+    if any_bad or params.has_limits or out is None:
+        u = np.stack([u1, u2, u3, u4])
+        if any_bad:
+            u[:, bad] = 0.0
+        if params.has_limits:
+            limit = np.array(
+                [
+                    np.inf if params.max_thrust_snap is None else params.max_thrust_snap,
+                    *(
+                        [np.inf if params.max_angular_accel is None else params.max_angular_accel]
+                        * 3
+                    ),
+                ]
+            ).reshape((4,) + (1,) * (u.ndim - 1))
+            clipped = np.clip(u, -limit, limit)
+            saturated = np.any(clipped != u, axis=0)
+            u = clipped
+        u1, u2, u3, u4 = u[0], u[1], u[2], u[3]
     if out is not None:
         out[0:3] = x[3:6]
         pbx, pby = p * bx, p * by
@@ -278,9 +287,13 @@ def closed_loop_rates(
         out[4] = spsi * pbx + cpsi * pby
         out[5] = p * bz - params.g
         out[6:9] = x[9:12]
-        out[9:12] = u[1:4]
+        out[9] = u2
+        out[10] = u3
+        out[11] = u4
         out[12] = x[13]
-        out[13] = u[0]
+        out[13] = u1
+        if u is None:
+            u = out[[13, 9, 10, 11]]
     return u, bad, saturated, out
 
 

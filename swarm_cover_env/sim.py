@@ -280,6 +280,8 @@ class Simulator:
         self._stale = np.zeros(n_total, dtype=bool)  # agents whose broadcast is frozen
         self._broadcast = np.zeros((3, n_total))
         self._seen = np.empty((3, n_total))
+        self._any_override = False  # cached mask.any(): checked at every RK stage
+        self._any_stale = False
 
     # World-side control of individual agents (faults, scripted agents) --------------------
     def set_overrides(self, mask: np.ndarray, desired: np.ndarray | None = None) -> None:
@@ -306,6 +308,7 @@ class Simulator:
                 raise ValueError("desired positions of overridden agents must be finite")
             self._override_desired[:, flat] = arr[:, flat]
         self._override[:] = flat
+        self._any_override = bool(flat.any())
 
     def set_broadcast(self, mask: np.ndarray, positions: np.ndarray | None = None) -> None:
         """Freeze what mentees see of the agents in ``mask (B, N)`` at ``positions (B, N, 3)``.
@@ -320,6 +323,7 @@ class Simulator:
             arr = np.asarray(positions, dtype=np.float64).reshape(-1, 3).T
             self._broadcast[:, flat] = arr[:, flat]
         self._stale[:] = flat
+        self._any_stale = bool(flat.any())
 
     def set_networks(self, networks: Sequence[TransportNetwork]) -> None:
         """Replace the DNN of every env (same N), e.g. when faults become known mid-flight."""
@@ -371,7 +375,7 @@ class Simulator:
     def _reference_now(self, x: np.ndarray, t: float, out: np.ndarray | None = None) -> np.ndarray:
         """Reference ``(3, B·N)`` seen by the agents: stale broadcasts in, overrides applied."""
         seen = x[0:3]
-        if self._stale.any():
+        if self._any_stale:
             np.copyto(self._seen, seen)
             seen = self._seen
             seen[:, self._stale] = self._broadcast[:, self._stale]
@@ -382,7 +386,7 @@ class Simulator:
         return self._apply_overrides(desired)
 
     def _apply_overrides(self, desired: np.ndarray) -> np.ndarray:
-        if self._override.any():
+        if self._any_override:
             desired[:, self._override] = self._override_desired[:, self._override]
         return desired
 
