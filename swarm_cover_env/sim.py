@@ -140,34 +140,41 @@ class SwarmReference:
         offsets = np.repeat(np.arange(self.n_envs) * self.n_agents, self.n_agents)
         coop = np.concatenate([net.graph.roles == 2 for net in networks])
         self.cooperative = np.flatnonzero(coop)  # flat indices of cooperative agents
+        sources = np.flatnonzero(~coop)
         mentors = np.concatenate([net.mentors for net in networks]) + offsets[:, None]
-        self.mentors = np.ascontiguousarray(mentors[self.cooperative].T)  # (n+1, Kc)
+        # Sources (leaders, uncooperative agents) read a "virtual mentor" column that holds their
+        # p_i with weight 1, so one gather serves every agent and no scattered write is needed.
+        mentors[sources] = (n_total + np.arange(len(sources)))[:, None]
+        self.mentors = np.ascontiguousarray(mentors.T)  # (n+1, K)
         self._mentors_flat = self.mentors.ravel()
-        self._weights = np.empty_like(self.mentors, dtype=np.float64)
+        omega = np.concatenate([net.initial_weights for net in networks])
+        varpi = np.concatenate([net.final_weights for net in networks])
+        omega[sources] = 0.0
+        omega[sources, 0] = 1.0
+        varpi[sources] = omega[sources]
+        self.omega = np.ascontiguousarray(omega.T)
+        self._delta = np.ascontiguousarray((varpi - omega).T)  # zero for sources: w stays 1
+        self._weights = np.empty_like(self.omega)
         self._weights_t = np.nan
-        self.omega = np.ascontiguousarray(
-            np.concatenate([net.initial_weights for net in networks])[self.cooperative].T
-        )
-        self.varpi = np.ascontiguousarray(
-            np.concatenate([net.final_weights for net in networks])[self.cooperative].T
-        )
         final = np.concatenate([net.final_positions for net in networks])
         self.final = np.empty((3, n_total))
         self.final[: self.dim] = final.T
         if self.dim == 2:
             self.final[2] = self.altitude
+        self._extended = np.empty((self.dim, n_total + len(sources)))
+        self._extended[:, n_total:] = self.final[: self.dim, sources]
         self.initial = np.empty((3, n_total))
         self.initial[: self.dim] = np.concatenate([net.positions for net in networks]).T
         if self.dim == 2:
             self.initial[2] = self.altitude
 
     def weights(self, t: float) -> np.ndarray:
-        """``(n+1, Kc)`` weights w(t) of the cooperative agents (cached for the last t)."""
+        """``(n+1, B·N)`` weights ``w(t) = ω + β (ϖ − ω)`` (sources: [1, 0, …]), cached for t."""
         if t != self._weights_t:
             tau = min(1.0, max(0.0, (t - self.t0) / (self.tf - self.t0)))
             beta = tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))  # quintic, as transport.quintic
-            np.multiply(self.omega, 1.0 - beta, out=self._weights)
-            self._weights += beta * self.varpi
+            np.multiply(self._delta, beta, out=self._weights)
+            self._weights += self.omega
             self._weights_t = t
         return self._weights
 
@@ -175,17 +182,19 @@ class SwarmReference:
         self, positions: np.ndarray, t: float, out: np.ndarray | None = None
     ) -> np.ndarray:
         """Desired positions ``(3, B·N)`` from actual positions ``(3, B·N)`` at time t."""
-        out = self.final.copy() if out is None else out
-        if out is not self.final:
-            np.copyto(out, self.final)
-        w = self.weights(t)  # (n+1, Kc)
-        gathered = np.take(positions[: self.dim], self._mentors_flat, axis=1)
+        out = np.empty((3, self._weights.shape[1])) if out is None else out
+        w = self.weights(t)  # (n+1, K)
+        extended = self._extended
+        extended[:, : w.shape[1]] = positions[: self.dim]
+        gathered = np.take(extended, self._mentors_flat, axis=1)
         gathered = gathered.reshape(self.dim, self.dim + 1, -1)
         gathered *= w
-        mixed = gathered[:, 0] + gathered[:, 1]
+        mixed = out[: self.dim]
+        np.add(gathered[:, 0], gathered[:, 1], out=mixed)
         for k in range(2, self.dim + 1):
             mixed += gathered[:, k]
-        out[: self.dim, self.cooperative] = mixed
+        if self.dim == 2:
+            out[2].fill(self.altitude)
         return out
 
 
