@@ -1,0 +1,73 @@
+"""The SB3 VecEnv: one slot per (env, controlled agent)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarm_cover_env.vector import SwarmCoverVecEnv
+
+
+def test_slots_shapes_and_autoreset():
+    vec = SwarmCoverVecEnv(n_envs=2, seed=0, scenario="small", mission_time=2.0)
+    assert vec.num_envs == 2 * 11  # 20 agents - 8 boundary - 1 core per env
+    obs = vec.reset()
+    assert obs.shape == (22, vec.observation_space.shape[0]) and obs.dtype == np.float32
+    assert all(vec.observation_space.contains(o) for o in obs)
+    zeros = np.zeros((22, 2), np.float32)
+    for step in range(1, 21):
+        obs, rewards, dones, infos = vec.step(zeros)
+        assert rewards.shape == (22,) and dones.shape == (22,)
+        if step < 20:
+            assert not dones.any()
+    assert dones.all()  # 2 s / 0.1 s = 20 steps: every slot's episode ended
+    for info in infos:
+        assert info["TimeLimit.truncated"] is True
+        term = info["terminal_observation"]
+        assert term.shape == obs.shape[1:]
+    assert not np.array_equal(infos[0]["terminal_observation"], obs[0])  # obs is the reset obs
+    with pytest.raises(ValueError, match="actions must have shape"):
+        vec.step(np.zeros((3, 2)))
+
+
+def test_same_seed_same_transitions():
+    runs = []
+    for _ in range(2):
+        vec = SwarmCoverVecEnv(n_envs=2, seed=7, scenario="small", faults=("random-walk:1@0.5",))
+        rng = np.random.default_rng(1)
+        obs = [vec.reset()]
+        for _ in range(30):
+            o, r, d, _ = vec.step(rng.uniform(-1, 1, (vec.num_envs, 2)))
+            obs.append(np.concatenate([o, r[:, None]], axis=1))
+        runs.append(np.stack(obs[1:]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_lost_agent_becomes_a_dead_slot():
+    vec = SwarmCoverVecEnv(n_envs=1, seed=0, scenario="small", faults=("freeze:1@0.5",))
+    vec.reset()
+    env = vec.envs[0]
+    seen_done = False
+    for _ in range(10):
+        _, _, dones, infos = vec.step(np.zeros((vec.num_envs, 2)))
+        if dones.any():
+            slot = int(np.flatnonzero(dones)[0])
+            assert infos[slot]["TimeLimit.truncated"] is False
+            seen_done = True
+            break
+    assert seen_done
+    obs, rewards, dones, infos = vec.step(np.zeros((vec.num_envs, 2)))
+    assert infos[slot] == {"dead": True} and rewards[slot] == 0 and not dones[slot]
+    assert np.all(obs[slot] == 0)
+    assert vec.slot_agents()[slot][1] == f"uas_{int(env.faults.agents[0])}"
+
+
+def test_ppo_runs_on_the_vecenv():
+    from stable_baselines3 import PPO
+
+    vec = SwarmCoverVecEnv(n_envs=1, seed=0, scenario="small", mission_time=5.0)
+    model = PPO("MlpPolicy", vec, n_steps=32, batch_size=88, n_epochs=1, seed=0, verbose=0)
+    model.learn(32 * vec.num_envs * 2)
+    actions, _ = model.predict(vec.reset(), deterministic=True)
+    assert actions.shape == (vec.num_envs, 2)
+    assert np.all(np.abs(actions) <= 1.0)
