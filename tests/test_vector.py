@@ -37,7 +37,7 @@ def test_same_seed_same_transitions():
         rng = np.random.default_rng(1)
         obs = [vec.reset()]
         for _ in range(30):
-            o, r, d, _ = vec.step(rng.uniform(-1, 1, (vec.num_envs, 2)))
+            o, r, _d, _ = vec.step(rng.uniform(-1, 1, (vec.num_envs, 2)))
             obs.append(np.concatenate([o, r[:, None]], axis=1))
         runs.append(np.stack(obs[1:]))
     np.testing.assert_array_equal(runs[0], runs[1])
