@@ -239,13 +239,22 @@ POLICIES: dict[str, Callable[[], Policy]] = {
 
 
 def make_policy(name: str) -> Policy:
-    """A policy by name.
+    """A policy by name, or ``"sb3:PATH.zip"`` for a trained stable-baselines3 model.
 
     Raises
     ------
     ValueError
         If the name is unknown (the known names are listed).
     """
+    if name.startswith("sb3:"):
+        from pathlib import Path
+
+        path = Path(name[4:])
+        if not path.is_file():
+            raise ValueError(f"policy {name!r}: no model file {str(path)!r}")
+        from agents.train import SB3Policy  # the learned-policy layer sits above baselines
+
+        return SB3Policy(path)  # type: ignore[return-value]
     if name not in POLICIES:
-        raise ValueError(f"unknown policy {name!r}; known: {sorted(POLICIES)}")
+        raise ValueError(f"unknown policy {name!r}; known: {sorted(POLICIES)} or sb3:PATH.zip")
     return POLICIES[name]()

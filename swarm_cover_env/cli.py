@@ -9,6 +9,9 @@ Subcommands:
   several formations at once and prints the distribution.
 * ``eval SCENARIO --policies dnn,lloyd,assignment,hover --seeds 0-19 [--faults SPEC]``:
   every policy on the same seeds and faults; table with 95 % intervals, CSV/JSON, plots.
+  ``sb3:PATH.zip`` evaluates a trained model.
+* ``train SCENARIO [--timesteps N] [--resume]``: train a shared SB3 policy (checkpoints,
+  CSV log, progress bar), then compare it with the DNN on held-out seeds.
 """
 
 from __future__ import annotations
@@ -281,7 +284,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from swarm_cover_env.faults import parse_fault_spec
 
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-    unknown = [p for p in policies if p not in POLICIES]
+    unknown = [p for p in policies if p not in POLICIES and not p.startswith("sb3:")]
     if unknown or not policies:
         raise SystemExit(
             f"swarm-cover: error: unknown policy {unknown or policies}; known: {sorted(POLICIES)}"
@@ -347,6 +350,32 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
         plot_evaluation(rows, summary, args.plot, title=title)
         _console().print(f"wrote {args.plot}")
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from agents.train import TrainArgs, train
+
+    try:
+        targs = TrainArgs(
+            scenario=args.scenario,
+            algo=args.algo,
+            timesteps=args.timesteps,
+            n_envs=args.n_envs,
+            seed=args.seed,
+            out=args.out,
+            checkpoint_every=args.checkpoint_every,
+            resume=args.resume,
+        )
+        _scenario(args, 0)
+        summary = train(targs)
+    except ValueError as exc:
+        raise SystemExit(f"swarm-cover: error: {exc}") from None
+    _console().print(
+        f"trained {summary['timesteps']} timesteps -> {summary['model']}\n"
+        f"convergence rate on seeds {summary['eval_seeds']}: learned "
+        f"{summary['learned_rate']:.1%}, DNN transport {summary['dnn_rate']:.1%}"
+    )
     return 0
 
 
@@ -427,6 +456,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--plot", metavar="FILE", help="rate over time and final metrics")
     ev.set_defaults(func=_cmd_eval)
+
+    tr = sub.add_parser("train", help="train a shared SB3 policy on the swarm VecEnv")
+    tr.add_argument("scenario", help=scen_help)
+    tr.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
+    tr.add_argument("--timesteps", type=int, default=50_000, help="agent transitions")
+    tr.add_argument("--n-envs", type=int, default=4, help="environments in the VecEnv")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--out", default="runs", help="parent directory of the run directory")
+    tr.add_argument("--checkpoint-every", type=int, default=10_000)
+    tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+    tr.set_defaults(func=_cmd_train)
 
     return parser
 

@@ -1,0 +1,62 @@
+"""Training entry point: runs, checkpoints, resumes; the trained model plugs into eval."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from agents.train import TrainArgs, train
+from baselines.policies import make_policy
+
+
+def test_train_checkpoints_and_resume(tmp_path):
+    args = TrainArgs(
+        scenario="small",
+        timesteps=1500,
+        n_envs=1,
+        checkpoint_every=500,
+        out=str(tmp_path),
+        eval_seeds=(100,),
+    )
+    summary = train(args)
+    run = args.run_dir
+    assert (run / "progress.csv").exists() and (run / "args.json").exists()
+    assert len(list(run.glob("model_*_steps.zip"))) >= 2
+    assert 0.0 <= summary["learned_rate"] <= 1.0 and summary["dnn_rate"] == 1.0
+    first = summary["timesteps"]
+    resumed = train(
+        TrainArgs(
+            scenario="small",
+            timesteps=first + 1000,
+            n_envs=1,
+            checkpoint_every=500,
+            out=str(tmp_path),
+            resume=True,
+            eval_seeds=(100,),
+        )
+    )
+    assert resumed["timesteps"] > first
+    saved = json.loads((run / "summary.json").read_text())
+    assert saved["timesteps"] == resumed["timesteps"]
+    policy = make_policy(f"sb3:{resumed['model']}")
+    assert policy.name.startswith("sb3:")
+
+
+def test_train_errors(tmp_path):
+    with pytest.raises(ValueError, match="no checkpoint"):
+        train(TrainArgs(out=str(tmp_path), resume=True, timesteps=10))
+    with pytest.raises(ValueError, match="algo"):
+        TrainArgs(algo="dqn")
+    with pytest.raises(ValueError, match="no model file"):
+        make_policy("sb3:/nonexistent.zip")
+    proc = subprocess.run(
+        [sys.executable, "-m", "swarm_cover_env.cli", "train", "small", "--timesteps", "0"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode != 0 and "timesteps" in proc.stderr
