@@ -50,6 +50,15 @@ def _pyplot() -> Any:
     return plt
 
 
+def _save(plt: Any, fig: Any, path: str | Path, dpi: int) -> Path:
+    """Write ``fig`` to ``path`` (parents created), close it, return the path."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
 def _scatter_roles(ax: Any, xy: np.ndarray, roles: np.ndarray, size: float, width: float) -> None:
     """Scatter points coloured by role code, one legend entry per present role."""
     for code, name in enumerate(ROLE_NAMES):
@@ -194,11 +203,7 @@ def plot_network(
         ax.set_title(f"{title} initial formation, N={net.n_agents}")
     draw_layers(fig.add_subplot(1, 2, 2), net)
     fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=130, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path, 130)
 
 
 def _draw_formation_3d(ax: Any, net: TransportNetwork, positions: np.ndarray) -> None:
@@ -271,11 +276,7 @@ def plot_snapshots(
             _draw_formation_3d(ax, net, pos)
             ax.set_title(f"{title} t = {t:.1f} s")
     fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path, 110)
 
 
 def save_gif(
@@ -381,11 +382,7 @@ def plot_evaluation(
         ax.set_title(label)
         ax.tick_params(axis="x", rotation=30)
     fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path, 110)
 
 
 def figure_to_rgb(fig: Figure) -> np.ndarray:
