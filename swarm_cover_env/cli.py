@@ -70,6 +70,19 @@ def _scenario(args: argparse.Namespace, seed: int) -> Scenario:
         raise SystemExit(f"swarm-cover: error: {exc}") from None
 
 
+def _check_scenario(args: argparse.Namespace) -> None:
+    """Fail early, without building it, on a scenario name or file that cannot exist."""
+    name = str(args.scenario)
+    if name.endswith(".toml"):
+        if not Path(name).is_file():
+            raise SystemExit(f"swarm-cover: error: scenario file {name!r} does not exist")
+    elif name not in available_scenarios():
+        raise SystemExit(
+            f"swarm-cover: error: unknown scenario {name!r}; known: "
+            f"{available_scenarios()} (or a path to a .toml file)"
+        )
+
+
 def _write_json(path: str | None, payload: dict[str, Any]) -> None:
     if path:
         out = Path(path)
@@ -163,7 +176,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise SystemExit(f"swarm-cover: error: {exc}") from None
     if args.duration <= 0:
         raise SystemExit(f"swarm-cover: error: --duration must be > 0, got {args.duration}")
-    _scenario(args, seeds[0])  # fail early on an unknown scenario
+    _check_scenario(args)
     started = time.perf_counter()
     results = run_missions(
         args.scenario,
@@ -293,7 +306,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         faults = [parse_fault_spec(f) for f in (args.faults or [])]
     except (TypeError, ValueError) as exc:
         raise SystemExit(f"swarm-cover: error: --faults: {exc}") from None
-    _scenario(args, args.seeds[0])
+    _check_scenario(args)
     total = len(policies) * len(args.seeds)
     with Progress(console=_console(), transient=True) as progress:
         task = progress.add_task("evaluating", total=total)
@@ -367,7 +380,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             checkpoint_every=args.checkpoint_every,
             resume=args.resume,
         )
-        _scenario(args, 0)
+        _check_scenario(args)
         summary = train(targs)
     except ValueError as exc:
         raise SystemExit(f"swarm-cover: error: {exc}") from None
@@ -377,6 +390,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
         f"{summary['learned_rate']:.1%}, DNN transport {summary['dnn_rate']:.1%}"
     )
     return 0
+
+
+def _add_dnn_options(parser: argparse.ArgumentParser) -> None:
+    """The DNN construction options shared by ``network`` and ``run``."""
+    parser.add_argument(
+        "--mode",
+        choices=("prune", "clamp-first"),
+        default="prune",
+        help="reading of Algorithm 2 for uncooperative agents",
+    )
+    parser.add_argument(
+        "--empty", choices=EMPTY_RULES, default="nearest", help="rule for an empty D_i"
+    )
+    parser.add_argument("--tf", type=float, default=15.0, help="end of the weight schedule (s)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -391,16 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     net = sub.add_parser("network", help="build the DNN and draw it (paper Figs. 1-4)")
     net.add_argument("scenario", help=scen_help)
     net.add_argument("--seed", type=int, default=0, help="formation seed (default 0)")
-    net.add_argument(
-        "--mode",
-        choices=("prune", "clamp-first"),
-        default="prune",
-        help="reading of Algorithm 2 for uncooperative agents",
-    )
-    net.add_argument(
-        "--empty", choices=EMPTY_RULES, default="nearest", help="rule for an empty D_i"
-    )
-    net.add_argument("--tf", type=float, default=15.0, help="end of the weight schedule (s)")
+    _add_dnn_options(net)
     net.add_argument("--plot", metavar="FILE", help="write the formation and layer picture")
     net.add_argument("--json", metavar="FILE", help="write the network as JSON")
     net.set_defaults(func=_cmd_network)
@@ -422,9 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="exact",
         help="DNN reference at every RK stage (exact) or per step (hold)",
     )
-    run.add_argument("--mode", choices=("prune", "clamp-first"), default="prune")
-    run.add_argument("--empty", choices=EMPTY_RULES, default="nearest")
-    run.add_argument("--tf", type=float, default=15.0, help="end of the weight schedule (s)")
+    _add_dnn_options(run)
     run.add_argument("--json", metavar="FILE", help="write the results as JSON")
     run.add_argument("--plot", metavar="FILE", help="snapshots at t = 10 s and t = T")
     run.add_argument("--gif", metavar="FILE", help="animated GIF of the first seed")

@@ -602,9 +602,7 @@ class SwarmCoverEnv(ParallelEnv):
 
     def _reference(self) -> np.ndarray:
         """``(N, 3)`` DNN reference from the positions mentees see (with stale broadcasts)."""
-        return self.sim._reference_now(
-            self.sim._x, self.sim.t, out=np.empty((3, self.n_agents))
-        ).T.copy()
+        return self.sim.desired_positions()[0]
 
     def _desired_from_actions(self, actions: np.ndarray) -> np.ndarray:
         ref = self._reference()

@@ -32,7 +32,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AWARENESS", "FAULT_MODES", "FaultSchedule", "FaultSpec", "parse_fault_spec"]
+__all__ = [
+    "AWARENESS",
+    "FAULT_MODES",
+    "FaultSchedule",
+    "FaultSpec",
+    "eligible_agents",
+    "parse_fault_spec",
+]
 
 FAULT_MODES = ("static", "freeze", "drift", "random-walk", "adversarial", "silent", "crash")
 AWARENESS = ("known", "unknown")
@@ -359,6 +366,3 @@ class FaultSchedule:
 def eligible_agents(roles: np.ndarray, exclude: Sequence[int] = ()) -> np.ndarray:
     """Agents that may be faulty: cooperative ones (role 2), minus ``exclude``."""
     return np.setdiff1d(np.flatnonzero(roles == 2), np.asarray(exclude, dtype=np.int64))
-
-
-__all__ += ["eligible_agents"]

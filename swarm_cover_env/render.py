@@ -212,10 +212,7 @@ def _draw_formation_3d(ax: Any, net: TransportNetwork, positions: np.ndarray) ->
     for a, b in pairs:
         ax.plot(*positions[[a, b]].T, color="0.3", lw=0.3, alpha=0.4)
     ax.scatter(*net.targets.T, s=0.5, c="0.8", alpha=0.3)
-    for code, name in enumerate(ROLE_NAMES):
-        mask = roles == code
-        if np.any(mask):
-            ax.scatter(*positions[mask].T, s=14, c=ROLE_COLORS[name], label=name)
+    _scatter_roles(ax, positions, roles, 14, 0.2)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")

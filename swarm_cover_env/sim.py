@@ -32,7 +32,7 @@ from swarm_cover_env.control import Gains, SingularControlError, closed_loop_rat
 from swarm_cover_env.dynamics import STATE_DIM, QuadParams, hover_state
 from swarm_cover_env.transport import TransportNetwork
 
-__all__ = ["SimConfig", "Simulator", "SwarmReference", "Trajectory"]
+__all__ = ["SimConfig", "Simulator", "SingularControlError", "SwarmReference", "Trajectory"]
 
 ReferenceMode = Literal["exact", "hold"]
 
@@ -394,6 +394,14 @@ class Simulator:
             desired = np.array(self.reference_fn(seen, t), dtype=np.float64)
         return self._apply_overrides(desired)
 
+    def desired_positions(self) -> np.ndarray:
+        """``(B, N, 3)`` desired positions the agents would track now, time not advanced.
+
+        The configured reference with stale broadcasts and overrides applied.
+        """
+        held = self._reference_now(self._x, self.t, out=np.empty((3, self._x.shape[1])))
+        return held.T.reshape(self.n_envs, self.n_agents, 3).copy()
+
     def _apply_overrides(self, desired: np.ndarray) -> np.ndarray:
         if self._any_override:
             desired[:, self._override] = self._override_desired[:, self._override]
@@ -491,6 +499,3 @@ class Simulator:
             if k % stride == 0 or k == steps:
                 record()
         return Trajectory(np.array(times), np.stack(pos), np.stack(vel), np.stack(sps))
-
-
-__all__ += ["SingularControlError"]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import numpy as np
 from hypothesis import HealthCheck, settings
@@ -35,3 +37,14 @@ def random_problem(seed: int, n_agents: int, dim: int, n_uncooperative: int):
     k = min(n_uncooperative, len(interior) - 1)
     unc = tuple(sorted(rng.choice(interior, size=k, replace=False).tolist())) if k else ()
     return positions, targets, unc
+
+
+def run_cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    """Run ``swarm-cover ARGS`` as a user would (a fresh interpreter), capturing its output."""
+    return subprocess.run(
+        [sys.executable, "-m", "swarm_cover_env.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
+from conftest import run_cli
 
 from agents.train import TrainArgs, train
 from baselines.policies import make_policy
@@ -52,11 +51,5 @@ def test_train_errors(tmp_path):
         TrainArgs(algo="dqn")
     with pytest.raises(ValueError, match="no model file"):
         make_policy("sb3:/nonexistent.zip")
-    proc = subprocess.run(
-        [sys.executable, "-m", "swarm_cover_env.cli", "train", "small", "--timesteps", "0"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
+    proc = run_cli("train", "small", "--timesteps", "0", timeout=300)
     assert proc.returncode != 0 and "timesteps" in proc.stderr

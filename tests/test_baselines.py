@@ -5,11 +5,10 @@ from __future__ import annotations
 import csv
 import itertools
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from baselines.harness import evaluate, run_episode, summarize
 from baselines.policies import POLICIES, AssignmentPolicy, LloydPolicy, Policy, make_policy
@@ -152,10 +151,7 @@ def test_summary_interval():
 
 def test_eval_cli_csv_json_and_resume(tmp_path):
     out_csv, out_json, plot = tmp_path / "e.csv", tmp_path / "e.json", tmp_path / "e.png"
-    cmd = [
-        sys.executable,
-        "-m",
-        "swarm_cover_env.cli",
+    args = [
         "eval",
         "small",
         "--policies",
@@ -169,7 +165,7 @@ def test_eval_cli_csv_json_and_resume(tmp_path):
         "--plot",
         str(plot),
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+    proc = run_cli(*args)
     assert proc.returncode == 0, proc.stderr
     with out_csv.open() as handle:
         rows = list(csv.DictReader(handle))
@@ -185,17 +181,9 @@ def test_eval_cli_csv_json_and_resume(tmp_path):
     assert data["summary"]["hover"]["path_length"]["mean"] < 1e-6
     assert plot.stat().st_size > 10_000
     # Resume: nothing left to run, the CSV keeps its four rows.
-    proc = subprocess.run(
-        [*cmd, "--resume"], capture_output=True, text=True, timeout=600, check=False
-    )
+    proc = run_cli(*args, "--resume")
     assert proc.returncode == 0, proc.stderr
     with out_csv.open() as handle:
         assert len(list(csv.DictReader(handle))) == 4
-    bad = subprocess.run(
-        [sys.executable, "-m", "swarm_cover_env.cli", "eval", "small", "--policies", "teleport"],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
+    bad = run_cli("eval", "small", "--policies", "teleport")
     assert bad.returncode != 0 and "teleport" in bad.stderr
