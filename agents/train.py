@@ -12,6 +12,7 @@ Usage: ``swarm-cover train small --timesteps 50000`` (see :func:`swarm_cover_env
 from __future__ import annotations
 
 import json
+import os
 import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -19,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SB3Policy", "TrainArgs", "evaluate_model", "train"]
+__all__ = ["SB3Policy", "TrainArgs", "evaluate_model", "load_policy", "train"]
 
 
 @dataclass(frozen=True)
@@ -81,50 +82,136 @@ def _latest_checkpoint(run_dir: Path) -> Path | None:
     return max(found)[1] if found else None
 
 
+_RESUMABLE_FIELDS = ("timesteps", "resume")  # may change between a run and its resumption
+
+
+def _check_args_file(args: TrainArgs, run_dir: Path) -> None:
+    """Write ``args.json`` on a fresh run; on resume, refuse arguments that changed."""
+    path = run_dir / "args.json"
+    current = asdict(args)
+    if not args.resume or not path.exists():
+        _write_atomic(path, json.dumps(current, indent=2))
+        return
+    saved = json.loads(path.read_text())
+    changed = [
+        name
+        for name in current
+        if name not in _RESUMABLE_FIELDS
+        and json.dumps(saved.get(name))
+        != json.dumps(list(current[name]) if isinstance(current[name], tuple) else current[name])
+    ]
+    if changed:
+        name = changed[0]
+        raise ValueError(
+            f"resume: {name} was {saved.get(name)!r} in {path}, now {current[name]!r}; "
+            "resume with the first run's arguments (only timesteps may grow)"
+        )
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _csv_logger(run_dir: Path, resume_at: int | None) -> Any:
+    """SB3's CSV logger on ``progress.csv``, continuing the file when resuming.
+
+    SB3 opens the file in write mode; on resume this keeps the rows logged up to the
+    checkpoint being resumed (``time/total_timesteps <= resume_at``), drops later ones (they
+    will be logged again) and any partial last line, and appends from there.
+    """
+    from stable_baselines3.common.logger import CSVOutputFormat, Logger
+
+    path = run_dir / "progress.csv"
+
+    class AppendingCSV(CSVOutputFormat):
+        def __init__(self, filename: str, keep_until: int | None) -> None:
+            import csv
+
+            self.separator, self.quotechar = ",", '"'
+            self.keys = []
+            rows: list[list[str]] = []
+            if keep_until is not None and Path(filename).exists():
+                text = Path(filename).read_text()
+                text = text[: text.rfind("\n") + 1]  # a partial last line is not a row
+                table = list(csv.reader(text.splitlines()))
+                if table:
+                    self.keys = table[0]
+                    col = (
+                        self.keys.index("time/total_timesteps")
+                        if ("time/total_timesteps" in self.keys)
+                        else None
+                    )
+                    for row in table[1:]:
+                        if len(row) != len(self.keys):
+                            continue
+                        if col is None or (row[col] and float(row[col]) <= keep_until):
+                            rows.append(row)
+            self.file = open(filename, "w+")  # noqa: SIM115 - SB3 keeps it open until close()
+            if self.keys:
+                writer = csv.writer(self.file, lineterminator="\n")
+                writer.writerow(self.keys)
+                writer.writerows(rows)
+                self.file.flush()
+
+    return Logger(str(run_dir), [AppendingCSV(str(path), resume_at)])
+
+
 def train(args: TrainArgs) -> dict[str, Any]:
     """Train (or resume) and evaluate; returns the summary also written to ``summary.json``.
 
     Raises
     ------
     ValueError
-        If ``resume`` is set and no checkpoint exists.
+        If ``resume`` is set and no checkpoint exists, or the arguments differ from the
+        first run's (other than ``timesteps``).
     """
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CheckpointCallback
-    from stable_baselines3.common.logger import configure
 
     from swarm_cover_env.vector import SwarmCoverVecEnv
 
     run_dir = args.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "args.json").write_text(json.dumps(asdict(args), indent=2))
+    checkpoint = _latest_checkpoint(run_dir) if args.resume else None
+    if args.resume and checkpoint is None:
+        raise ValueError(f"resume: no checkpoint in {run_dir}")
+    _check_args_file(args, run_dir)
     vec = SwarmCoverVecEnv(n_envs=args.n_envs, seed=args.seed, scenario=args.scenario)
     algo = {"ppo": PPO, "sac": SAC}[args.algo]
-    if args.resume:
-        checkpoint = _latest_checkpoint(run_dir)
-        if checkpoint is None:
-            raise ValueError(f"resume: no checkpoint in {run_dir}")
-        model = algo.load(checkpoint, env=vec)
-    else:
-        kwargs: dict[str, Any] = {"seed": args.seed, "verbose": 0}
-        if args.algo == "ppo":
-            n_steps = max(8, (2048 // vec.num_envs) // 8 * 8)
-            # eight whole minibatches per rollout (SB3 warns about a truncated last one)
-            kwargs.update(n_steps=n_steps, batch_size=n_steps * vec.num_envs // 8)
-        model = algo("MlpPolicy", vec, **kwargs)
-    model.set_logger(configure(str(run_dir), ["csv"]))
-    remaining = max(0, args.timesteps - model.num_timesteps)
-    saver = CheckpointCallback(
-        save_freq=max(1, args.checkpoint_every // vec.num_envs),
-        save_path=str(run_dir),
-        name_prefix="model",
-    )
-    if remaining:
-        model.learn(
-            remaining, callback=saver, progress_bar=True, reset_num_timesteps=not args.resume
+    logger = None
+    try:
+        if checkpoint is not None:
+            model = algo.load(checkpoint, env=vec)
+        else:
+            kwargs: dict[str, Any] = {"seed": args.seed, "verbose": 0}
+            if args.algo == "ppo":
+                n_steps = max(8, (2048 // vec.num_envs) // 8 * 8)
+                # eight whole minibatches per rollout (SB3 warns about a truncated last one)
+                kwargs.update(n_steps=n_steps, batch_size=n_steps * vec.num_envs // 8)
+            model = algo("MlpPolicy", vec, **kwargs)
+        logger = _csv_logger(run_dir, model.num_timesteps if checkpoint is not None else None)
+        model.set_logger(logger)
+        remaining = max(0, args.timesteps - model.num_timesteps)
+        saver = CheckpointCallback(
+            save_freq=max(1, args.checkpoint_every // vec.num_envs),
+            save_path=str(run_dir),
+            name_prefix="model",
         )
-    final = run_dir / f"model_{model.num_timesteps}_steps.zip"
-    model.save(final)
+        if remaining:
+            model.learn(
+                remaining,
+                callback=saver,
+                progress_bar=True,
+                reset_num_timesteps=checkpoint is None,
+            )
+        final = run_dir / f"model_{model.num_timesteps}_steps.zip"
+        model.save(final)
+    finally:
+        if logger is not None:
+            logger.close()
+        vec.close()
     learned = evaluate_model(final, args.scenario, args.eval_seeds)
     from baselines.harness import evaluate
 
@@ -137,22 +224,38 @@ def train(args: TrainArgs) -> dict[str, Any]:
         "learned_rate": learned,
         "dnn_rate": float(np.mean(dnn)),
     }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    vec.close()
+    _write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2))
     return summary
 
 
 class SB3Policy:
-    """A saved SB3 model as a :class:`baselines.policies.Policy` (shared per-agent policy)."""
+    """A saved SB3 model as a :class:`baselines.policies.Policy` (shared per-agent policy).
+
+    Raises
+    ------
+    ValueError
+        If the file does not exist or is not a stable-baselines3 model archive.
+    """
 
     name = "sb3"
     description = "a stable-baselines3 policy shared by every controlled agent"
 
     def __init__(self, path: str | Path) -> None:
+        import zipfile
+
         from stable_baselines3.common.base_class import BaseAlgorithm
         from stable_baselines3.common.save_util import load_from_zip_file
 
-        data, _, _ = load_from_zip_file(str(path))
+        if not Path(path).is_file():
+            raise ValueError(f"no model file {str(path)!r}")
+        if not zipfile.is_zipfile(path):
+            raise ValueError(f"{str(path)!r} is not a stable-baselines3 model (not a zip archive)")
+        try:
+            data, _, _ = load_from_zip_file(str(path))
+        except (OSError, ValueError, KeyError, RuntimeError) as exc:
+            raise ValueError(
+                f"{str(path)!r} is not a readable stable-baselines3 model: {exc}"
+            ) from None
         algo_name = str(data.get("policy_class", "")) if data else ""
         from stable_baselines3 import PPO, SAC
 
@@ -172,6 +275,27 @@ class SB3Policy:
         batch = np.stack([observations[n] for n in names])
         actions, _ = self.model.predict(batch, deterministic=True)
         return {n: np.asarray(a, dtype=np.float32) for n, a in zip(names, actions, strict=True)}
+
+
+def load_policy(name: str) -> Any:
+    """A policy by name: ``"sb3:PATH.zip"`` for a trained model, else a scripted baseline.
+
+    Raises
+    ------
+    ValueError
+        If the name is unknown, or the model file is missing or not a model.
+    """
+    if name.startswith("sb3:"):
+        try:
+            return SB3Policy(name[4:])
+        except ValueError as exc:
+            raise ValueError(f"policy {name!r}: {exc}") from None
+    from baselines.policies import make_policy
+
+    try:
+        return make_policy(name)
+    except ValueError as exc:
+        raise ValueError(f"{exc} or sb3:PATH.zip") from None
 
 
 def evaluate_model(path: str | Path, scenario: str, seeds: tuple[int, ...] | list[int]) -> float:

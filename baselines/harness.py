@@ -2,13 +2,15 @@
 
 For each seed the env is reset with ``seed`` and ``formation_seed = seed`` and the same fault
 specs, so every policy meets the identical formation and the identical faulty agents (fault
-draws happen in ``reset``, before any policy acts). Results are appended to a CSV as they come
-(``resume=True`` skips the (policy, seed) pairs already there).
+draws happen in ``reset``, before any policy acts). Results go to a
+:class:`~swarm_cover_env.results.ResultsFile` as they come: one atomic row per episode, keyed
+by (policy, seed) within one experiment (scenario, faults, env settings); ``resume=True``
+skips the episodes already there.
 """
 
 from __future__ import annotations
 
-import csv
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -18,10 +20,12 @@ import numpy as np
 from scipy import stats
 
 from baselines.policies import Policy, make_policy
-from swarm_cover_env import metrics
+from swarm_cover_env.core import metrics
+from swarm_cover_env.core.faults import parse_fault_spec
 from swarm_cover_env.env import SwarmCoverEnv
+from swarm_cover_env.results import ResultsFile
 
-__all__ = ["METRICS", "evaluate", "run_episode", "summarize"]
+__all__ = ["METRICS", "ROW_FIELDS", "evaluate", "experiment_definition", "run_episode", "summarize"]
 
 # name -> (column header, better when higher?)
 METRICS: dict[str, tuple[str, bool]] = {
@@ -92,16 +96,26 @@ def run_episode(
     }
 
 
-def _done_pairs(csv_path: Path) -> set[tuple[str, int]]:
-    if not csv_path.exists():
-        return set()
-    with csv_path.open() as handle:
-        return {(row["policy"], int(row["seed"])) for row in csv.DictReader(handle)}
+def experiment_definition(
+    scenario: str, faults: Sequence[Any], env: SwarmCoverEnv
+) -> dict[str, Any]:
+    """Everything that defines an episode except its policy and seed (the results file key)."""
+    config = dataclasses.asdict(
+        dataclasses.replace(env.config, faults=())  # faults are listed on their own
+    )
+    return {
+        "scenario": str(scenario),
+        "faults": [dataclasses.asdict(parse_fault_spec(f)) for f in faults],
+        "env": config,
+    }
+
+
+ROW_FIELDS = ["scenario", "faults", "policy", "seed", *METRICS]
 
 
 def evaluate(
     scenario: str,
-    policies: Sequence[str],
+    policies: Sequence[str | Policy],
     seeds: Sequence[int],
     *,
     faults: Sequence[Any] = (),
@@ -117,63 +131,73 @@ def evaluate(
     scenario
         Scenario name or ``.toml`` path.
     policies
-        Policy names (see :data:`baselines.policies.POLICIES`).
+        Policies, or names of scripted ones (see :data:`baselines.policies.POLICIES`).
     seeds
-        Seeds (formation and faults).
+        Seeds (formation and faults), >= 0.
     faults
         Fault specs applied in every episode.
     env_kwargs
-        Extra :class:`~swarm_cover_env.env.EnvConfig` fields.
+        Extra :class:`~swarm_cover_env.config.EnvConfig` fields.
     csv_path
-        Append one row per finished episode (written as results come).
+        Results file (:class:`~swarm_cover_env.results.ResultsFile`): one row per finished
+        episode, appended atomically as it ends; an existing file is continued, never deleted.
     resume
-        Skip (policy, seed) pairs already in ``csv_path`` (their rows are not returned).
+        Skip the (policy, seed) episodes already in ``csv_path``; without it, finding one of
+        them there is an error (it would be run twice).
     on_result
-        Called after each episode (progress bars).
+        Called after each episode (progress bars); skipped episodes are reported with
+        ``"skipped": True``.
 
     Returns
     -------
     list of dict
-        The episodes run now, in (policy, seed) order.
+        The rows of every requested episode in (policy, seed) order: run now, or read back
+        from ``csv_path`` when resumed (without the per-step curves).
 
     Raises
     ------
     ValueError
-        On an unknown policy or empty seeds.
+        On an unknown policy, empty or negative seeds, an episode already recorded without
+        ``resume``, or a results file of another experiment.
     """
     if not seeds:
         raise ValueError("seeds must not be empty")
-    chosen = [make_policy(name) for name in policies]
+    if min(int(s) for s in seeds) < 0:
+        raise ValueError(f"seeds must be >= 0, got {min(int(s) for s in seeds)}")
+    chosen = [make_policy(p) if isinstance(p, str) else p for p in policies]
     env = SwarmCoverEnv(scenario=scenario, **(env_kwargs or {}))
-    path = Path(csv_path) if csv_path else None
-    done = _done_pairs(path) if (path and resume) else set()
-    if path and not resume and path.exists():
-        path.unlink()
-    results = []
+    fault_text = ";".join(str(f) for f in faults)
+    results = (
+        ResultsFile(
+            csv_path, ROW_FIELDS, ("policy", "seed"), experiment_definition(scenario, faults, env)
+        )
+        if csv_path
+        else None
+    )
+    recorded = {(r["policy"], int(r["seed"])): r for r in results.records()} if results else {}
+    if results and not resume:
+        clash = [(p.name, int(s)) for p in chosen for s in seeds if (p.name, int(s)) in recorded]
+        if clash:
+            raise ValueError(
+                f"{csv_path} already records {clash[0][0]} seed {clash[0][1]}: pass resume "
+                "(--resume) to continue it, or choose another file"
+            )
+    rows = []
     for policy in chosen:
         for seed in seeds:
-            if (policy.name, int(seed)) in done:
+            if (policy.name, int(seed)) in recorded:
+                rows.append(recorded[(policy.name, int(seed))])
                 if on_result:
                     on_result({"policy": policy.name, "seed": seed, "skipped": True})
                 continue
             row = run_episode(env, policy, int(seed), faults)
-            results.append(row)
-            if path:
-                _append_csv(path, row)
+            row.update(scenario=str(scenario), faults=fault_text)
+            if results:
+                results.append({k: row[k] for k in ROW_FIELDS})
+            rows.append(row)
             if on_result:
                 on_result(row)
-    return results
-
-
-def _append_csv(path: Path, row: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fields = ["policy", "seed", *METRICS]
-    new = not path.exists()
-    with path.open("a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields, extrasaction="ignore")
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
+    return rows
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:

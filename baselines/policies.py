@@ -29,8 +29,8 @@ from scipy.cluster.vq import kmeans2
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
+from swarm_cover_env.core.transport import TransportNetwork, build_network, quintic
 from swarm_cover_env.env import SwarmCoverEnv
-from swarm_cover_env.transport import TransportNetwork, build_network, quintic
 
 __all__ = [
     "POLICIES",
@@ -239,22 +239,16 @@ POLICIES: dict[str, Callable[[], Policy]] = {
 
 
 def make_policy(name: str) -> Policy:
-    """A policy by name, or ``"sb3:PATH.zip"`` for a trained stable-baselines3 model.
+    """A scripted policy by name (see :data:`POLICIES`).
+
+    Learned policies (``sb3:PATH.zip``) live above this layer, in :mod:`agents`; the CLI
+    composes the two.
 
     Raises
     ------
     ValueError
         If the name is unknown (the known names are listed).
     """
-    if name.startswith("sb3:"):
-        from pathlib import Path
-
-        path = Path(name[4:])
-        if not path.is_file():
-            raise ValueError(f"policy {name!r}: no model file {str(path)!r}")
-        from agents.train import SB3Policy  # the learned-policy layer sits above baselines
-
-        return SB3Policy(path)  # type: ignore[return-value]
     if name not in POLICIES:
-        raise ValueError(f"unknown policy {name!r}; known: {sorted(POLICIES)} or sb3:PATH.zip")
+        raise ValueError(f"unknown policy {name!r}; known: {sorted(POLICIES)}")
     return POLICIES[name]()

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import expm
 
-from swarm_cover_env.env import ActionConfig, SwarmCoverEnv
+from swarm_cover_env.config import ActionConfig
+from swarm_cover_env.env import SwarmCoverEnv
 
 
 def our_env(n: int) -> SwarmCoverEnv:

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from swarm_cover_env import build_network
-from swarm_cover_env.scenarios import Ball, Disc, polygon_formation, polytope_formation
+from swarm_cover_env.core.formations import polygon_formation, polytope_formation
+from swarm_cover_env.core.zones import Ball, Disc
 
 
 def problem(n_agents: int, dim: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from swarm_cover_env import build_network, make_scenario
-from swarm_cover_env.scenarios import Disc, polygon_formation
-from swarm_cover_env.sim import SimConfig, Simulator
+from swarm_cover_env.core.formations import polygon_formation
+from swarm_cover_env.core.sim import SimConfig, Simulator
+from swarm_cover_env.core.zones import Disc
 
 
 def network(n_agents: int, seed: int = 0):

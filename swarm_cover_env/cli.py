@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -26,26 +27,27 @@ from typing import Any
 
 import numpy as np
 
-from swarm_cover_env.scenarios import Scenario, available_scenarios, make_scenario
-from swarm_cover_env.transport import EMPTY_RULES, build_network
+from swarm_cover_env.core.registry import available_scenarios, make_scenario
+from swarm_cover_env.core.scenarios import Scenario
+from swarm_cover_env.core.transport import EMPTY_RULES, build_network
 
 __all__ = ["main", "parse_seeds"]
 
 
 def parse_seeds(text: str) -> list[int]:
-    """Parse ``"0-19"``, ``"3"`` or ``"0,2,5-7"`` into a sorted list of distinct seeds.
+    """Parse ``"0-19"``, ``"3"`` or ``"0,2,5-7"`` into a sorted list of distinct seeds >= 0.
 
     Raises
     ------
     argparse.ArgumentTypeError
-        If a part is not an integer or a range is reversed.
+        If a part is not a whole number >= 0 or a range is reversed.
     """
     seeds: set[int] = set()
     for part in text.split(","):
         part = part.strip()
         try:
-            if "-" in part[1:]:
-                low, high = part.split("-", 1) if not part.startswith("-") else (part, part)
+            if "-" in part:
+                low, high = part.split("-", 1)
                 lo, hi = int(low), int(high)
                 if hi < lo:
                     raise argparse.ArgumentTypeError(f"seed range {part!r} is reversed")
@@ -53,8 +55,63 @@ def parse_seeds(text: str) -> list[int]:
             else:
                 seeds.add(int(part))
         except ValueError:
-            raise argparse.ArgumentTypeError(f"bad seed list {text!r}: {part!r}") from None
+            raise argparse.ArgumentTypeError(
+                f"bad seed list {text!r}: {part!r} (seeds are whole numbers >= 0, ranges a-b)"
+            ) from None
+    if min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {min(seeds)}")
     return sorted(seeds)
+
+
+class CLIError(ValueError):
+    """A user-facing error: printed as one line, exit status 2."""
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = _nonneg_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
+    return value
+
+
+def _check_output(path: str | None, option: str, *, directory: bool = False) -> None:
+    """Fail before any computation if ``path`` cannot be written."""
+    if not path:
+        return
+    target = Path(path)
+    if target.exists() and target.is_dir() != directory:
+        kind = "a directory" if target.is_dir() else "a file"
+        raise CLIError(f"{option} {path!r} is {kind}")
+    parent = target if directory else target.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(
+            f"{option} {path!r}: cannot create {str(parent)!r}: {exc.strerror}"
+        ) from None
+    writable = os.access(target if target.exists() else parent, os.W_OK)
+    if not writable:
+        raise CLIError(f"{option} {path!r} is not writable")
 
 
 def _console() -> Any:
@@ -64,10 +121,7 @@ def _console() -> Any:
 
 
 def _scenario(args: argparse.Namespace, seed: int) -> Scenario:
-    try:
-        return make_scenario(args.scenario, seed=seed)
-    except (TypeError, ValueError) as exc:
-        raise SystemExit(f"swarm-cover: error: {exc}") from None
+    return make_scenario(args.scenario, seed=seed)
 
 
 def _check_scenario(args: argparse.Namespace) -> None:
@@ -75,34 +129,46 @@ def _check_scenario(args: argparse.Namespace) -> None:
     name = str(args.scenario)
     if name.endswith(".toml"):
         if not Path(name).is_file():
-            raise SystemExit(f"swarm-cover: error: scenario file {name!r} does not exist")
+            raise CLIError(f"scenario file {name!r} does not exist")
     elif name not in available_scenarios():
-        raise SystemExit(
-            f"swarm-cover: error: unknown scenario {name!r}; known: "
-            f"{available_scenarios()} (or a path to a .toml file)"
+        raise CLIError(
+            f"unknown scenario {name!r}; known: {available_scenarios()} (or a path to a .toml file)"
         )
 
 
 def _write_json(path: str | None, payload: dict[str, Any]) -> None:
+    """Write strict JSON (NaN and inf become null) atomically."""
     if path:
         out = Path(path)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(payload, indent=2, default=_json_default))
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text(json.dumps(_jsonable(payload), indent=2, allow_nan=False))
+        os.replace(tmp, out)
 
 
-def _json_default(value: Any) -> Any:
+def _jsonable(value: Any) -> Any:
+    """Plain JSON values: arrays to lists, numpy scalars to numbers, NaN/inf to None."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return _jsonable(value.tolist())
+    if isinstance(value, np.bool_):
+        return bool(value)
     if isinstance(value, np.integer):
         return int(value)
-    if isinstance(value, np.floating):
-        return float(value)
-    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+    if isinstance(value, float | np.floating):
+        return float(value) if np.isfinite(value) else None
+    return value
 
 
 def _cmd_network(args: argparse.Namespace) -> int:
     from rich.table import Table
 
+    _check_scenario(args)
+    _check_output(args.json, "--json")
+    _check_output(args.plot, "--plot")
     scenario = _scenario(args, args.seed)
     started = time.perf_counter()
     net = build_network(
@@ -166,17 +232,19 @@ def _cmd_network(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
-    from swarm_cover_env.mission import run_missions
-    from swarm_cover_env.sim import SimConfig
+    from swarm_cover_env.core.mission import run_missions
+    from swarm_cover_env.core.sim import SimConfig
 
     seeds = args.seeds if args.seeds is not None else [args.seed]
-    try:
-        config = SimConfig(dt=args.dt, reference=args.reference)
-    except ValueError as exc:
-        raise SystemExit(f"swarm-cover: error: {exc}") from None
-    if args.duration <= 0:
-        raise SystemExit(f"swarm-cover: error: --duration must be > 0, got {args.duration}")
+    config = SimConfig(dt=args.dt, reference=args.reference)
+    steps = args.duration / config.period
+    if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+        raise CLIError(
+            f"--duration {args.duration:g} s is not a whole number of --dt {args.dt:g} s steps"
+        )
     _check_scenario(args)
+    for path, option in ((args.json, "--json"), (args.plot, "--plot"), (args.gif, "--gif")):
+        _check_output(path, option)
     started = time.perf_counter()
     results = run_missions(
         args.scenario,
@@ -251,7 +319,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     }
     _write_json(args.json, payload)
     if args.plot or args.gif:
-        from swarm_cover_env.metrics import converged
+        from swarm_cover_env.core.metrics import converged
         from swarm_cover_env.render import plot_snapshots, save_gif
 
         zone = first.scenario.zone
@@ -292,21 +360,24 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from rich.progress import Progress
     from rich.table import Table
 
+    from agents.train import load_policy
     from baselines.harness import METRICS, evaluate, summarize
-    from baselines.policies import POLICIES
-    from swarm_cover_env.faults import parse_fault_spec
+    from swarm_cover_env.core.faults import parse_fault_spec
 
-    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-    unknown = [p for p in policies if p not in POLICIES and not p.startswith("sb3:")]
-    if unknown or not policies:
-        raise SystemExit(
-            f"swarm-cover: error: unknown policy {unknown or policies}; known: {sorted(POLICIES)}"
-        )
+    names = [p.strip() for p in args.policies.split(",") if p.strip()]
+    if not names:
+        raise CLIError("--policies names no policy")
+    policies = [load_policy(name) for name in names]
     try:
         faults = [parse_fault_spec(f) for f in (args.faults or [])]
     except (TypeError, ValueError) as exc:
-        raise SystemExit(f"swarm-cover: error: --faults: {exc}") from None
+        raise CLIError(f"--faults: {exc}") from None
     _check_scenario(args)
+    for path, option in ((args.json, "--json"), (args.plot, "--plot"), (args.csv, "--csv")):
+        _check_output(path, option)
+    if args.resume and not args.csv:
+        raise CLIError("--resume continues a --csv file: give --csv FILE")
+    _check_faults(args, faults)
     total = len(policies) * len(args.seeds)
     with Progress(console=_console(), transient=True) as progress:
         task = progress.add_task("evaluating", total=total)
@@ -323,14 +394,6 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             resume=args.resume,
             on_result=advance,
         )
-    if args.resume and args.csv:
-        import csv
-
-        with open(args.csv) as handle:
-            rows = [
-                {k: (v if k == "policy" else float(v)) for k, v in r.items()}
-                for r in csv.DictReader(handle)
-            ]
     summary = summarize(rows)
     title = (
         f"{args.scenario}: {len(args.seeds)} seeds, faults "
@@ -352,13 +415,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     payload = {
         "scenario": args.scenario,
         "seeds": args.seeds,
-        "policies": policies,
+        "policies": [p.name for p in policies],
         "faults": args.faults or [],
         "summary": summary,
         "episodes": [{k: v for k, v in r.items()} for r in rows],
     }
     _write_json(args.json, payload)
-    if args.plot and rows and "times" in rows[0]:
+    if args.plot and rows and all("times" in r for r in rows):
         from swarm_cover_env.render import plot_evaluation
 
         plot_evaluation(rows, summary, args.plot, title=title)
@@ -366,24 +429,30 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_faults(args: argparse.Namespace, faults: list[Any]) -> None:
+    """Resolve the faults on the first seed's formation, so an impossible spec fails now."""
+    from swarm_cover_env.core.episode import Episode
+
+    seed = args.seeds[0]
+    Episode(_scenario(args, seed), faults=faults, rngs=[np.random.default_rng(seed)])
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from agents.train import TrainArgs, train
 
-    try:
-        targs = TrainArgs(
-            scenario=args.scenario,
-            algo=args.algo,
-            timesteps=args.timesteps,
-            n_envs=args.n_envs,
-            seed=args.seed,
-            out=args.out,
-            checkpoint_every=args.checkpoint_every,
-            resume=args.resume,
-        )
-        _check_scenario(args)
-        summary = train(targs)
-    except ValueError as exc:
-        raise SystemExit(f"swarm-cover: error: {exc}") from None
+    _check_scenario(args)
+    _check_output(args.out, "--out", directory=True)
+    targs = TrainArgs(
+        scenario=args.scenario,
+        algo=args.algo,
+        timesteps=args.timesteps,
+        n_envs=args.n_envs,
+        seed=args.seed,
+        out=args.out,
+        checkpoint_every=args.checkpoint_every,
+        resume=args.resume,
+    )
+    summary = train(targs)
     _console().print(
         f"trained {summary['timesteps']} timesteps -> {summary['model']}\n"
         f"convergence rate on seeds {summary['eval_seeds']}: learned "
@@ -403,7 +472,9 @@ def _add_dnn_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--empty", choices=EMPTY_RULES, default="nearest", help="rule for an empty D_i"
     )
-    parser.add_argument("--tf", type=float, default=15.0, help="end of the weight schedule (s)")
+    parser.add_argument(
+        "--tf", type=_positive_float, default=15.0, help="end of the weight schedule (s)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -417,7 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     net = sub.add_parser("network", help="build the DNN and draw it (paper Figs. 1-4)")
     net.add_argument("scenario", help=scen_help)
-    net.add_argument("--seed", type=int, default=0, help="formation seed (default 0)")
+    net.add_argument("--seed", type=_nonneg_int, default=0, help="formation seed (default 0)")
     _add_dnn_options(net)
     net.add_argument("--plot", metavar="FILE", help="write the formation and layer picture")
     net.add_argument("--json", metavar="FILE", help="write the network as JSON")
@@ -425,15 +496,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="fly the mission with the DNN transport (paper Sec. VII)")
     run.add_argument("scenario", help=scen_help)
-    run.add_argument("--seed", type=int, default=0, help="formation seed (default 0)")
+    run.add_argument("--seed", type=_nonneg_int, default=0, help="formation seed (default 0)")
     run.add_argument(
         "--seeds",
         type=parse_seeds,
         default=None,
         help="several seeds, e.g. 0-19, flown together; prints the distribution",
     )
-    run.add_argument("--duration", type=float, default=25.0, help="mission length T (s)")
-    run.add_argument("--dt", type=float, default=0.01, help="physics step (s)")
+    run.add_argument("--duration", type=_positive_float, default=25.0, help="mission length T (s)")
+    run.add_argument("--dt", type=_positive_float, default=0.01, help="physics step (s)")
     run.add_argument(
         "--reference",
         choices=("exact", "hold"),
@@ -466,9 +537,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="fault spec mode:count[@onset][:unknown], e.g. static:5; repeatable",
     )
     ev.add_argument("--json", metavar="FILE", help="write summary and episodes as JSON")
-    ev.add_argument("--csv", metavar="FILE", help="append one row per episode as it finishes")
     ev.add_argument(
-        "--resume", action="store_true", help="skip (policy, seed) pairs already in --csv"
+        "--csv", metavar="FILE", help="results file: one row per episode as it ends (appended)"
+    )
+    ev.add_argument(
+        "--resume", action="store_true", help="continue --csv: skip the episodes already in it"
     )
     ev.add_argument("--plot", metavar="FILE", help="rate over time and final metrics")
     ev.set_defaults(func=_cmd_eval)
@@ -476,11 +549,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train a shared SB3 policy on the swarm VecEnv")
     tr.add_argument("scenario", help=scen_help)
     tr.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
-    tr.add_argument("--timesteps", type=int, default=50_000, help="agent transitions")
-    tr.add_argument("--n-envs", type=int, default=4, help="environments in the VecEnv")
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--timesteps", type=_positive_int, default=50_000, help="agent transitions")
+    tr.add_argument("--n-envs", type=_positive_int, default=4, help="environments in the VecEnv")
+    tr.add_argument("--seed", type=_nonneg_int, default=0)
     tr.add_argument("--out", default="runs", help="parent directory of the run directory")
-    tr.add_argument("--checkpoint-every", type=int, default=10_000)
+    tr.add_argument("--checkpoint-every", type=_positive_int, default=10_000)
     tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
     tr.set_defaults(func=_cmd_train)
 
@@ -488,10 +561,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``swarm-cover`` console script."""
+    """Entry point of the ``swarm-cover`` console script.
+
+    Bad input (arguments, files, scenario or fault specs) ends with one line
+    ``swarm-cover: error: ...`` on stderr and exit status 2; an interrupt with status 130
+    (results files keep every finished episode: continue with ``--resume``).
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except (ValueError, TypeError, OSError) as exc:
+        message = (
+            str(exc)
+            if not isinstance(exc, OSError) or not exc.filename
+            else (f"{exc.filename}: {exc.strerror}")
+        )
+        print(f"swarm-cover: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("swarm-cover: interrupted (finished episodes are kept)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

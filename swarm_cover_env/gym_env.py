@@ -32,7 +32,7 @@ class SwarmCoverGymEnv(gymnasium.Env):
     render_mode
         ``"rgb_array"``, ``"human"`` or None.
     **kwargs
-        :class:`~swarm_cover_env.env.EnvConfig` fields.
+        :class:`~swarm_cover_env.config.EnvConfig` fields.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}  # noqa: RUF012

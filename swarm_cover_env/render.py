@@ -13,14 +13,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from swarm_cover_env.network import ROLE_NAMES
+from swarm_cover_env.core.roles import ROLE_NAMES
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from swarm_cover_env.scenarios import TargetZone
-    from swarm_cover_env.transport import TransportNetwork
+    from swarm_cover_env.core.transport import TransportNetwork
+    from swarm_cover_env.core.zones import TargetZone
 
 __all__ = [
     "ROLE_COLORS",

@@ -39,7 +39,7 @@ class SwarmCoverVecEnv(VecEnv):
         Base seed: environment k is reset with ``seed + k`` first, then with fresh seeds drawn
         from a generator seeded by ``seed``.
     **env_kwargs
-        :class:`~swarm_cover_env.env.EnvConfig` fields for every environment.
+        :class:`~swarm_cover_env.config.EnvConfig` fields for every environment.
 
     Raises
     ------

@@ -8,7 +8,7 @@ import pytest
 from conftest import run_cli
 
 from agents.train import TrainArgs, train
-from baselines.policies import make_policy
+from agents.train import load_policy as make_policy
 
 
 def test_train_checkpoints_and_resume(tmp_path):
@@ -53,3 +53,36 @@ def test_train_errors(tmp_path):
         make_policy("sb3:/nonexistent.zip")
     proc = run_cli("train", "small", "--timesteps", "0", timeout=300)
     assert proc.returncode != 0 and "timesteps" in proc.stderr
+
+
+def _progress_steps(path):
+    import csv
+
+    with path.open() as handle:
+        rows = list(csv.DictReader(handle))
+    return [int(float(r["time/total_timesteps"])) for r in rows]
+
+
+def test_resumed_twice_keeps_one_continuous_log_and_refuses_changed_arguments(tmp_path):
+    base = {
+        "scenario": "small",
+        "n_envs": 1,
+        "checkpoint_every": 256,
+        "out": str(tmp_path),
+        "eval_seeds": (100,),
+    }
+    first = train(TrainArgs(timesteps=600, **base))
+    run = TrainArgs(**base).run_dir
+    log = run / "progress.csv"
+    steps_first = _progress_steps(log)
+    assert steps_first, "the first run logged nothing"
+    second = train(TrainArgs(timesteps=first["timesteps"] + 500, resume=True, **base))
+    third = train(TrainArgs(timesteps=second["timesteps"] + 500, resume=True, **base))
+    steps = _progress_steps(log)
+    assert steps == sorted(set(steps)), "rows repeated or out of order"
+    assert set(steps_first) <= set(steps) and steps[-1] <= third["timesteps"]
+    assert len(steps) > len(steps_first)
+    saved = json.loads((run / "args.json").read_text())
+    assert saved["timesteps"] == 600  # the first run's arguments are kept
+    with pytest.raises(ValueError, match="n_envs was 1"):
+        train(TrainArgs(timesteps=5000, resume=True, **{**base, "n_envs": 2}))

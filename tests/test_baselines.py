@@ -12,7 +12,7 @@ from conftest import run_cli
 
 from baselines.harness import evaluate, run_episode, summarize
 from baselines.policies import POLICIES, AssignmentPolicy, LloydPolicy, Policy, make_policy
-from swarm_cover_env import metrics
+from swarm_cover_env.core import metrics
 from swarm_cover_env.env import SwarmCoverEnv
 
 

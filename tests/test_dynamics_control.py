@@ -8,14 +8,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
-from swarm_cover_env.control import (
+from swarm_cover_env.core.control import (
     Gains,
     SingularControlError,
     chain_state,
     closed_loop_rates,
     control_input,
 )
-from swarm_cover_env.dynamics import (
+from swarm_cover_env.core.dynamics import (
     EULER,
     THRUST,
     QuadParams,

@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render_test
 
-import swarm_cover_env
+import swarm_cover_env.config
 from swarm_cover_env import swarm_cover_v0
-from swarm_cover_env.env import EnvConfig, SwarmCoverEnv
-from swarm_cover_env.faults import FaultSpec, parse_fault_spec
-from swarm_cover_env.mission import run_missions
+from swarm_cover_env.config import EnvConfig
+from swarm_cover_env.core.faults import FaultSpec, parse_fault_spec
+from swarm_cover_env.core.mission import run_missions
+from swarm_cover_env.env import SwarmCoverEnv
 
 
 def rollout(env, steps, seed=0, use_reference=True, options=None):
@@ -140,7 +141,9 @@ def test_reference_actions_match_swarm_cover_run():
 
 
 def test_residual_mode_zero_is_the_dnn():
-    env = SwarmCoverEnv(scenario="small", action=swarm_cover_env.env.ActionConfig(mode="residual"))
+    env = SwarmCoverEnv(
+        scenario="small", action=swarm_cover_env.config.ActionConfig(mode="residual")
+    )
     _obs, infos = env.reset(seed=1)
     assert all(np.all(infos[a]["reference_action"] == 0) for a in env.agents)
     while env.agents:
@@ -182,7 +185,9 @@ def test_unknown_fault_keeps_nominal_dnn():
 
 
 def test_silent_agent_mentees_see_stale_position():
-    env = SwarmCoverEnv(scenario="small", action=swarm_cover_env.env.ActionConfig(mode="residual"))
+    env = SwarmCoverEnv(
+        scenario="small", action=swarm_cover_env.config.ActionConfig(mode="residual")
+    )
     env.reset(seed=0)
     mentors = env.network.mentors
     # a cooperative agent that mentors someone
@@ -304,7 +309,7 @@ def test_bad_config():
     with pytest.raises(ValueError, match="render_mode"):
         SwarmCoverEnv(render_mode="ascii")
     with pytest.raises(ValueError, match="local_mix"):
-        EnvConfig(reward=swarm_cover_env.env.RewardConfig(local_mix=2.0))
+        EnvConfig(reward=swarm_cover_env.config.RewardConfig(local_mix=2.0))
     with pytest.raises(ValueError, match="mode must be one of"):
         SwarmCoverEnv().reset(options={"faults": ["explode:1"]})
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm_cover_env import metrics
-from swarm_cover_env.scenarios import Disc
+from swarm_cover_env.core import metrics
+from swarm_cover_env.core.zones import Disc
 
 
 def test_convergence_with_margin_counts_cooperative_only():

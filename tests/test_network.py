@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from swarm_cover_env import build_dnn, make_scenario
-from swarm_cover_env.network import _barycentric, barycentric_inverse
+from swarm_cover_env.core.network import _barycentric, barycentric_inverse
 
 problems = st.builds(
     lambda seed, n, dim, k, mode: (*random_problem(seed, n, dim, k), mode),

@@ -8,18 +8,17 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.distance import pdist
 
-from swarm_cover_env.scenarios import (
+from swarm_cover_env.core.formations import polygon_formation
+from swarm_cover_env.core.registry import available_scenarios, make_scenario
+from swarm_cover_env.core.scenario_files import load_scenario_file
+from swarm_cover_env.core.zones import (
     Ball,
     Box,
     ConvexPolygon,
     Disc,
     Ellipse,
     Polygon,
-    available_scenarios,
     l_shape,
-    load_scenario_file,
-    make_scenario,
-    polygon_formation,
     star,
 )
 
@@ -149,7 +148,7 @@ def test_scenario_file(tmp_path):
 @pytest.mark.parametrize(
     "edit,message",
     [
-        (('kind = "ellipse"', 'kind = "blob"'), "zone.kind 'blob'"),
+        (('kind = "ellipse"', 'kind = "blob"'), "'zone.kind' must be one of .* got 'blob'"),
         (("n_boundary = 6", "n_boundary = 6\ncolour = 1"), "formation.colour"),
         (("radius = 25.0\n", ""), "formation.radius"),
         (("dim = 2", "dim = 4"), "'dim'"),

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from swarm_cover_env import build_network, make_scenario
-from swarm_cover_env.control import SingularControlError
-from swarm_cover_env.mission import run_missions
-from swarm_cover_env.sim import SimConfig, Simulator
+from swarm_cover_env.core.control import SingularControlError
+from swarm_cover_env.core.mission import run_missions
+from swarm_cover_env.core.sim import SimConfig, Simulator
 
 
 @pytest.fixture(scope="module")

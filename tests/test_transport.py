@@ -10,8 +10,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from swarm_cover_env import build_network, make_scenario
-from swarm_cover_env.network import _barycentric, barycentric_inverse
-from swarm_cover_env.transport import DEGENERACY_EPS, closest_points_on_simplex, quintic
+from swarm_cover_env.core.network import _barycentric, barycentric_inverse
+from swarm_cover_env.core.transport import DEGENERACY_EPS, closest_points_on_simplex, quintic
 
 problems = st.builds(
     lambda seed, n, dim, k, mode, empty: (*random_problem(seed, n, dim, k), mode, empty),

@@ -36,15 +36,14 @@ from typing import Any, Literal
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from swarm_cover_env._validation import as_finite_array, as_index_array
+from swarm_cover_env.core.roles import Role
+from swarm_cover_env.core.validation import as_finite_array, as_index_array
 
-__all__ = ["ROLE_NAMES", "DNNGraph", "barycentric_inverse", "build_dnn"]
+__all__ = ["DNNGraph", "barycentric_inverse", "build_dnn"]
 
 Mode = Literal["prune", "clamp-first"]
 BARY_TOL = 1e-12  # closed-simplex tolerance on barycentric coordinates (paper-decisions item 5)
 CHILD_TOL = 1e-12  # a child of EXP(Q, c) whose replaced coordinate μ_k is below this is flat
-ROLE_BOUNDARY, ROLE_CORE, ROLE_COOPERATIVE, ROLE_UNCOOPERATIVE = 0, 1, 2, 3
-ROLE_NAMES = ("boundary", "core", "cooperative", "uncooperative")
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,11 +115,11 @@ class DNNGraph:
 
     @property
     def roles(self) -> np.ndarray:
-        """``(N,)`` int8 role codes indexing :data:`ROLE_NAMES`."""
-        role = np.full(self.n_agents, ROLE_COOPERATIVE, dtype=np.int8)
-        role[self.boundary] = ROLE_BOUNDARY
-        role[self.core] = ROLE_CORE
-        role[self.uncooperative] = ROLE_UNCOOPERATIVE
+        """``(N,)`` int8 role codes indexing :data:`~swarm_cover_env.core.roles.ROLE_NAMES`."""
+        role = np.full(self.n_agents, Role.COOPERATIVE, dtype=np.int8)
+        role[self.boundary] = Role.BOUNDARY
+        role[self.core] = Role.CORE
+        role[self.uncooperative] = Role.UNCOOPERATIVE
         return role
 
     @property

@@ -21,7 +21,7 @@ from typing import Literal
 
 import numpy as np
 
-from swarm_cover_env.dynamics import (
+from swarm_cover_env.core.dynamics import (
     PITCH,
     PITCH_RATE,
     ROLL,

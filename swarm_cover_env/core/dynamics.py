@@ -174,7 +174,7 @@ def flat_to_state(
     """The state with given flat outputs ``(r, ṙ, r̈, r⃛, ψ, ψ̇)`` (quadcopter-math.md).
 
     Inputs are ``(..., 3)`` (yaw and rate ``(...)``). Inverts the map implemented by
-    :func:`swarm_cover_env.control.chain_state`.
+    :func:`swarm_cover_env.core.control.chain_state`.
 
     Raises
     ------

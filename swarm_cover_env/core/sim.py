@@ -1,7 +1,7 @@
 """The batched closed-loop simulator core: B environments × N quadcopters, numpy only.
 
-Each agent runs the 14-state model (:mod:`~swarm_cover_env.dynamics`) under the
-feedback-linearizing tracking law (:mod:`~swarm_cover_env.control`). Desired positions come
+Each agent runs the 14-state model (:mod:`~swarm_cover_env.core.dynamics`) under the
+feedback-linearizing tracking law (:mod:`~swarm_cover_env.core.control`). Desired positions come
 from any source:
 
 * the paper's DNN transport (default): leaders hold ``p_i``, uncooperative agents hold their
@@ -27,14 +27,36 @@ from typing import Literal
 
 import numpy as np
 
-from swarm_cover_env._validation import as_finite_array
-from swarm_cover_env.control import Gains, SingularControlError, closed_loop_rates
-from swarm_cover_env.dynamics import STATE_DIM, QuadParams, hover_state
-from swarm_cover_env.transport import TransportNetwork
+from swarm_cover_env.core.control import Gains, SingularControlError, closed_loop_rates
+from swarm_cover_env.core.dynamics import (
+    POS,
+    STATE_DIM,
+    THRUST,
+    THRUST_RATE,
+    VEL,
+    QuadParams,
+    hover_state,
+)
+from swarm_cover_env.core.roles import Role
+from swarm_cover_env.core.transport import TransportNetwork
+from swarm_cover_env.core.validation import as_finite_array
 
-__all__ = ["SimConfig", "Simulator", "SingularControlError", "SwarmReference", "Trajectory"]
+__all__ = [
+    "MAX_LAMBDA_DT",
+    "SimConfig",
+    "Simulator",
+    "SingularControlError",
+    "SwarmReference",
+    "Trajectory",
+]
 
 ReferenceMode = Literal["exact", "hold"]
+
+# Largest max(λ, λψ)·dt accepted. The closed loop is four poles at -λ; RK4 alone is stable to
+# λ·dt ≈ 2.79, but with the DNN reference coupling mentors and mentees at every stage the
+# integration diverged from λ·dt ≈ 1.6 on the paper scenarios (measured: stable at 1.4). One
+# keeps a margin and, at the default λ = 2, allows dt up to 0.5 s.
+MAX_LAMBDA_DT = 1.0
 
 
 @dataclass(frozen=True)
@@ -60,7 +82,9 @@ class SimConfig:
     Raises
     ------
     ValueError
-        On a non-positive step, a period that is not a multiple of ``dt``, or an unknown mode.
+        On a non-positive step, a step with ``max(lam, lam_yaw) * dt > 1`` (beyond it the RK4
+        integration of the closed loop is not reliably stable, see :data:`MAX_LAMBDA_DT`), a
+        period that is not a multiple of ``dt``, or an unknown mode.
     """
 
     dt: float = 0.01
@@ -74,6 +98,14 @@ class SimConfig:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"SimConfig.dt must be finite and > 0, got {self.dt!r}")
+        Gains.from_poles(self.lam, self.lam_yaw)
+        fastest = max(self.lam, self.lam_yaw)
+        if fastest * self.dt > MAX_LAMBDA_DT:
+            raise ValueError(
+                f"SimConfig.dt={self.dt!r} s is too long for poles at -{fastest:g}/s: RK4 of "
+                f"the closed loop needs max(lam, lam_yaw) * dt <= {MAX_LAMBDA_DT:g}, "
+                f"i.e. dt <= {MAX_LAMBDA_DT / fastest:g} s"
+            )
         if self.control_period is not None:
             ratio = self.control_period / self.dt
             if not (np.isfinite(ratio) and ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6):
@@ -88,6 +120,11 @@ class SimConfig:
         if self.singular not in ("flag", "raise"):
             raise ValueError(f"SimConfig.singular must be 'flag' or 'raise', got {self.singular!r}")
         Gains.from_poles(self.lam, self.lam_yaw)
+
+    @property
+    def period(self) -> float:
+        """Control period (s): ``dt * substeps``."""
+        return self.dt * self.substeps
 
     @property
     def substeps(self) -> int:
@@ -138,7 +175,7 @@ class SwarmReference:
         self.altitude = float(altitude)
         n_total = self.n_envs * self.n_agents
         offsets = np.repeat(np.arange(self.n_envs) * self.n_agents, self.n_agents)
-        coop = np.concatenate([net.graph.roles == 2 for net in networks])
+        coop = np.concatenate([net.graph.roles == Role.COOPERATIVE for net in networks])
         self.cooperative = np.flatnonzero(coop)  # flat indices of cooperative agents
         sources = np.flatnonzero(~coop)
         mentors = np.concatenate([net.mentors for net in networks]) + offsets[:, None]
@@ -226,7 +263,7 @@ class Simulator:
     Parameters
     ----------
     networks
-        One :class:`~swarm_cover_env.transport.TransportNetwork` or a sequence of B with equal
+        One :class:`~swarm_cover_env.core.transport.TransportNetwork` or a sequence of B with equal
         N (the DNN reference). Agents start hovering at their initial positions (z = h in 2D).
     config
         :class:`SimConfig`.
@@ -334,6 +371,36 @@ class Simulator:
         self._stale[:] = flat
         self._any_stale = bool(flat.any())
 
+    def override_mask(self) -> np.ndarray:
+        """``(B, N)`` bool copy: agents currently driven by :meth:`set_overrides`."""
+        return self._override.reshape(self.n_envs, self.n_agents).copy()
+
+    def override_targets(self) -> np.ndarray:
+        """``(B, N, 3)`` copy of the override desired positions (meaningful where masked)."""
+        return self._override_desired.T.reshape(self.n_envs, self.n_agents, 3).copy()
+
+    def broadcast_mask(self) -> np.ndarray:
+        """``(B, N)`` bool copy: agents whose broadcast is frozen by :meth:`set_broadcast`."""
+        return self._stale.reshape(self.n_envs, self.n_agents).copy()
+
+    def broadcast_positions(self) -> np.ndarray:
+        """``(B, N, 3)`` copy of the frozen broadcast positions (meaningful where masked)."""
+        return self._broadcast.T.reshape(self.n_envs, self.n_agents, 3).copy()
+
+    def cut_thrust(self, mask: np.ndarray) -> None:
+        """Set thrust p and its rate ṗ to zero for the agents in ``mask (B, N)``: they fall.
+
+        Raises
+        ------
+        ValueError
+            If the mask has the wrong size.
+        """
+        flat = np.asarray(mask, dtype=bool).reshape(-1)
+        if flat.size != self._x.shape[1]:
+            raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
+        self._x[THRUST, flat] = 0.0
+        self._x[THRUST_RATE, flat] = 0.0
+
     def set_networks(self, networks: Sequence[TransportNetwork]) -> None:
         """Replace the DNN of every env (same N), e.g. when faults become known mid-flight."""
         reference = SwarmReference(list(networks), self.reference.altitude)
@@ -352,12 +419,12 @@ class Simulator:
     @property
     def positions(self) -> np.ndarray:
         """``(B, N, 3)`` copy of the positions (m)."""
-        return self._x[0:3].T.reshape(self.n_envs, self.n_agents, 3).copy()
+        return self._x[POS].T.reshape(self.n_envs, self.n_agents, 3).copy()
 
     @property
     def velocities(self) -> np.ndarray:
         """``(B, N, 3)`` copy of the velocities (m/s)."""
-        return self._x[3:6].T.reshape(self.n_envs, self.n_agents, 3).copy()
+        return self._x[VEL].T.reshape(self.n_envs, self.n_agents, 3).copy()
 
     def setpoints(self, t: float | None = None) -> np.ndarray:
         """``(B, N, 3)`` ideal set points s(t) of every env (z = h in planar missions)."""
@@ -383,7 +450,7 @@ class Simulator:
 
     def _reference_now(self, x: np.ndarray, t: float, out: np.ndarray | None = None) -> np.ndarray:
         """Reference ``(3, B·N)`` seen by the agents: stale broadcasts in, overrides applied."""
-        seen = x[0:3]
+        seen = x[POS]
         if self._any_stale:
             np.copyto(self._seen, seen)
             seen = self._seen
@@ -467,23 +534,46 @@ class Simulator:
                 f"t = {self.t:.3f} s"
             )
 
-    def run(self, duration: float, record_every: float = 0.1) -> Trajectory:
-        """Simulate ``duration`` seconds from the current time and record the flight.
+    def run(
+        self,
+        duration: float,
+        record_every: float = 0.1,
+        *,
+        after_step: Callable[[], None] | None = None,
+    ) -> Trajectory:
+        """Simulate ``duration`` seconds from the current time on the configured reference.
 
         Parameters
         ----------
         duration
-            Seconds to simulate (rounded to whole control periods).
+            Seconds to simulate, > 0 and a whole number of control periods.
         record_every
-            Recording interval (s), rounded to whole control periods; the first frame is the
-            current state.
+            Recording interval (s), rounded to whole control periods (at least one); the
+            first frame is the current state, the last the final one.
+        after_step
+            Called after every control period (the episode engine advances faults there).
 
         Returns
         -------
         Trajectory
+
+        Raises
+        ------
+        ValueError
+            If ``duration`` is not positive and finite or not a whole number of control
+            periods, or ``record_every`` is not positive.
         """
-        period = self.config.dt * self.config.substeps
+        period = self.config.period
+        if not (np.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration must be finite and > 0 s, got {duration!r}")
+        if not (np.isfinite(record_every) and record_every > 0):
+            raise ValueError(f"record_every must be finite and > 0 s, got {record_every!r}")
         steps = round(duration / period)
+        if steps < 1 or abs(steps * period - duration) > 1e-9 * max(1.0, duration):
+            raise ValueError(
+                f"duration {duration:g} s is not a whole number of control periods of "
+                f"{period:g} s (nearest: {max(steps, 1) * period:g} s)"
+            )
         stride = max(1, round(record_every / period))
         times, pos, vel, sps = [], [], [], []
 
@@ -496,6 +586,8 @@ class Simulator:
         record()
         for k in range(1, steps + 1):
             self.step()
+            if after_step is not None:
+                after_step()
             if k % stride == 0 or k == steps:
                 record()
         return Trajectory(np.array(times), np.stack(pos), np.stack(vel), np.stack(sps))

@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from swarm_cover_env.core.roles import Role
+
 __all__ = [
     "AWARENESS",
     "FAULT_MODES",
@@ -43,6 +45,7 @@ __all__ = [
 
 FAULT_MODES = ("static", "freeze", "drift", "random-walk", "adversarial", "silent", "crash")
 AWARENESS = ("known", "unknown")
+_MOVING_MODES = ("drift", "random-walk", "adversarial")  # desired position changes with time
 
 
 @dataclass(frozen=True)
@@ -276,6 +279,30 @@ class FaultSchedule:
             setattr(self, name, np.concatenate([getattr(self, name), getattr(other, name)]))
         self.modes = self.modes + other.modes
 
+    def positions_at_onset(self, agents: np.ndarray) -> np.ndarray:
+        """``(k, 3)`` positions the faulty ``agents`` had at their onset.
+
+        Raises
+        ------
+        ValueError
+            If an agent is not in this schedule.
+        """
+        row = {int(a): i for i, a in enumerate(self.agents)}
+        missing = [int(a) for a in agents if int(a) not in row]
+        if missing:
+            raise ValueError(f"agent {missing[0]} is not faulty in this schedule")
+        return self.onset_positions[[row[int(a)] for a in agents]]
+
+    def settled(self, t: float) -> bool:
+        """Whether stepping at ``t`` or later changes nothing any more.
+
+        True once every fault has started and none moves with time (static, freeze, silent,
+        crash after its thrust cut): overrides, broadcasts and the known set stay as they are.
+        """
+        if not np.all(self.active):
+            return False
+        return not any(mode in _MOVING_MODES for mode in self.modes)
+
     def known_agents(self, t: float) -> np.ndarray:
         """Faulty agents whose fault the network knows at time t (built into V_u)."""
         return self.agents[self.aware & (self.onsets <= t + 1e-9)]
@@ -364,5 +391,7 @@ class FaultSchedule:
 
 
 def eligible_agents(roles: np.ndarray, exclude: Sequence[int] = ()) -> np.ndarray:
-    """Agents that may be faulty: cooperative ones (role 2), minus ``exclude``."""
-    return np.setdiff1d(np.flatnonzero(roles == 2), np.asarray(exclude, dtype=np.int64))
+    """Agents that may be faulty: cooperative ones, minus ``exclude``, sorted ``(k,)`` int64."""
+    return np.setdiff1d(
+        np.flatnonzero(roles == Role.COOPERATIVE), np.asarray(exclude, dtype=np.int64)
+    )

@@ -1,7 +1,7 @@
 """The paper's mission (Section VII) end to end: build, fly, measure; batched over seeds.
 
 :func:`run_missions` builds the DNN transport for each seed of a scenario, flies all seeds at
-once in one :class:`~swarm_cover_env.sim.Simulator` (B = number of seeds) and measures each
+once in one :class:`~swarm_cover_env.core.sim.Simulator` (B = number of seeds) and measures each
 with the paper's convergence rule. The ``swarm-cover run`` command prints and draws the result.
 """
 
@@ -14,10 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from swarm_cover_env import metrics
-from swarm_cover_env.scenarios import Scenario, make_scenario
-from swarm_cover_env.sim import SimConfig, Simulator, Trajectory
-from swarm_cover_env.transport import TransportNetwork, build_network
+from swarm_cover_env.core import metrics
+from swarm_cover_env.core.episode import Episode, EpisodeConfig
+from swarm_cover_env.core.registry import make_scenario
+from swarm_cover_env.core.scenarios import Scenario
+from swarm_cover_env.core.sim import SimConfig, Trajectory
+from swarm_cover_env.core.transport import TransportNetwork
 
 __all__ = ["MissionResult", "run_missions"]
 
@@ -115,25 +117,29 @@ def run_missions(
     tf: float = 15.0,
     margin: float = metrics.DEFAULT_MARGIN,
     record_every: float = 0.1,
+    faults: Any = (),
 ) -> list[MissionResult]:
-    """Fly a scenario for each seed (batched) and measure it.
+    """Fly a scenario for each seed (batched in one :class:`Episode`) and measure it.
 
     Parameters
     ----------
     scenario
         Scenario name / file path, or a :class:`Scenario` (then ``seeds`` must have one entry).
     seeds
-        Formation seeds; all are simulated together (B = len(seeds)).
+        Formation seeds; all are simulated together (B = len(seeds)). Seed s also seeds the
+        fault draws of its swarm.
     duration
-        Mission length T (s); the paper uses 25 s.
+        Mission length T (s), a whole number of control periods; the paper uses 25 s.
     config
         Simulator settings (default: dt = 0.01 s, "exact" reference, λ = 2).
     mode, empty, tf
-        DNN options, see :func:`~swarm_cover_env.transport.build_network`.
+        DNN options, see :func:`~swarm_cover_env.core.transport.build_network`.
     margin
         Convergence margin (0.1 = 10 %).
     record_every
         Recording interval (s).
+    faults
+        Extra fault specs for every seed (see :class:`~swarm_cover_env.core.faults.FaultSpec`).
 
     Returns
     -------
@@ -143,36 +149,37 @@ def run_missions(
     Raises
     ------
     ValueError
-        If ``seeds`` is empty, or several seeds are given with a Scenario object, or the
-        seeds' formations differ in size.
+        If ``seeds`` is empty or negative, several seeds are given with a Scenario object, the
+        seeds' formations differ in size, or ``duration`` is not a whole number of periods.
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds must not be empty")
+    if min(seeds) < 0:
+        raise ValueError(f"seeds must be >= 0, got {min(seeds)}")
     if isinstance(scenario, Scenario):
         if len(seeds) != 1:
             raise ValueError("a Scenario object is one formation: pass exactly one seed")
         scenarios = [scenario]
     else:
         scenarios = [make_scenario(scenario, seed=s) for s in seeds]
-    networks, build_times = [], []
-    for scen in scenarios:
-        started = time.perf_counter()
-        networks.append(
-            build_network(
-                scen.positions, scen.targets, scen.uncooperative, mode=mode, empty=empty, tf=tf
-            )
-        )  # type: ignore[arg-type]
-        build_times.append(time.perf_counter() - started)
-    sim = Simulator(networks, config, altitude=scenarios[0].altitude)
     started = time.perf_counter()
-    trajectory: Trajectory = sim.run(duration, record_every=record_every)
+    episode = Episode(
+        scenarios,
+        EpisodeConfig(sim=config or SimConfig(), tf=tf, mode=mode, empty=empty),
+        faults=faults,
+        rngs=[np.random.default_rng(s) for s in seeds],
+    )
+    build_seconds = (time.perf_counter() - started) / len(seeds)
+    started = time.perf_counter()
+    trajectory: Trajectory = episode.run(duration, record_every=record_every)
     sim_seconds = (time.perf_counter() - started) / len(seeds)
     results = []
-    for env, (seed, scen, net) in enumerate(zip(seeds, scenarios, networks, strict=True)):
+    for env, (seed, scen) in enumerate(zip(seeds, scenarios, strict=True)):
+        net = episode.networks[env]
         pos = trajectory.positions[:, env]
         sps = trajectory.setpoints[:, env]
-        coop = net.cooperative
+        coop = np.setdiff1d(net.cooperative, episode.active_faulty(env))
         rates = metrics.convergence_rate(pos, scen.zone, coop, margin)
         inside = metrics.converged(pos[-1], scen.zone, margin)
         coop_mask = np.zeros(net.n_agents, dtype=bool)
@@ -193,8 +200,8 @@ def run_missions(
                 time_to_90=float(metrics.time_to_rate(trajectory.times, rates, 0.9)),
                 max_final_error=float(metrics.final_error(pos[-1], net.final_positions).max()),
                 max_tracking_error=float(metrics.tracking_error(pos, sps).max()),
-                singular_agents=np.flatnonzero(sim.singular[env]),
-                build_seconds=build_times[env],
+                singular_agents=np.flatnonzero(episode.sim.singular[env]),
+                build_seconds=build_seconds,
                 sim_seconds=sim_seconds,
             )
         )

@@ -1,6 +1,6 @@
 """DNN transport: target abstraction, barycentric weights, weight schedule and global set points.
 
-Paper Sections IV-V. Given a :class:`~swarm_cover_env.network.DNNGraph`:
+Paper Sections IV-V. Given a :class:`~swarm_cover_env.core.network.DNNGraph`:
 
 * final desired positions ``p_i`` (eqs. Di, pi) in layer order, mentors first: ``D_i`` is the set
   of target samples in the closed simplex of the mentors' final positions and ``p_i`` their mean.
@@ -28,8 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from swarm_cover_env._validation import as_finite_array
-from swarm_cover_env.network import (
+from swarm_cover_env.core.network import (
     DNNGraph,
     Mode,
     _barycentric,
@@ -38,6 +37,7 @@ from swarm_cover_env.network import (
     barycentric_inverse,
     build_dnn,
 )
+from swarm_cover_env.core.validation import as_finite_array
 
 __all__ = [
     "EMPTY_RULES",
@@ -214,7 +214,7 @@ class TransportNetwork:
     Attributes
     ----------
     graph
-        The :class:`~swarm_cover_env.network.DNNGraph` (layers and mentors).
+        The :class:`~swarm_cover_env.core.network.DNNGraph` (layers and mentors).
     targets
         ``(M, n)`` target samples ``D`` actually used (after any drop).
     final_positions
@@ -476,7 +476,7 @@ def build_network(
     Raises
     ------
     ValueError
-        For bad positions (see :func:`~swarm_cover_env.network.build_dnn`), an empty or
+        For bad positions (see :func:`~swarm_cover_env.core.network.build_dnn`), an empty or
         mis-shaped target set, targets outside the leading polytope, an unknown rule, bad times,
         or a mentor simplex that is flat in the final configuration (the agent is named).
     """

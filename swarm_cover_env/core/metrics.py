@@ -12,7 +12,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from swarm_cover_env.scenarios import TargetZone
+from swarm_cover_env.core.zones import TargetZone
 
 __all__ = [
     "DEFAULT_MARGIN",

@@ -1,0 +1,77 @@
+"""The action map: per-agent actions in [-1, 1]^n to desired positions, and back.
+
+Every mode is ``desired = base + a · scale``:
+
+==========  =================================  ================================
+mode        base                               scale
+==========  =================================  ================================
+offset      the agent's own position r_i       ``ActionConfig.max_offset`` (m)
+residual    the DNN reference r_{i,d}          ``ActionConfig.max_offset`` (m)
+absolute    the zone centre                    the workspace scale L (m)
+==========  =================================  ================================
+
+so the DNN transport is ``a = (r_{i,d} − base) / scale`` in any mode (zero in residual mode),
+and a scripted policy commands positions through :meth:`ActionMap.actions` without knowing
+the mode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm_cover_env.config import ActionConfig
+
+__all__ = ["ActionMap"]
+
+
+@dataclass(frozen=True)
+class ActionMap:
+    """The affine map between actions and desired positions of one episode.
+
+    Attributes
+    ----------
+    config
+        Mode and offset scale.
+    zone_center
+        ``(n,)`` centre of the target zone (m).
+    workspace_scale
+        L: the largest initial distance to the zone centre (m), the scale of absolute actions.
+    """
+
+    config: ActionConfig
+    zone_center: np.ndarray
+    workspace_scale: float
+
+    @property
+    def scale(self) -> float:
+        """Metres per unit of action."""
+        if self.config.mode == "absolute":
+            return self.workspace_scale
+        return self.config.max_offset
+
+    def base(self, positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """``(N, n)`` point that the zero action commands, from positions and reference."""
+        if self.config.mode == "offset":
+            return positions
+        if self.config.mode == "residual":
+            return reference
+        return np.broadcast_to(self.zone_center, positions.shape)
+
+    def desired(
+        self, actions: np.ndarray, positions: np.ndarray, reference: np.ndarray
+    ) -> np.ndarray:
+        """``(N, n)`` desired positions ``base + a · scale`` for ``(N, n)`` actions in [-1, 1]."""
+        return self.base(positions, reference) + actions * self.scale
+
+    def actions(
+        self, desired: np.ndarray, positions: np.ndarray, reference: np.ndarray
+    ) -> np.ndarray:
+        """``(N, n)`` float32 actions commanding ``desired``, clipped to [-1, 1].
+
+        A desired position farther than the mode allows is approached along its direction
+        component-wise (the clip).
+        """
+        raw = (desired - self.base(positions, reference)) / self.scale
+        return np.clip(raw, -1.0, 1.0).astype(np.float32)

@@ -1,0 +1,236 @@
+"""Environment settings: frozen dataclasses with units and range checks.
+
+:class:`EnvConfig` holds everything an environment is built with (scenario, physics step,
+control period, mission time, DNN options, faults) and the three sub-configurations of the
+observation, the action map and the reward. It is plain data: saving it with a trained model
+and building the env from it again gives the same environment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_cover_env.core.episode import DEFAULT_MAX_TILT, EpisodeConfig
+from swarm_cover_env.core.faults import parse_fault_spec
+from swarm_cover_env.core.scenarios import Scenario
+from swarm_cover_env.core.sim import SimConfig
+
+__all__ = [
+    "ACTION_MODES",
+    "ActionConfig",
+    "EnvConfig",
+    "ObservationConfig",
+    "RewardConfig",
+    "config_from_kwargs",
+]
+
+ACTION_MODES = ("offset", "residual", "absolute")
+
+
+def _check(condition: bool, message: str) -> None:
+    if not condition:
+        raise ValueError(message)
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """Observation settings.
+
+    Attributes
+    ----------
+    k_neighbors
+        Number of nearest agents observed (relative position and velocity), >= 0.
+    sensing_radius
+        Radius (m) within which an agent senses target samples, > 0.
+    """
+
+    k_neighbors: int = 4
+    sensing_radius: float = 8.0
+
+    def __post_init__(self) -> None:
+        _check(
+            int(self.k_neighbors) == self.k_neighbors and self.k_neighbors >= 0,
+            f"ObservationConfig.k_neighbors must be a whole number >= 0, got {self.k_neighbors}",
+        )
+        _check(
+            np.isfinite(self.sensing_radius) and self.sensing_radius > 0,
+            f"ObservationConfig.sensing_radius must be > 0, got {self.sensing_radius}",
+        )
+
+
+@dataclass(frozen=True)
+class ActionConfig:
+    """Action settings.
+
+    Attributes
+    ----------
+    mode
+        ``"offset"``: ``r_d = r_i + a·max_offset``; ``"residual"``: ``r_d = DNN reference +
+        a·max_offset``; ``"absolute"``: ``r_d = zone centre + a·L`` (L the workspace scale).
+    max_offset
+        Offset scale (m) of the offset and residual modes, > 0.
+    """
+
+    mode: str = "offset"
+    max_offset: float = 10.0
+
+    def __post_init__(self) -> None:
+        _check(
+            self.mode in ACTION_MODES,
+            f"ActionConfig.mode must be one of {ACTION_MODES}, got {self.mode!r}",
+        )
+        _check(
+            np.isfinite(self.max_offset) and self.max_offset > 0,
+            f"ActionConfig.max_offset must be > 0, got {self.max_offset}",
+        )
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms (per agent and step); see the table in :class:`SwarmCoverEnv`.
+
+    Attributes
+    ----------
+    coverage
+        Weight of the team coverage term (decrease of the Lloyd cost, normalized by its
+        initial value: an episode sums to ``(H_0 − H_T) / H_0``).
+    in_zone
+        Weight of being inside the zone scaled by ``1 + margin`` (sums to at most the weight).
+    collision
+        Weight of the penalty per neighbour closer than ``safety_distance``.
+    safety_distance
+        Collision distance (m).
+    effort
+        Weight of the action-effort penalty ``‖a‖²``.
+    local_mix
+        0: every agent gets the team mean of the local terms; 1: its own local terms.
+    margin
+        Convergence margin (0.1 = the paper's 10 %).
+    """
+
+    coverage: float = 1.0
+    in_zone: float = 1.0
+    collision: float = 1.0
+    safety_distance: float = 1.0
+    effort: float = 0.05
+    local_mix: float = 0.5
+    margin: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("coverage", "in_zone", "collision", "effort", "margin"):
+            value = getattr(self, name)
+            _check(
+                np.isfinite(value) and value >= 0,
+                f"RewardConfig.{name} must be finite and >= 0, got {value}",
+            )
+        _check(
+            np.isfinite(self.safety_distance) and self.safety_distance > 0,
+            f"RewardConfig.safety_distance must be > 0, got {self.safety_distance}",
+        )
+        _check(
+            0.0 <= self.local_mix <= 1.0,
+            f"RewardConfig.local_mix must be in [0, 1], got {self.local_mix}",
+        )
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Environment settings (all times in seconds).
+
+    Attributes
+    ----------
+    scenario
+        Scenario name, ``.toml`` path, or :class:`~swarm_cover_env.core.scenarios.Scenario`.
+    scenario_overrides
+        Keyword overrides of a named scenario (e.g. ``{"n_uncooperative": 3}``).
+    randomize_formation
+        Draw a new formation from the reset seed every episode (N stays fixed); else the
+        scenario's seed-0 formation every episode.
+    dt
+        Physics step (RK4). The default 0.05 s keeps the closed loop within 1e-4 m of the
+        linear chain (benchmarks/bench_env.py checks it).
+    control_period
+        Period of one env step (a multiple of dt).
+    mission_time
+        Episode length T; truncation after ``round(T / control_period)`` steps.
+    tf, lam, mode, empty
+        DNN schedule end, closed-loop pole, Algorithm-2 reading and empty-D_i rule.
+    max_tilt
+        Roll or pitch beyond this (rad) terminates an agent (crash).
+    observation, action, reward
+        Sub-configurations.
+    faults
+        Fault specs sampled every episode (FaultSpec, dict or text such as ``"freeze:2@5"``).
+    """
+
+    scenario: str | Path | Scenario = "small"
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
+    randomize_formation: bool = True
+    dt: float = 0.05
+    control_period: float = 0.1
+    mission_time: float = 25.0
+    tf: float = 15.0
+    lam: float = 2.0
+    mode: str = "prune"
+    empty: str = "nearest"
+    max_tilt: float = DEFAULT_MAX_TILT
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    action: ActionConfig = field(default_factory=ActionConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    faults: tuple[Any, ...] = ()
+
+    def __post_init__(self) -> None:
+        self.episode_config()  # the physics and DNN settings check themselves
+        _check(
+            np.isfinite(self.mission_time) and self.mission_time >= self.control_period,
+            f"EnvConfig.mission_time must be >= control_period, got {self.mission_time}",
+        )
+        object.__setattr__(self, "faults", tuple(parse_fault_spec(f) for f in self.faults))
+
+    def episode_config(self) -> EpisodeConfig:
+        """The engine settings: RK4 at ``dt``, the reference held over ``control_period``.
+
+        Raises
+        ------
+        ValueError
+            If ``dt``, ``control_period``, ``lam``, ``tf``, ``mode``, ``empty`` or ``max_tilt``
+            is out of range (the field is named).
+        """
+        try:
+            sim = SimConfig(
+                dt=self.dt, control_period=self.control_period, reference="hold", lam=self.lam
+            )
+            return EpisodeConfig(
+                sim=sim, tf=self.tf, mode=self.mode, empty=self.empty, max_tilt=self.max_tilt
+            )
+        except ValueError as exc:
+            raise ValueError(f"EnvConfig: {exc}") from None
+
+    @property
+    def max_steps(self) -> int:
+        """Env steps per episode."""
+        return round(self.mission_time / self.control_period)
+
+
+def config_from_kwargs(config: EnvConfig | None, kwargs: dict[str, Any]) -> EnvConfig:
+    """``config`` (default :class:`EnvConfig`) with the fields in ``kwargs`` replaced.
+
+    Raises
+    ------
+    TypeError
+        If a keyword is not an EnvConfig field (the fields are listed).
+    """
+    base = config or EnvConfig()
+    names = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(kwargs) - names)
+    if unknown:
+        raise TypeError(
+            f"SwarmCoverEnv got unexpected keyword argument(s) {unknown}; "
+            f"EnvConfig fields: {sorted(names)}"
+        )
+    return dataclasses.replace(base, **kwargs) if kwargs else base

@@ -1,0 +1,334 @@
+"""One engine for a flight: scenarios, DNN networks, fault schedules and the simulator of B swarms.
+
+:class:`Episode` owns everything that changes during a flight and advances it together:
+
+* the B :class:`~swarm_cover_env.core.scenarios.Scenario` objects (same N and n);
+* the fault schedule of each swarm: the scenario's own uncooperative agents (static faults,
+  known from t = 0: paper Scenario 2) followed by any extra :class:`FaultSpec`;
+* the DNN transport network of each swarm, rebuilt as the Actual DNN (paper Section III-B)
+  whenever the set of *known* faulty agents changes;
+* the batched :class:`~swarm_cover_env.core.sim.Simulator`.
+
+Every front end drives this one object: :func:`~swarm_cover_env.core.mission.run_missions`
+(the paper's mission, B = number of formation seeds), the PettingZoo environment (B = 1, with
+actions as desired positions) and, through it, the baselines and the vector environments.
+The order within a step is fixed: integrate one control period, then advance the fault
+behaviours to the new time (onsets, overrides, frozen broadcasts, thrust cuts) and rebuild
+networks whose known faulty set changed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from swarm_cover_env.core.dynamics import EULER, POS
+from swarm_cover_env.core.faults import (
+    FaultSchedule,
+    FaultSpec,
+    eligible_agents,
+    parse_fault_spec,
+)
+from swarm_cover_env.core.network import build_dnn
+from swarm_cover_env.core.roles import Role
+from swarm_cover_env.core.scenarios import Scenario
+from swarm_cover_env.core.sim import SimConfig, Simulator, Trajectory
+from swarm_cover_env.core.transport import EMPTY_RULES, TransportNetwork, build_network
+
+__all__ = ["DEFAULT_MAX_TILT", "Episode", "EpisodeConfig"]
+
+DEFAULT_MAX_TILT = float(np.deg2rad(80.0))  # rad; beyond it an agent counts as crashed
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """How an episode is flown.
+
+    Attributes
+    ----------
+    sim
+        Simulator settings (step, control period, reference mode, poles).
+    tf
+        End of the weight schedule (s), paper Section V (t0 = 0).
+    mode
+        Reading of Algorithm 2 for uncooperative agents: ``"prune"`` or ``"clamp-first"``.
+    empty
+        Rule for an empty target set ``D_i`` (``"nearest"``, ``"centroid"``, ``"initial"``).
+    max_tilt
+        Roll or pitch beyond this (rad) counts as a crash, in (0, π/2).
+
+    Raises
+    ------
+    ValueError
+        On an unknown mode or rule, ``tf <= 0`` or a tilt out of range.
+    """
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    tf: float = 15.0
+    mode: str = "prune"
+    empty: str = "nearest"
+    max_tilt: float = DEFAULT_MAX_TILT
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("prune", "clamp-first"):
+            raise ValueError(f"mode must be 'prune' or 'clamp-first', got {self.mode!r}")
+        if self.empty not in EMPTY_RULES:
+            raise ValueError(f"empty must be one of {EMPTY_RULES}, got {self.empty!r}")
+        if not (np.isfinite(self.tf) and self.tf > 0):
+            raise ValueError(f"tf must be finite and > 0 s, got {self.tf!r}")
+        if not 0 < self.max_tilt < np.pi / 2:
+            raise ValueError(f"max_tilt must be in (0, pi/2) rad, got {self.max_tilt!r}")
+
+
+def _as_specs(faults: Any) -> list[FaultSpec]:
+    if isinstance(faults, FaultSpec | dict | str):
+        faults = [faults]
+    return [parse_fault_spec(f) for f in faults]
+
+
+class Episode:
+    """B swarms flown together, with their networks and faults.
+
+    Parameters
+    ----------
+    scenarios
+        B scenarios with the same N, n and altitude.
+    config
+        :class:`EpisodeConfig`.
+    faults
+        Extra fault specs (FaultSpec, dict or text), applied to every swarm after the scenario's
+        own static uncooperative agents. Drawn agents come from each swarm's generator.
+    rngs
+        One generator per swarm (fault draws, drift directions, random walks); default
+        ``np.random.default_rng(0)`` for each.
+
+    Attributes
+    ----------
+    scenarios, networks, schedules
+        Per swarm: the problem, its current DNN transport, its fault schedule.
+    sim
+        The batched simulator.
+    nominal_roles
+        ``(B, N)`` roles in the Nominal DNN (no uncooperative agent): who may become faulty.
+
+    Raises
+    ------
+    ValueError
+        If the scenarios differ in size, dimension or altitude, ``rngs`` has the wrong length,
+        a fault names an agent that cannot be faulty, or a network cannot be built.
+    """
+
+    def __init__(
+        self,
+        scenarios: Scenario | Sequence[Scenario],
+        config: EpisodeConfig | None = None,
+        *,
+        faults: Any = (),
+        rngs: Sequence[np.random.Generator] | None = None,
+    ) -> None:
+        scens = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+        if not scens:
+            raise ValueError("scenarios must hold at least one Scenario")
+        first = scens[0]
+        for k, scen in enumerate(scens):
+            if (scen.n_agents, scen.dim, scen.altitude) != (
+                first.n_agents,
+                first.dim,
+                first.altitude,
+            ):
+                raise ValueError(
+                    f"scenarios[{k}] has (N, n, altitude) = "
+                    f"{(scen.n_agents, scen.dim, scen.altitude)}, scenarios[0] has "
+                    f"{(first.n_agents, first.dim, first.altitude)}"
+                )
+        if rngs is None:
+            rngs = [np.random.default_rng(0) for _ in scens]
+        if len(rngs) != len(scens):
+            raise ValueError(f"rngs must hold {len(scens)} generators, got {len(rngs)}")
+        self.config = config or EpisodeConfig()
+        self.scenarios = scens
+        self.rngs = list(rngs)
+        self.n_envs, self.n_agents, self.dim = len(scens), first.n_agents, first.dim
+        self.altitude = first.altitude
+        specs = _as_specs(faults)
+        self.nominal_roles = np.stack(
+            [
+                build_dnn(s.positions, s.target_center, (), mode=self.config.mode).roles
+                for s in scens
+            ]
+        )
+        self.schedules = [self._schedule(k, scen, specs) for k, scen in enumerate(scens)]
+        self._known = [sched.known_agents(0.0) for sched in self.schedules]
+        self.networks = [self._build(k, known) for k, known in enumerate(self._known)]
+        self.sim = Simulator(self.networks, self.config.sim, altitude=self.altitude)
+        self._apply_faults()
+
+    # Construction ------------------------------------------------------------------------
+    def lift(self, points: np.ndarray) -> np.ndarray:
+        """``(K, 3)`` copies of ``(K, n)`` points, z = altitude h in planar missions."""
+        out = np.zeros((len(points), 3))
+        out[:, : self.dim] = points
+        if self.dim == 2:
+            out[:, 2] = self.altitude
+        return out
+
+    def _schedule(self, k: int, scen: Scenario, extra: list[FaultSpec]) -> FaultSchedule:
+        own = [FaultSpec(mode="static", agents=scen.uncooperative)] if scen.uncooperative else []
+        eligible = eligible_agents(self.nominal_roles[k])
+        resolved, taken = [], np.zeros(0, dtype=np.int64)
+        for spec in own + extra:
+            pool = np.setdiff1d(eligible, taken) if spec.agents is None else eligible
+            chosen = spec.resolve(pool, self.rngs[k])
+            resolved.append((spec, chosen))
+            taken = np.union1d(taken, chosen)
+        center = self.lift(scen.zone.center[None])[0]
+        return FaultSchedule.from_specs(
+            resolved, self.lift(scen.positions), center, self.dim == 2, self.rngs[k]
+        )
+
+    def _build(self, k: int, uncooperative: np.ndarray) -> TransportNetwork:
+        scen, cfg = self.scenarios[k], self.config
+        return build_network(
+            scen.positions,
+            scen.targets,
+            uncooperative,
+            mode=cfg.mode,  # type: ignore[arg-type]
+            empty=cfg.empty,  # type: ignore[arg-type]
+            tf=cfg.tf,
+        )
+
+    # State -------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Mission time (s)."""
+        return self.sim.t
+
+    def roles(self) -> np.ndarray:
+        """``(B, N)`` int8 roles now: the networks' roles, active faulty agents uncooperative."""
+        roles = np.stack([net.graph.roles for net in self.networks])
+        for k, sched in enumerate(self.schedules):
+            roles[k, sched.agents[sched.active]] = Role.UNCOOPERATIVE
+        return roles
+
+    def active_faulty(self, k: int = 0) -> np.ndarray:
+        """Sorted agents of swarm ``k`` whose fault has started."""
+        sched = self.schedules[k]
+        return np.sort(sched.agents[sched.active])
+
+    def crashed(self) -> np.ndarray:
+        """``(B, N)`` bool: below the ground, tilted beyond ``max_tilt``, or singular control."""
+        state = self.sim.state
+        tilt = np.abs(state[..., EULER][..., :2]).max(axis=-1)
+        return (state[..., POS][..., 2] < 0.0) | (tilt > self.config.max_tilt) | self.sim.singular
+
+    # Advancing ---------------------------------------------------------------------------
+    def step(self, desired: np.ndarray | None = None) -> None:
+        """Advance one control period, then the fault behaviours.
+
+        Parameters
+        ----------
+        desired
+            None: the DNN reference; else ``(B, N, 3)`` desired positions held over the period
+            (agents driven by faults follow their override either way).
+
+        Raises
+        ------
+        ValueError, FloatingPointError
+            As :meth:`Simulator.step <swarm_cover_env.core.sim.Simulator.step>`.
+        """
+        self.sim.step(desired)
+        self._apply_faults()
+
+    def run(self, duration: float, record_every: float = 0.1) -> Trajectory:
+        """Fly ``duration`` seconds on the DNN reference and record it (see ``Simulator.run``)."""
+        return self.sim.run(duration, record_every, after_step=self._apply_faults)
+
+    def inject(
+        self,
+        spec: FaultSpec | dict[str, Any] | str,
+        k: int = 0,
+        *,
+        exclude: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Inject a fault into swarm ``k`` now; its onset is ``max(spec.onset, t)``.
+
+        Parameters
+        ----------
+        spec
+            The fault (FaultSpec, dict of its fields, or text such as ``"drift:2@5"``).
+        k
+            Swarm index.
+        exclude
+            Agents that cannot be chosen or named (e.g. agents already lost).
+
+        Returns
+        -------
+        numpy.ndarray
+            The faulty agents.
+
+        Raises
+        ------
+        ValueError
+            If a named agent cannot be faulty or already is, or too many are asked.
+        """
+        spec = parse_fault_spec(spec)
+        spec = dataclasses.replace(spec, onset=max(spec.onset, self.t))
+        sched = self.schedules[k]
+        if spec.agents is not None:
+            clash = np.intersect1d(spec.agents, sched.agents)
+            if len(clash):
+                raise ValueError(f"agent {int(clash[0])} is already faulty")
+        pool = np.setdiff1d(eligible_agents(self.nominal_roles[k]), sched.agents)
+        if exclude is not None:
+            pool = np.setdiff1d(pool, np.asarray(exclude, dtype=np.int64))
+        chosen = spec.resolve(pool, self.rngs[k])
+        extra = FaultSchedule.from_specs(
+            [(spec, chosen)],
+            sched.initial_positions,
+            sched.zone_center,
+            self.dim == 2,
+            self.rngs[k],
+        )
+        sched.extend(extra)
+        self._apply_faults()
+        return chosen
+
+    def _apply_faults(self) -> None:
+        """Advance every swarm's faults to ``t``; rebuild networks whose known set changed."""
+        t, period = self.sim.t, self.config.sim.period
+        live = [k for k, s in enumerate(self.schedules) if len(s.agents) and not s.settled(t)]
+        if not live:
+            return
+        positions = self.sim.positions
+        mask = self.sim.override_mask()
+        target = self.sim.override_targets()
+        stale = self.sim.broadcast_mask()
+        broadcast = self.sim.broadcast_positions()
+        cut = np.zeros((self.n_envs, self.n_agents), dtype=bool)
+        rebuilt = False
+        for k in live:
+            sched = self.schedules[k]
+            driven, desired, silent, crashes = sched.step(t, positions[k], period)
+            known = sched.known_agents(t)
+            if not np.array_equal(known, self._known[k]):
+                self._known[k] = known
+                self.networks[k] = self._build(k, known)
+                rebuilt = True
+            mask[k] = False
+            mask[k, driven] = True
+            target[k, driven] = desired
+            stale[k] = False
+            if len(silent):
+                stale[k, silent] = True
+                broadcast[k, silent] = sched.positions_at_onset(silent)
+            cut[k, crashes] = True
+        if rebuilt:
+            self.sim.set_networks(self.networks)
+        self.sim.set_overrides(mask, target)
+        self.sim.set_broadcast(stale, broadcast)
+        if cut.any():
+            self.sim.cut_thrust(cut)

@@ -1,0 +1,204 @@
+"""Initial formations: boundary agents on a convex polytope and a Poisson-disk interior fill.
+
+The paper's scenarios (Section VII) place the boundary agents on a regular polygon and the
+other agents inside it; :func:`polygon_formation` builds such a formation in 2D and
+:func:`polytope_formation` its 3D analogue on a regular polytope. Rows ``0 .. N_B - 1`` are
+the boundary agents, the rest the interior.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from scipy.spatial import ConvexHull
+from scipy.stats import qmc
+
+from swarm_cover_env.core.validation import as_finite_array, check_positive
+
+__all__ = ["POLYTOPES", "polygon_formation", "polytope_formation"]
+
+
+def _fill_interior(
+    inside: Callable[[np.ndarray], np.ndarray],
+    low: np.ndarray,
+    high: np.ndarray,
+    count: int,
+    min_separation: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Draw ``count`` points where ``inside`` holds, Poisson-disk spaced by ``min_separation``.
+
+    With ``min_separation == 0`` points are uniform (rejection sampling), which scales to 1e5+.
+    """
+    dim = len(low)
+    if count == 0:
+        return np.zeros((0, dim))
+    if min_separation == 0:
+        out: list[np.ndarray] = []
+        have = 0
+        while have < count:
+            batch = rng.uniform(low, high, size=(2 * (count - have) + 16, dim))
+            batch = batch[inside(batch)]
+            out.append(batch)
+            have += len(batch)
+        return np.concatenate(out)[:count]
+    side = float(np.max(high - low))
+    engine = qmc.PoissonDisk(d=dim, radius=min_separation / side, rng=rng)
+    # Bridson's sampler grows the set sequentially; a modest oversample of the box is enough
+    # (filling the whole box is several times slower). Fall back to a full fill if short.
+    probe = low + side * rng.random((4096, dim))
+    inside_fraction = max(inside(probe).mean(), 1e-3)
+    candidates = low + side * engine.random(int(np.ceil(2.0 * count / inside_fraction)) + 8)
+    candidates = candidates[inside(candidates)]
+    if len(candidates) < count:
+        engine.reset()
+        candidates = low + side * engine.fill_space()
+        candidates = candidates[inside(candidates)]
+    if len(candidates) < count:
+        raise ValueError(
+            f"min_separation={min_separation} m leaves room for {len(candidates)} interior agents,"
+            f" {count} requested; lower min_separation or enlarge the formation"
+        )
+    chosen = rng.choice(len(candidates), size=count, replace=False)
+    return candidates[np.sort(chosen)]
+
+
+def polygon_formation(
+    n_agents: int,
+    n_boundary: int,
+    radius: float,
+    rng: np.random.Generator,
+    *,
+    min_separation: float = 4.0,
+    edge_margin: float | None = None,
+    center: Any = (0.0, 0.0),
+    rotation: float = 0.0,
+) -> np.ndarray:
+    """Planar formation: ``n_boundary`` agents on a regular polygon and an interior fill.
+
+    Parameters
+    ----------
+    n_agents
+        Total team size N (boundary included), >= n_boundary + 2.
+    n_boundary
+        N_B >= 3, the vertices of the regular polygon (the boundary agents V_B).
+    radius
+        Circumradius of the polygon in metres.
+    rng
+        Source of randomness for the interior (Poisson-disk) fill.
+    min_separation
+        Minimum distance between interior agents in metres; 0 gives uniform points.
+    edge_margin
+        Minimum distance of interior agents from the edges (default ``min_separation / 2``).
+    center, rotation
+        Placement of the polygon (m, rad).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(N, 2)`` float64; rows ``0 .. N_B-1`` are the polygon vertices counter-clockwise.
+
+    Raises
+    ------
+    ValueError
+        On counts or sizes out of range, or if the interior cannot hold the agents.
+    """
+    if n_boundary < 3:
+        raise ValueError(f"n_boundary must be >= 3, got {n_boundary}")
+    if n_agents < n_boundary + 2:
+        raise ValueError(f"n_agents must be >= n_boundary + 2 = {n_boundary + 2}, got {n_agents}")
+    check_positive(radius, "radius")
+    sep = check_positive(min_separation, "min_separation", allow_zero=True)
+    margin = (
+        sep / 2
+        if edge_margin is None
+        else check_positive(edge_margin, "edge_margin", allow_zero=True)
+    )
+    ctr = as_finite_array(center, "center", ndim=1, last_dim=2)
+    theta = rotation + 2 * np.pi * np.arange(n_boundary) / n_boundary
+    vertices = ctr + radius * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    # Inward normals and offsets of the edges; distance to each edge must exceed the margin.
+    mid_angle = theta + np.pi / n_boundary
+    normals = np.stack([np.cos(mid_angle), np.sin(mid_angle)], axis=1)
+    apothem = radius * math.cos(math.pi / n_boundary)
+
+    def inside(points: np.ndarray) -> np.ndarray:
+        return np.all((points - ctr) @ normals.T <= apothem - max(margin, 1e-9), axis=1)
+
+    interior = _fill_interior(inside, ctr - radius, ctr + radius, n_agents - n_boundary, sep, rng)
+    return np.vstack([vertices, interior])
+
+
+_PHI = (1 + 5**0.5) / 2  # golden ratio, for the icosahedron
+# Unit vertex sets of the 3D boundary polytopes (scaled to the circumradius when used).
+POLYTOPES: dict[str, np.ndarray] = {
+    "tetrahedron": np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float),
+    "octahedron": np.array(
+        [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float
+    ),
+    "cube": np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float),
+    "icosahedron": np.array(
+        [[0, s1, s2 * _PHI] for s1 in (-1, 1) for s2 in (-1, 1)]
+        + [[s1, s2 * _PHI, 0] for s1 in (-1, 1) for s2 in (-1, 1)]
+        + [[s2 * _PHI, 0, s1] for s1 in (-1, 1) for s2 in (-1, 1)]
+    ),
+}
+
+
+def polytope_formation(
+    n_agents: int,
+    radius: float,
+    rng: np.random.Generator,
+    *,
+    boundary: str = "icosahedron",
+    min_separation: float = 4.0,
+    edge_margin: float | None = None,
+    center: Any = (0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """3D formation: agents on the vertices of a convex polytope and a Poisson-disk interior fill.
+
+    Parameters
+    ----------
+    n_agents
+        Total team size N, >= N_B + 2.
+    radius
+        Circumradius of the polytope (m).
+    rng
+        Randomness for the interior fill.
+    boundary
+        One of ``tetrahedron``, ``octahedron``, ``cube``, ``icosahedron``.
+    min_separation, edge_margin, center
+        As in :func:`polygon_formation` (margin to the facets).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(N, 3)``; rows ``0 .. N_B-1`` are the polytope vertices.
+
+    Raises
+    ------
+    ValueError
+        On an unknown polytope, counts out of range, or an interior too small for the agents.
+    """
+    if boundary not in POLYTOPES:
+        raise ValueError(f"unknown polytope {boundary!r}; known: {sorted(POLYTOPES)}")
+    unit = POLYTOPES[boundary]
+    unit = unit / np.linalg.norm(unit[0])
+    n_boundary = len(unit)
+    if n_agents < n_boundary + 2:
+        raise ValueError(f"n_agents must be >= {n_boundary + 2} for a {boundary}, got {n_agents}")
+    check_positive(radius, "radius")
+    sep = check_positive(min_separation, "min_separation", allow_zero=True)
+    margin = sep / 2 if edge_margin is None else float(edge_margin)
+    ctr = as_finite_array(center, "center", ndim=1, last_dim=3)
+    vertices = ctr + radius * unit
+    equations = ConvexHull(vertices).equations  # rows [normal, offset], normal outward, unit
+
+    def inside(points: np.ndarray) -> np.ndarray:
+        return np.all(points @ equations[:, :3].T + equations[:, 3] <= -max(margin, 1e-9), axis=1)
+
+    interior = _fill_interior(inside, ctr - radius, ctr + radius, n_agents - n_boundary, sep, rng)
+    return np.vstack([vertices, interior])

@@ -1,0 +1,221 @@
+"""The named scenarios and :func:`make_scenario`, the one entry point to get a Scenario.
+
+Named scenarios (``make_scenario(name, seed)``):
+
+=============  ===  =====================  ======================================  ========
+name           dim  formation              target zone                             V_u
+=============  ===  =====================  ======================================  ========
+paper-s1       2    95 agents, 16-gon      disc r=20 m at (8, 5), 1 m grid         0
+paper-s2       2    100 agents, 14-gon     disc r=20 m at (8, 5), 1 m grid         5
+paper-3d       3    80 agents, icosahedron ball r=15 m at (5, 3, 62), 2 m grid     0
+paper-3d-u     3    80 agents, icosahedron ball r=15 m at (5, 3, 62), 2 m grid     4
+small          2    20 agents, 8-gon       disc r=8 m at (2, 1), 1 m grid          0
+small-faulty   2    24 agents, 8-gon       disc r=8 m at (2, 1), 1 m grid          2
+=============  ===  =====================  ======================================  ========
+
+The paper-s* geometry follows paper Section VII as read in ``docs/design.md`` (section
+"Scenarios"): boundary agents on a regular polygon of radius 50 m, interior agents Poisson-disk
+sampled (minimum separation 4 m, kept 2 m inside the edges). The 3D formations are centred
+60 m above the ground (z = 0), so every agent starts airborne. A scenario can also be loaded
+from a TOML file, see
+:func:`~swarm_cover_env.core.scenario_files.load_scenario_file`
+(shipped examples in ``swarm_cover_env/scenario_files/``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_cover_env.core.formations import POLYTOPES, polygon_formation, polytope_formation
+from swarm_cover_env.core.scenario_files import load_scenario_file
+from swarm_cover_env.core.scenarios import DEFAULT_ALTITUDE, Scenario, pick_uncooperative
+from swarm_cover_env.core.zones import Ball, Disc
+
+__all__ = ["available_scenarios", "make_scenario"]
+
+
+def _planar(
+    name: str,
+    description: str,
+    *,
+    seed: int,
+    n_agents: int,
+    n_boundary: int,
+    radius: float,
+    min_separation: float,
+    zone_center: tuple[float, float],
+    zone_radius: float,
+    spacing: float,
+    n_uncooperative: int,
+    altitude: float = DEFAULT_ALTITUDE,
+) -> Scenario:
+    rng = np.random.default_rng(seed)
+    positions = polygon_formation(n_agents, n_boundary, radius, rng, min_separation=min_separation)
+    zone = Disc(np.asarray(zone_center, float), zone_radius)
+    targets = zone.grid_samples(spacing)
+    unc = pick_uncooperative(positions, n_boundary, targets.mean(axis=0), n_uncooperative, rng)
+    return Scenario(name, positions, targets, zone, unc, altitude, description)
+
+
+def _spatial(
+    name: str,
+    description: str,
+    *,
+    seed: int,
+    n_agents: int,
+    radius: float,
+    boundary: str,
+    min_separation: float,
+    zone_center: tuple[float, float, float],
+    zone_radius: float,
+    spacing: float,
+    n_uncooperative: int,
+    center: tuple[float, float, float] = (0.0, 0.0, 60.0),
+) -> Scenario:
+    rng = np.random.default_rng(seed)
+    positions = polytope_formation(
+        n_agents, radius, rng, boundary=boundary, min_separation=min_separation, center=center
+    )
+    zone = Ball(np.asarray(zone_center, float), zone_radius)
+    targets = zone.grid_samples(spacing)
+    n_boundary = len(POLYTOPES[boundary])
+    unc = pick_uncooperative(positions, n_boundary, targets.mean(axis=0), n_uncooperative, rng)
+    return Scenario(name, positions, targets, zone, unc, DEFAULT_ALTITUDE, description)
+
+
+_PAPER_2D = {
+    "radius": 50.0,
+    "min_separation": 4.0,
+    "zone_center": (8.0, 5.0),
+    "zone_radius": 20.0,
+    "spacing": 1.0,
+}
+_SMALL_2D = {
+    "radius": 20.0,
+    "min_separation": 3.0,
+    "zone_center": (2.0, 1.0),
+    "zone_radius": 8.0,
+    "spacing": 1.0,
+}
+_PAPER_3D = {
+    "radius": 50.0,
+    "boundary": "icosahedron",
+    "min_separation": 6.0,
+    "zone_center": (5.0, 3.0, 62.0),
+    "zone_radius": 15.0,
+    "spacing": 2.0,
+}
+
+_REGISTRY: dict[str, tuple[Callable[..., Scenario], dict[str, Any]]] = {
+    "paper-s1": (
+        _planar,
+        {
+            "description": "Paper Scenario 1: N=95, 16-gon, full cooperation",
+            "n_agents": 95,
+            "n_boundary": 16,
+            "n_uncooperative": 0,
+            **_PAPER_2D,
+        },
+    ),
+    "paper-s2": (
+        _planar,
+        {
+            "description": "Paper Scenario 2: N=100, 14-gon, 5 uncooperative",
+            "n_agents": 100,
+            "n_boundary": 14,
+            "n_uncooperative": 5,
+            **_PAPER_2D,
+        },
+    ),
+    "paper-3d": (
+        _spatial,
+        {
+            "description": "3D analogue: N=80, icosahedron, ball target",
+            "n_agents": 80,
+            "n_uncooperative": 0,
+            **_PAPER_3D,
+        },
+    ),
+    "paper-3d-u": (
+        _spatial,
+        {
+            "description": "3D analogue with 4 uncooperative agents",
+            "n_agents": 80,
+            "n_uncooperative": 4,
+            **_PAPER_3D,
+        },
+    ),
+    "small": (
+        _planar,
+        {
+            "description": "Small: N=20, 8-gon, full cooperation (tests, training)",
+            "n_agents": 20,
+            "n_boundary": 8,
+            "n_uncooperative": 0,
+            **_SMALL_2D,
+        },
+    ),
+    "small-faulty": (
+        _planar,
+        {
+            "description": "Small: N=24, 8-gon, 2 uncooperative",
+            "n_agents": 24,
+            "n_boundary": 8,
+            "n_uncooperative": 2,
+            **_SMALL_2D,
+        },
+    ),
+}
+
+
+def available_scenarios() -> list[str]:
+    """Names accepted by :func:`make_scenario`."""
+    return sorted(_REGISTRY)
+
+
+def make_scenario(name: str | Path, seed: int = 0, **overrides: Any) -> Scenario:
+    """Build a named scenario (or load a ``.toml`` scenario file) for ``seed``.
+
+    Parameters
+    ----------
+    name
+        One of :func:`available_scenarios`, or a path to a TOML file (see
+        :func:`load_scenario_file`).
+    seed
+        Seed of the formation (interior fill) and of the choice of uncooperative agents.
+    **overrides
+        Replace a default parameter of the named scenario (e.g. ``n_agents=200``,
+        ``n_uncooperative=10``, ``zone_radius=15``, ``min_separation=0``).
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is unknown (the known names are listed) or a parameter is out of range.
+    TypeError
+        If an override is not a parameter of the scenario.
+    """
+    text = str(name)
+    if text.endswith(".toml"):
+        if overrides:
+            raise TypeError("overrides are not accepted with a scenario file; edit the file")
+        return load_scenario_file(text, seed=seed)
+    if text not in _REGISTRY:
+        raise ValueError(
+            f"unknown scenario {text!r}; known: {available_scenarios()} (or a path to a .toml file)"
+        )
+    factory, defaults = _REGISTRY[text]
+    unknown = sorted(set(overrides) - set(defaults) - {"altitude"})
+    if unknown:
+        raise TypeError(
+            f"scenario {text!r} has no parameter(s) {unknown}; "
+            f"overridable: {sorted(set(defaults) - {'description'})}"
+        )
+    return factory(text, seed=int(seed), **{**defaults, **overrides})
