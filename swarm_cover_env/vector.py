@@ -52,7 +52,8 @@ class SwarmCoverVecEnv(VecEnv):
             raise ValueError(f"n_envs must be a whole number >= 1, got {n_envs}")
         self.envs = [SwarmCoverEnv(**env_kwargs) for _ in range(int(n_envs))]
         self._seed_rng = np.random.default_rng(seed)
-        base = 0 if seed is None else int(seed)
+        # seed=None: fresh entropy, so unseeded VecEnvs do not all replay seed 0's episodes
+        base = int(self._seed_rng.integers(2**31 - 1)) if seed is None else int(seed)
         self._slots: list[list[str]] = []
         for k, env in enumerate(self.envs):
             env.reset(seed=base + k)
@@ -73,13 +74,13 @@ class SwarmCoverVecEnv(VecEnv):
         self._pending_seed = [base + k for k in range(len(self.envs))]
 
     # Episode control -------------------------------------------------------------------
-    def _reset_env(self, k: int) -> list[dict[str, Any]]:
+    def _reset_env(self, k: int, options: dict[str, Any] | None = None) -> list[dict[str, Any]]:
         env = self.envs[k]
         seed = self._pending_seed[k]
         if seed is None:
             seed = int(self._seed_rng.integers(2**31 - 1))
         self._pending_seed[k] = None
-        obs, infos = env.reset(seed=seed)
+        obs, infos = env.reset(seed=seed, options=options)
         names = [env.possible_agents[i] for i in np.flatnonzero(env.controlled)]
         if len(names) != len(self._slots[k]):
             raise ValueError(
@@ -91,14 +92,22 @@ class SwarmCoverVecEnv(VecEnv):
         for j, name in enumerate(names):
             self._obs[lo + j] = obs[name]
         self._dead[lo : lo + len(names)] = False
-        return [dict(infos[name]) for name in names]
+        slot_infos = [dict(infos[name]) for name in names]
+        self.reset_infos[lo : lo + len(names)] = slot_infos
+        return slot_infos
 
     def reset(self) -> np.ndarray:
-        """Reset every environment; ``(num_slots, obs_dim)`` float32 observations."""
+        """Reset every environment; ``(num_slots, obs_dim)`` float32 observations.
+
+        Seeds from :meth:`seed` and options from :meth:`set_options` apply to this reset only
+        (an environment takes those of its first slot), as in SB3's ``DummyVecEnv``;
+        ``reset_infos`` holds each slot's info.
+        """
         for k in range(len(self.envs)):
-            if self._seeds[self._offsets[k]] is not None:
-                self._pending_seed[k] = self._seeds[self._offsets[k]]
-            self._reset_env(k)
+            first = self._offsets[k]
+            if self._seeds[first] is not None:
+                self._pending_seed[k] = self._seeds[first]
+            self._reset_env(k, dict(self._options[first]) or None)
         self._reset_seeds()
         self._reset_options()
         return self._obs.copy()

@@ -183,3 +183,74 @@ def test_bad_targets():
         build_network(s.positions, s.targets, t0=5.0, tf=5.0)
     with pytest.raises(ValueError, match="epsilon"):
         build_network(s.positions, s.targets, epsilon=0.5)
+
+
+def _crowded_problem(seed: int, dim: int, ratio: int, n_uncooperative: int):
+    """Many more agents than samples: a lattice of a few samples (ties on shared faces)."""
+    rng = np.random.default_rng(seed)
+    spacing = 1.0
+    half = 2 if dim == 3 else 3
+    axes = [np.arange(-half, half + 1) * spacing] * dim
+    lattice = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, dim)
+    targets = lattice[np.linalg.norm(lattice, axis=1) <= half * spacing] + rng.uniform(-5, 5, dim)
+    n_agents = ratio * len(targets)
+    radius = 40.0
+    direction = rng.normal(size=(n_agents, dim))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    positions = direction * radius * rng.uniform(0, 1, (n_agents, 1)) ** (1 / dim)
+    interior = np.argsort(np.linalg.norm(positions, axis=1))[: n_agents // 2]
+    unc = tuple(sorted(rng.choice(interior[1:], size=n_uncooperative, replace=False).tolist()))
+    return positions, targets, unc
+
+
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.sampled_from([2, 3]),
+    ratio=st.integers(2, 30),
+    k=st.integers(0, 3),
+    mode=st.sampled_from(["prune", "clamp-first"]),
+)
+def test_many_more_agents_than_samples_build_and_keep_invariants(seed, dim, ratio, k, mode):
+    positions, targets, unc = _crowded_problem(seed, dim, ratio, k)
+    net = build_network(positions, targets, unc, mode=mode)
+    coop = net.cooperative
+    m = net.mentors[coop]
+    omega, varpi, p = net.initial_weights[coop], net.final_weights[coop], net.final_positions
+    np.testing.assert_allclose(omega.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(varpi.sum(axis=1), 1.0, atol=1e-12)
+    assert varpi.min(initial=1) >= DEGENERACY_EPS - 1e-12
+    assert np.all(np.isfinite(p))
+    # p_i is the ϖ-combination of its mentors' final positions, so it is in their hull.
+    scale = np.abs(positions).max()
+    np.testing.assert_allclose(np.einsum("kj,kjd->kd", varpi, p[m]), p[coop], atol=1e-9 * scale)
+    np.testing.assert_allclose(net.setpoints(net.t0), net.positions, atol=1e-9 * scale)
+    np.testing.assert_allclose(net.setpoints(net.tf), p, atol=1e-9 * scale)
+
+
+def test_siblings_sharing_one_sample_no_longer_raise_and_are_reported():
+    rng = np.random.default_rng(0)
+    from swarm_cover_env.core.formations import polygon_formation
+    from swarm_cover_env.core.zones import Disc
+
+    positions = polygon_formation(10_000, 16, 50.0, rng, min_separation=0.0)
+    targets = Disc(np.array([8.0, 5.0]), 5.0).grid_samples(1.0)  # 81 samples, N/M ≈ 120
+    net = build_network(positions, targets)
+    assert len(net.degenerate_agents) > 0
+    assert net.summary()["n_degenerate"] == len(net.degenerate_agents)
+    assert np.all(np.isfinite(net.final_positions))
+
+
+def test_prebuilt_graph_is_checked_against_the_arguments():
+    from swarm_cover_env import build_dnn
+
+    scen = make_scenario("small-faulty", seed=0)
+    graph = build_dnn(scen.positions, scen.target_center, scen.uncooperative)
+    build_network(scen.positions, scen.targets, scen.uncooperative, graph=graph)
+    with pytest.raises(ValueError, match="uncooperative agents"):
+        build_network(scen.positions, scen.targets, (), graph=graph)
+    with pytest.raises(ValueError, match="other positions"):
+        build_network(scen.positions + 1.0, scen.targets, scen.uncooperative, graph=graph)
+    with pytest.raises(ValueError, match="mode"):
+        build_network(
+            scen.positions, scen.targets, scen.uncooperative, graph=graph, mode="clamp-first"
+        )

@@ -71,3 +71,25 @@ def test_ppo_runs_on_the_vecenv():
     actions, _ = model.predict(vec.reset(), deterministic=True)
     assert actions.shape == (vec.num_envs, 2)
     assert np.all(np.abs(actions) <= 1.0)
+
+
+def test_reset_uses_set_options_and_seeds_and_fills_reset_infos():
+    vec = SwarmCoverVecEnv(n_envs=2, seed=0, scenario="small")
+    vec.set_options({"formation_seed": 5, "faults": ["freeze:2@5"]})
+    vec.seed(11)
+    vec.reset()
+    assert len(vec.reset_infos) == vec.num_envs
+    assert all(info["controlled"] and info["fault"] is None for info in vec.reset_infos)
+    envs = vec.envs
+    assert all(len(env.faults.agents) == 2 for env in envs)
+    expected = SwarmCoverVecEnv(n_envs=1, seed=0, scenario="small").envs[0]
+    expected.reset(seed=11, options={"formation_seed": 5})
+    np.testing.assert_array_equal(envs[0].scenario.positions, expected.scenario.positions)
+    vec.reset()  # options apply to one reset only, as in DummyVecEnv
+    assert all(len(env.faults.agents) == 0 for env in envs)
+
+
+def test_unseeded_vecenvs_do_not_replay_seed_zero():
+    seeded = SwarmCoverVecEnv(n_envs=1, seed=0, scenario="small").reset()
+    unseeded = [SwarmCoverVecEnv(n_envs=1, seed=None, scenario="small").reset() for _ in range(3)]
+    assert not all(np.array_equal(seeded, u) for u in unseeded)

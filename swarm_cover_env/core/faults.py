@@ -98,8 +98,12 @@ class FaultSpec:
                 f"FaultSpec needs exactly one of agents, count, fraction; got {chosen or 'none'}"
             )
         if self.agents is not None:
-            object.__setattr__(self, "agents", tuple(int(a) for a in self.agents))
-        if self.count is not None and (int(self.count) != self.count or self.count < 0):
+            object.__setattr__(self, "agents", _agent_tuple(self.agents))
+        if self.count is not None and (
+            isinstance(self.count, bool)
+            or not isinstance(self.count, int | np.integer)
+            or self.count < 0
+        ):
             raise ValueError(f"FaultSpec.count must be a whole number >= 0, got {self.count}")
         if self.fraction is not None and not 0.0 <= self.fraction <= 1.0:
             raise ValueError(f"FaultSpec.fraction must be in [0, 1], got {self.fraction}")
@@ -133,6 +137,23 @@ class FaultSpec:
                 f"FaultSpec asks for {count} faulty agents, only {len(eligible)} are eligible"
             )
         return np.sort(rng.choice(eligible, size=count, replace=False))
+
+
+def _agent_tuple(agents: Any) -> tuple[int, ...]:
+    """Agent indices as a tuple of ints; no silent truncation, string splitting or bools."""
+    if isinstance(agents, str | bytes) or not isinstance(agents, Sequence | np.ndarray):
+        raise TypeError(
+            f"FaultSpec.agents must be a sequence of agent indices, got {type(agents).__name__}"
+            f" {agents!r}"
+        )
+    out = []
+    for position, item in enumerate(agents):
+        if isinstance(item, bool | np.bool_) or not isinstance(item, int | np.integer):
+            raise TypeError(f"FaultSpec.agents[{position}] must be an integer index, got {item!r}")
+        if item < 0:
+            raise ValueError(f"FaultSpec.agents[{position}] = {item} is negative")
+        out.append(int(item))
+    return tuple(out)
 
 
 def parse_fault_spec(value: FaultSpec | dict[str, Any] | str) -> FaultSpec:

@@ -50,7 +50,10 @@ __all__ = [
 EmptyRule = Literal["nearest", "centroid", "initial"]
 EMPTY_RULES = ("nearest", "centroid", "initial")
 DEGENERACY_EPS = 0.02  # ε of paper-decisions item 12: smallest final barycentric weight
-FLAT_TOL = 1e-10  # a final mentor simplex with a smaller volume ratio is flat: ϖ is undefined
+# A final mentor simplex whose shape ratio (|det| over the longest edge to the n-th power) is
+# below this is a sliver: barycentric coordinates in it carry errors of about 1e-16 / ratio,
+# so ϖ is not computed from D_i there (the agent keeps its initial weights, guarded).
+SLIVER_TOL = 1e-7
 
 
 def quintic(t: Any, t0: float, tf: float) -> np.ndarray:
@@ -227,6 +230,10 @@ class TransportNetwork:
         Sorted cooperative agents whose ``D_i`` was empty.
     guarded_agents
         Sorted cooperative agents whose ``p_i`` the degeneracy guard moved.
+    degenerate_agents
+        Sorted cooperative agents whose mentors' final simplex is a sliver or flat (shape
+        ratio below :data:`SLIVER_TOL`): their ϖ is their initial ω lifted to min ϖ ≥ ε and
+        ``p_i = Σ_j ϖ_ij p_j`` (docs/design.md, "Degenerate final simplices").
     empty
         The empty-D_i rule used.
     t0, tf
@@ -243,6 +250,7 @@ class TransportNetwork:
     target_counts: np.ndarray
     empty_target_agents: np.ndarray
     guarded_agents: np.ndarray
+    degenerate_agents: np.ndarray
     empty: str
     t0: float
     tf: float
@@ -393,6 +401,7 @@ class TransportNetwork:
             "n_empty_targets": len(self.empty_target_agents),
             "empty_target_agents": self.empty_target_agents.tolist(),
             "n_guarded": len(self.guarded_agents),
+            "n_degenerate": len(self.degenerate_agents),
             "mode": self.graph.mode,
             "empty": self.empty,
             "t0": self.t0,
@@ -430,6 +439,21 @@ def _check_targets(targets: Any, positions: np.ndarray, drop_outside_targets: bo
         if len(tgt) == 0:
             raise ValueError("targets: every sample lies outside the leading polytope")
     return tgt
+
+
+def _check_graph(graph: DNNGraph, positions: Any, uncooperative: Iterable[int], mode: str) -> None:
+    """Refuse a prebuilt graph of another formation, V_u or reading of Algorithm 2."""
+    pts = _check_formation(positions)
+    if pts.shape != graph.positions.shape or not np.array_equal(pts, graph.positions):
+        raise ValueError("graph was built from other positions than the positions given")
+    unc = np.unique(np.asarray(list(uncooperative), dtype=np.int64))
+    if not np.array_equal(unc, np.sort(graph.uncooperative)):
+        raise ValueError(
+            f"graph has uncooperative agents {np.sort(graph.uncooperative).tolist()}, "
+            f"the arguments {unc.tolist()}"
+        )
+    if graph.mode != mode:
+        raise ValueError(f"graph was built with mode={graph.mode!r}, the arguments say {mode!r}")
 
 
 def build_network(
@@ -478,7 +502,8 @@ def build_network(
     ValueError
         For bad positions (see :func:`~swarm_cover_env.core.network.build_dnn`), an empty or
         mis-shaped target set, targets outside the leading polytope, an unknown rule, bad times,
-        or a mentor simplex that is flat in the final configuration (the agent is named).
+        or a ``graph`` built from other positions or another V_u. Degenerate final simplices
+        never raise: see ``degenerate_agents``.
     """
     started = time.perf_counter()
     if empty not in EMPTY_RULES:
@@ -490,6 +515,7 @@ def build_network(
         tgt = _check_targets(targets, pts, drop_outside_targets)
         graph = build_dnn(pts, tgt.mean(axis=0), uncooperative, mode=mode)
     else:
+        _check_graph(graph, positions, uncooperative, mode)
         tgt = _check_targets(targets, graph.positions, drop_outside_targets)
     n = graph.dim
     if not 0.0 <= epsilon < 1.0 / (n + 1):
@@ -509,6 +535,7 @@ def build_network(
     counts = np.zeros(graph.n_agents, dtype=np.int64)
     empty_agents: list[np.ndarray] = []
     guarded: list[np.ndarray] = []
+    degenerate: list[np.ndarray] = []
     # D_i of the previous layer, as ragged rows: samples[start[i] : start[i] + count[i]].
     prev_start = np.zeros(graph.n_agents, dtype=np.int64)
     prev_samples = np.zeros(0, dtype=np.int64)
@@ -517,14 +544,7 @@ def build_network(
     for level, members in enumerate(layers, start=1):
         verts = p[mentors[members]]  # (m, n+1, n) mentors' final positions
         inverse, volume = barycentric_inverse(verts)
-        flat = volume < FLAT_TOL
-        if np.any(flat):
-            agent = int(members[np.flatnonzero(flat)[0]])
-            raise ValueError(
-                f"agent {agent}: its mentors {mentors[agent].tolist()} are affinely dependent in "
-                "the final configuration, so its final weights are undefined; an uncooperative "
-                "mentor sits on a face of the others' final simplex (try mode='clamp-first')"
-            )
+        sliver = volume < SLIVER_TOL
         # A simplex created by a cooperative mentee c lies inside c's own final simplex (ϖ_c >= ε
         # keeps p_c interior), so its samples are among D_c; others search the k-d tree.
         parent = graph.parent[members]
@@ -551,17 +571,20 @@ def build_network(
             axis=1,
         )
         new_p = sums / np.maximum(count, 1)[:, None]
-        hollow = count == 0
+        if np.any(count == 0):
+            empty_agents.append(members[count == 0])
+        hollow = (count == 0) & ~sliver  # slivers get their weights below, not a target point
         if np.any(hollow):
-            empty_agents.append(members[hollow])
             if empty == "nearest":
                 new_p[hollow] = _nearest_points(tree, tgt, verts[hollow])
             elif empty == "centroid":
                 new_p[hollow] = verts[hollow].mean(axis=1)
             else:
                 new_p[hollow] = np.einsum("kj,kjd->kd", omega[members[hollow]], verts[hollow])
-        weights = _barycentric(inverse, new_p)
-        low = weights.min(axis=1)
+        weights = np.zeros((len(members), n + 1))
+        sound = ~sliver
+        weights[sound] = _barycentric(inverse[sound], new_p[sound])
+        low = np.where(sound, weights.min(axis=1), 1.0)
         fix = low < epsilon
         if np.any(fix):
             # Blend toward the centroid (weights 1/(n+1)) just enough to lift min ϖ to ε.
@@ -569,6 +592,16 @@ def build_network(
             new_p[fix] = (1 - share) * new_p[fix] + share * verts[fix].mean(axis=1)
             weights[fix] = (1 - share) * weights[fix] + share / (n + 1)
             guarded.append(members[fix])
+        if np.any(sliver):
+            # Siblings whose D_i hold the same few samples get (nearly) the same p_i, so a
+            # mentee's final simplex can be a sliver and ϖ from it would be noise: keep the
+            # initial weights ω, lifted to min ϖ ≥ ε, and place p_i by them (exact, in the hull).
+            start = omega[members[sliver]]
+            low0 = start.min(axis=1)
+            share = np.clip((epsilon - low0) / (1.0 / (n + 1) - low0), 0.0, 1.0)[:, None]
+            weights[sliver] = (1 - share) * start + share / (n + 1)
+            new_p[sliver] = np.einsum("kj,kjd->kd", weights[sliver], verts[sliver])
+            degenerate.append(members[sliver])
         p[members] = new_p
         varpi[members] = weights
         counts[members] = count
@@ -584,6 +617,9 @@ def build_network(
         if empty_agents
         else np.zeros(0, np.int64),
         guarded_agents=np.sort(np.concatenate(guarded)) if guarded else np.zeros(0, np.int64),
+        degenerate_agents=np.sort(np.concatenate(degenerate))
+        if degenerate
+        else np.zeros(0, np.int64),
         empty=empty,
         t0=float(t0),
         tf=float(tf),
