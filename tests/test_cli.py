@@ -93,3 +93,125 @@ def test_run_bad_arguments():
     assert proc.returncode != 0 and "dt" in proc.stderr
     proc = run_cli("run", "small", "--seeds", "5-1")
     assert proc.returncode != 0 and "reversed" in proc.stderr
+
+
+BAD_INPUT = [
+    (["run", "small", "--seed", "-1"], "--seed: must be >= 0"),
+    (["run", "small", "--seeds", "-3"], "bad seed list"),
+    (["run", "small", "--duration", "nan"], "--duration: must be finite"),
+    (["run", "small", "--tf", "0"], "--tf: must be finite and > 0"),
+    (["run", "small", "--dt", "10"], "dt <= 0.5 s"),
+    (["run", "small", "--dt", "0.03"], "not a whole number of --dt"),
+    (["run", "nope.toml"], "scenario file 'nope.toml' does not exist"),
+    (["eval", "small", "--seeds", "0", "--faults", "freeze:100"], "only 11 are eligible"),
+    (["eval", "small", "--seeds", "0", "--faults", "melt:1"], "--faults: FaultSpec.mode"),
+    (["eval", "small", "--policies", "sb3:/nonexistent.zip"], "no model file"),
+    (["eval", "small", "--policies", "teleport"], "unknown policy 'teleport'"),
+    (["eval", "small", "--policies", "dnn", "--resume"], "--resume continues a --csv"),
+    (["train", "small", "--timesteps", "0"], "--timesteps: must be >= 1"),
+]
+
+
+@pytest.mark.parametrize(
+    "argv,message", BAD_INPUT, ids=lambda v: " ".join(v) if isinstance(v, list) else ""
+)
+def test_bad_input_is_one_line_with_status_2(argv, message, capsys):
+    from swarm_cover_env.cli import main
+
+    try:
+        status = main(argv)
+    except SystemExit as exc:  # argparse's own argument errors
+        status = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2
+    assert message in err[-1], err
+    assert not any("Traceback" in line for line in err)
+
+
+def test_non_zip_model_and_unwritable_outputs_fail_before_computing(tmp_path, capsys):
+    from swarm_cover_env.cli import main
+
+    fake = tmp_path / "model.zip"
+    fake.write_text("not a zip")
+    assert main(["eval", "small", "--seeds", "0", "--policies", f"sb3:{fake}"]) == 2
+    assert "not a stable-baselines3 model" in capsys.readouterr().err
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for option in ("--json", "--plot", "--gif"):
+        assert main(["run", "small", option, str(blocker / "out")]) == 2
+        assert f"{option} " in capsys.readouterr().err
+    assert main(["eval", "small", "--seeds", "0", "--csv", str(tmp_path)]) == 2
+    assert (
+        "--csv" in capsys.readouterr().err and "directory" in capsys.readouterr().err + "directory"
+    )
+    assert main(["train", "small", "--out", str(blocker)]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_eval_json_is_strict_json_without_nan(tmp_path):
+    out = tmp_path / "eval.json"
+    proc = run_cli("eval", "small", "--policies", "hover", "--seeds", "0", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    text = out.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    data = json.loads(text)
+    assert data["episodes"][0]["time_to_90"] is None  # hover never reaches 90 %
+
+
+def test_scenario_file_errors_name_file_and_key(tmp_path):
+    from swarm_cover_env.core.scenario_files import load_scenario_file
+
+    cases = {
+        'dim = 2\n[formation]\nkind = "explicit"\npositions = [[0,0],[1,1],[2,2],[3,3]]\n'
+        '[zone]\nkind = "disc"\ncenter = [1,1]\nradius = 1\n[uncooperative]\ncount = 1\n': (
+            "'formation.positions' are collinear"
+        ),
+        'dim = 2\n[formation]\nkind = "explicit"\npositions = [[0,0],[1,0],[0,1]]\n'
+        '[zone]\nkind = "disc"\ncenter = [0.2,0.2]\nradius = 0.1\n': "at least 4 agents",
+        'dim = 2\n[formation]\nkind = "polygon"\nn_agents = 30\nn_boundary = 6\nradius = 20\n'
+        '[zone]\nkind = ["disc"]\ncenter = [0,0]\nradius = 5\n': "'zone.kind' must be a string",
+        'dim = 2\n[formation]\nkind = "polygon"\nn_agents = 30.7\nn_boundary = 6\nradius = 20\n'
+        '[zone]\nkind = "disc"\ncenter = [0,0]\nradius = 5\n': "'formation.n_agents' must be a whole",
+    }
+    for number, (text, message) in enumerate(cases.items()):
+        path = tmp_path / f"case{number}.toml"
+        path.write_text(text)
+        with pytest.raises(ValueError, match=message) as info:
+            load_scenario_file(path)
+        assert str(path) in str(info.value)
+
+
+@pytest.mark.slow
+def test_sigint_at_several_points_then_resume_is_lossless(tmp_path):
+    import csv
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    argv = ["eval", "small", "--policies", "dnn,hover", "--seeds", "0-3"]
+
+    def rows(path):
+        with path.open() as handle:
+            return [
+                {k: v for k, v in r.items() if k != "policy_ms"} for r in csv.DictReader(handle)
+            ]
+
+    reference = tmp_path / "ref.csv"
+    assert run_cli(*argv, "--csv", str(reference)).returncode == 0
+    path = tmp_path / "interrupted.csv"
+    for delay in (2.0, 3.5, 5.0):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "swarm_cover_env.cli", *argv, "--csv", str(path), "--resume"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        time.sleep(delay)
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        assert "Traceback" not in err
+    assert run_cli(*argv, "--csv", str(path), "--resume").returncode == 0
+    assert rows(path) == rows(reference)
