@@ -141,9 +141,8 @@ def test_non_zip_model_and_unwritable_outputs_fail_before_computing(tmp_path, ca
         assert main(["run", "small", option, str(blocker / "out")]) == 2
         assert f"{option} " in capsys.readouterr().err
     assert main(["eval", "small", "--seeds", "0", "--csv", str(tmp_path)]) == 2
-    assert (
-        "--csv" in capsys.readouterr().err and "directory" in capsys.readouterr().err + "directory"
-    )
+    err = capsys.readouterr().err
+    assert "--csv" in err and "is a directory" in err
     assert main(["train", "small", "--out", str(blocker)]) == 2
     assert "--out" in capsys.readouterr().err
 
@@ -171,7 +170,9 @@ def test_scenario_file_errors_name_file_and_key(tmp_path):
         'dim = 2\n[formation]\nkind = "polygon"\nn_agents = 30\nn_boundary = 6\nradius = 20\n'
         '[zone]\nkind = ["disc"]\ncenter = [0,0]\nradius = 5\n': "'zone.kind' must be a string",
         'dim = 2\n[formation]\nkind = "polygon"\nn_agents = 30.7\nn_boundary = 6\nradius = 20\n'
-        '[zone]\nkind = "disc"\ncenter = [0,0]\nradius = 5\n': "'formation.n_agents' must be a whole",
+        '[zone]\nkind = "disc"\ncenter = [0,0]\nradius = 5\n': (
+            "'formation.n_agents' must be a whole"
+        ),
     }
     for number, (text, message) in enumerate(cases.items()):
         path = tmp_path / f"case{number}.toml"

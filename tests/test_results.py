@@ -59,7 +59,7 @@ def test_bad_header_and_other_experiment_are_refused(tmp_path):
         _file(path)
     other = tmp_path / "other.csv"
     _file(other, {"scenario": "small"}).append({"policy": "dnn", "seed": 0, "rate": 1.0})
-    with pytest.raises(ResultsFileError, match="another experiment.*scenario"):
+    with pytest.raises(ResultsFileError, match=r"another experiment.*scenario"):
         _file(other, {"scenario": "paper-s1"})
     with pytest.raises(ResultsFileError, match="already recorded"):
         _file(other).append({"policy": "dnn", "seed": 0, "rate": 1.0})
@@ -74,7 +74,7 @@ def test_evaluate_appends_refuses_duplicates_and_other_faults(tmp_path):
         evaluate("small", ["hover"], [1], csv_path=path)
     rows = evaluate("small", ["hover"], [0, 1, 2], csv_path=path, resume=True)
     assert [r["seed"] for r in rows] == [0, 1, 2]
-    with pytest.raises(ValueError, match="another experiment.*faults"):
+    with pytest.raises(ValueError, match=r"another experiment.*faults"):
         evaluate("small", ["hover"], [3], csv_path=path, resume=True, faults=["static:1"])
-    with pytest.raises(ValueError, match="another experiment.*scenario"):
+    with pytest.raises(ValueError, match=r"another experiment.*scenario"):
         evaluate("small-faulty", ["hover"], [3], csv_path=path, resume=True)
