@@ -1,4 +1,4 @@
-"""Env-steps/s of SwarmCoverEnv against mpe2's simple_spread_v3 at the same N, same run.
+"""Env-steps/s of SwarmCoverEnv against mpe2's simple_spread (v4, or v3 on older mpe2), same N.
 
 Usage: ``pip install mpe2 && python benchmarks/bench_env.py [--rounds 3] [--json F]``
 (mpe2 is a benchmark-only dependency.)
@@ -16,6 +16,7 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
@@ -67,7 +68,7 @@ def chain_accuracy() -> float:
     z[0] = env.sim.positions[0]
     worst = 0.0
     while env.agents:
-        desired = env._desired_from_actions(np.zeros((env.n_agents, env.dim)))
+        desired = env.sim.desired_positions()[0]  # residual mode, zero action: the DNN reference
         aug = np.concatenate([z, desired[None]], axis=0)  # (5, N, 3)
         z = np.einsum("ij,jnd->ind", step, aug)[:4]
         env.step({n: np.zeros(2, np.float32) for n in env.agents})
@@ -75,17 +76,29 @@ def chain_accuracy() -> float:
     return worst
 
 
+def _simple_spread() -> Any:
+    """mpe2's simple_spread module: ``simple_spread_v4`` since mpe2 1.2, ``_v3`` before."""
+    import importlib
+
+    for name in ("simple_spread_v4", "simple_spread_v3"):
+        try:
+            return importlib.import_module(f"mpe2.{name}")
+        except ImportError:
+            continue
+    raise SystemExit("mpe2 has no simple_spread_v4 or _v3: pip install 'swarm-cover-env[bench]'")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
-    from mpe2 import simple_spread_v3
+    simple_spread = _simple_spread()
 
     rows = []
     for n, steps_ours, steps_mpe in ((10, 400, 400), (30, 300, 100), (100, 150, 20)):
         ours_env = our_env(n)
-        mpe_env = simple_spread_v3.parallel_env(N=n, continuous_actions=True, max_cycles=10**6)
+        mpe_env = simple_spread.parallel_env(N=n, continuous_actions=True, max_cycles=10**6)
         ours, mpe = [], []
         for r in range(args.rounds):  # interleave A B A B
             ours.append(steps_per_second(ours_env, steps_ours, r))

@@ -161,3 +161,24 @@ def test_bad_scenario_files(tmp_path, edit, message):
     path.write_text(TOML.replace(*edit))
     with pytest.raises(ValueError, match=message):
         load_scenario_file(path)
+
+
+def test_shipped_scenario_files_load_and_fly(tmp_path, capsys):
+    import json
+
+    from swarm_cover_env.cli import main
+    from swarm_cover_env.core.scenario_files import example_files
+
+    files = example_files()
+    assert {"irregular-offcentre", "ball-3d", "hexagon-uncooperative"} <= set(files)
+    dims = {}
+    for stem, path in files.items():
+        scen = load_scenario_file(path, seed=0)
+        dims[stem] = scen.dim
+        out = tmp_path / f"{stem}.json"
+        assert main(["run", str(path), "--duration", "20", "--json", str(out)]) == 0
+        data = json.loads(out.read_text())
+        assert data["scenario"] == stem and 0.5 <= data["distribution"]["mean"] <= 1.0
+    capsys.readouterr()
+    assert dims["ball-3d"] == 3 and dims["irregular-offcentre"] == 2
+    assert len(load_scenario_file(files["hexagon-uncooperative"]).uncooperative) == 3

@@ -6,7 +6,7 @@ linearization makes every quadcopter the chain ``r⁗ = v``, ``ψ̈ = u_ψ``; th
     v = −k1 r⃛ − k2 r̈ − k3 ṙ + k4 (r_d − r),    u_ψ = −k5 ψ̇ − k6 ψ
 
 with poles at −λ (``k1 = 4λ, k2 = 6λ², k3 = 4λ³, k4 = λ⁴``; ``k5 = 2λψ, k6 = λψ²``) closes the
-loop. M1 and M2 follow ``shared/docs/quadcopter-math.md`` and are inverted in closed form
+loop. M1 and M2 follow ``docs/model.md`` and are inverted in closed form
 (``det M1 = p² cos φ``): no 4x4 solve.
 
 Singularities: M1 is singular at p = 0 or φ = ±90°. :func:`control_input` never returns NaN:
@@ -63,7 +63,7 @@ class SingularControlError(RuntimeError):
 
 @dataclass(frozen=True)
 class Gains:
-    """Tracking-law gains (paper eq. vi); build with :meth:`from_poles`.
+    """Tracking-law gains (paper eq. (29)); build with :meth:`from_poles`.
 
     Attributes
     ----------
@@ -106,7 +106,7 @@ def chain_state(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The linear-chain state ``(r, ṙ, r̈, r⃛)`` of quadcopter states ``(..., 14)``.
 
-    ``r̈ = p k − g e3`` and ``r⃛ = ṗ k + p (ω × k)`` (quadcopter-math.md); each output is
+    ``r̈ = p k − g e3`` and ``r⃛ = ṗ k + p (ω × k)`` (docs/model.md); each output is
     ``(..., 3)`` in SI units.
     """
     t = _Terms(state, params)
@@ -222,7 +222,7 @@ def closed_loop_rates(
     cx = thetad * bz - wz * by
     cy = wz * bx - wx * bz
     cz = wx * by - thetad * bx
-    # Tracking law (eq. vi) and M2 folded together in the yaw frame:
+    # Tracking law (eq. (29)) and M2 folded together in the yaw frame:
     # c = Rzᵀ(k4 (r_d − r) − k3 ṙ) + g k2 e3 − α b − γ (ω'×b) − p h
     # with α = k2 p + k1 ṗ, γ = k1 p + 2ṗ, h = q'×b + ω'×(ω'×b) + u4 (e3×b).
     e = desired - x[0:3]

@@ -1,6 +1,6 @@
-"""The 14-state quadcopter model (paper eq. agenti) and its RK4 integrator.
+"""The 14-state quadcopter model (paper eq. (1)) and its RK4 integrator.
 
-State ``x = [x, y, z, ẋ, ẏ, ż, φ, θ, ψ, φ̇, θ̇, ψ̇, p, ṗ]`` (``shared/docs/quadcopter-math.md``):
+State ``x = [x, y, z, ẋ, ẏ, ż, φ, θ, ψ, φ̇, θ̇, ψ̇, p, ṗ]`` (``docs/model.md``):
 position (m), velocity (m/s), Z-Y-X Euler angles (rad) and rates (rad/s), specific thrust p
 (thrust / mass, m/s²; with a mass, the thrust force in N) and its rate. Input
 ``u = [p̈, φ̈, θ̈, ψ̈]``: the dynamic extension makes thrust a state and its second derivative an
@@ -98,7 +98,7 @@ class QuadParams:
 def derivative(
     state: np.ndarray, u: np.ndarray, params: QuadParams, out: np.ndarray | None = None
 ) -> np.ndarray:
-    """Time derivative of the state, ``ẋ = F(x) + G(x) u`` (paper eq. agenti).
+    """Time derivative of the state, ``ẋ = F(x) + G(x) u`` (paper eq. (1)).
 
     Parameters
     ----------
@@ -171,7 +171,7 @@ def flat_to_state(
     yaw_rate: np.ndarray | float = 0.0,
     params: QuadParams | None = None,
 ) -> np.ndarray:
-    """The state with given flat outputs ``(r, ṙ, r̈, r⃛, ψ, ψ̇)`` (quadcopter-math.md).
+    """The state with given flat outputs ``(r, ṙ, r̈, r⃛, ψ, ψ̇)`` (docs/model.md).
 
     Inputs are ``(..., 3)`` (yaw and rate ``(...)``). Inverts the map implemented by
     :func:`swarm_cover_env.core.control.chain_state`.

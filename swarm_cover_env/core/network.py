@@ -2,7 +2,7 @@
 
 Paper Section III. From the initial positions ``a_i`` in R^n (n = 2 or 3):
 
-1. the boundary agents ``V_B`` are the vertices of the convex hull (paper-decisions item 1);
+1. the boundary agents ``V_B`` are the vertices of the convex hull (docs/design.md, "Boundary");
 2. the core leader is the agent of ``V − (V_B ∪ V_u)`` nearest the target centre (item 2);
 3. the leading polytope is split into a fan (2D) or cone (3D) of simplices from the core over
    the hull facets, so that ``N_L = N_B`` in 2D (item 3);
@@ -42,7 +42,7 @@ from swarm_cover_env.core.validation import as_finite_array, as_index_array
 __all__ = ["DNNGraph", "barycentric_inverse", "build_dnn"]
 
 Mode = Literal["prune", "clamp-first"]
-BARY_TOL = 1e-12  # closed-simplex tolerance on barycentric coordinates (paper-decisions item 5)
+BARY_TOL = 1e-12  # closed-simplex tolerance on barycentric coordinates (docs/design.md, "Initial simplices")
 CHILD_TOL = 1e-12  # a child of EXP(Q, c) whose replaced coordinate μ_k is below this is flat
 
 
@@ -167,7 +167,7 @@ def _small_inverse(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def barycentric_inverse(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverses of the augmented vertex matrices of a batch of simplices (paper eq. aug-rank).
+    """Inverses of the augmented vertex matrices of a batch of simplices (paper eq. (14)).
 
     Parameters
     ----------

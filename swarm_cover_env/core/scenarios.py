@@ -75,7 +75,7 @@ class Scenario:
 
     @property
     def target_center(self) -> np.ndarray:
-        """``a_tc``: the mean of the target samples (paper-decisions item 2), ``(n,)``."""
+        """``a_tc``: the mean of the target samples (docs/design.md, "Core"), ``(n,)``."""
         return self.targets.mean(axis=0)
 
 

@@ -6,7 +6,7 @@ from any source:
 
 * the paper's DNN transport (default): leaders hold ``p_i``, uncooperative agents hold their
   behaviour's target (static: ``p_i = a_i``), cooperative agents track
-  ``r_{i,d} = Σ_j w_ij(t) r_j`` from their mentors' *actual* positions (paper eq. rid);
+  ``r_{i,d} = Σ_j w_ij(t) r_j`` from their mentors' *actual* positions (paper eq. (2));
 * an array given to :meth:`Simulator.step` (a policy's actions), held over the control period.
 
 Reference modes (:class:`SimConfig`): ``"exact"`` evaluates the DNN reference and the control

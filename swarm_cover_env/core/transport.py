@@ -4,15 +4,15 @@ Paper Sections IV-V. Given a :class:`~swarm_cover_env.core.network.DNNGraph`:
 
 * final desired positions ``p_i`` (eqs. Di, pi) in layer order, mentors first: ``D_i`` is the set
   of target samples in the closed simplex of the mentors' final positions and ``p_i`` their mean.
-  Leaders and uncooperative agents hold ``p_i = a_i`` (paper-decisions items 8-9). An empty
+  Leaders and uncooperative agents hold ``p_i = a_i`` (docs/design.md, "Target abstraction"). An empty
   ``D_i`` (undefined in the paper) follows ``empty`` (item 11); a final simplex that would fold
   is guarded by blending ``p_i`` toward the mentors' centroid until ``min ϖ >= ε`` (item 12);
 * initial and final barycentric weights ω, ϖ (eqs. init-weights, final-weights);
 * the schedule ``w(t) = (1 − β) ω + β ϖ`` with the quintic ``β = 10τ³ − 15τ⁴ + 6τ⁵`` (eq.
   w-schedule);
-* the communication matrix ``L(t)`` (eq. L-def) and the global set points ``S(t)`` of Theorem 1,
+* the communication matrix ``L(t)`` (eq. (19)) and the global set points ``S(t)`` of Theorem 1,
   obtained by forward substitution in layer order (``L̃22`` is unit lower-triangular);
-* the reference ``r_{i,d} = Σ_j w_ij(t) r_j`` from the mentors' actual positions (eq. rid).
+* the reference ``r_{i,d} = Σ_j w_ij(t) r_j`` from the mentors' actual positions (eq. (2)).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ __all__ = [
 
 EmptyRule = Literal["nearest", "centroid", "initial"]
 EMPTY_RULES = ("nearest", "centroid", "initial")
-DEGENERACY_EPS = 0.02  # ε of paper-decisions item 12: smallest final barycentric weight
+DEGENERACY_EPS = 0.02  # ε: smallest final barycentric weight (docs/design.md, "Degeneracy guard")
 # A final mentor simplex whose shape ratio (|det| over the longest edge to the n-th power) is
 # below this is a sliver: barycentric coordinates in it carry errors of about 1e-16 / ratio,
 # so ϖ is not computed from D_i there (the agent keeps its initial weights, guarded).
@@ -221,7 +221,7 @@ class TransportNetwork:
     targets
         ``(M, n)`` target samples ``D`` actually used (after any drop).
     final_positions
-        ``(N, n)`` ``p_i`` (eq. pi) with the empty-D_i rule and degeneracy guard applied.
+        ``(N, n)`` ``p_i`` (eq. (13)) with the empty-D_i rule and degeneracy guard applied.
     initial_weights, final_weights
         ``(N, n+1)`` ω and ϖ aligned with ``graph.mentors`` (zero rows for non-cooperative agents).
     target_counts
@@ -321,12 +321,12 @@ class TransportNetwork:
         return float(quintic(t, self.t0, self.tf))
 
     def weights(self, t: float) -> np.ndarray:
-        """``w(t) = (1 − β) ω + β ϖ``, ``(N, n+1)`` aligned with ``mentors`` (eq. w-schedule)."""
+        """``w(t) = (1 − β) ω + β ϖ``, ``(N, n+1)`` aligned with ``mentors`` (eq. (18))."""
         b = self.beta(t)
         return (1.0 - b) * self.initial_weights + b * self.final_weights
 
     def laplacian(self, t: float) -> sp.csr_matrix:
-        """The communication matrix ``L(t)`` (eq. L-def) as ``(N, N)`` CSR.
+        """The communication matrix ``L(t)`` (eq. (19)) as ``(N, N)`` CSR.
 
         Diagonal −1; row i of a cooperative agent holds ``w_ij(t)`` at its mentors' columns.
         """
@@ -344,7 +344,7 @@ class TransportNetwork:
         return out
 
     def setpoints(self, t: float) -> np.ndarray:
-        """Global desired positions ``s_i(t)``, ``(N, n)`` (Theorem 1, eq. global-S).
+        """Global desired positions ``s_i(t)``, ``(N, n)`` (Theorem 1, eq. (20)).
 
         Solves ``(I_n ⊗ L(t)) S + O = 0`` by forward substitution layer by layer (mentors are in
         strictly lower layers); ``s(t0) = a`` and ``s(tf) = p``.
@@ -356,7 +356,7 @@ class TransportNetwork:
         return s
 
     def reference(self, actual_positions: Any, t: float) -> np.ndarray:
-        """Desired positions ``r_{i,d}(t)`` from actual positions (paper eq. rid).
+        """Desired positions ``r_{i,d}(t)`` from actual positions (paper eq. (2)).
 
         Parameters
         ----------
