@@ -3,14 +3,14 @@
 Paper Section III. From the initial positions ``a_i`` in R^n (n = 2 or 3):
 
 1. the boundary agents ``V_B`` are the vertices of the convex hull (docs/design.md, "Boundary");
-2. the core leader is the agent of ``V − (V_B ∪ V_u)`` nearest the target centre (item 2);
+2. the core leader is the agent of ``V − (V_B ∪ V_u)`` nearest the target centre (docs/design.md);
 3. the leading polytope is split into a fan (2D) or cone (3D) of simplices from the core over
-   the hull facets, so that ``N_L = N_B`` in 2D (item 3);
+   the hull facets, so that ``N_L = N_B`` in 2D (docs/design.md);
 4. layer by layer, every open simplex ``Q`` picks its best-centred member as mentee ``c_Q``
-   (largest minimum barycentric coordinate, ties to the lowest index; item 6), links it to the
+   (largest minimum barycentric coordinate, ties to the lowest index), links it to the
    n+1 vertices of ``Q`` (its mentors) and is replaced by the stellar subdivision
-   ``EXP(Q, c_Q)`` (item 4); the other members go to the first child, in vertex order, whose
-   closed simplex holds them (item 5); children without members close.
+   ``EXP(Q, c_Q)`` (docs/design.md); the other members go to the first child, in vertex order, whose
+   closed simplex holds them (docs/design.md); children without members close.
 
 All simplices of a layer are processed at once (numpy, batched (n+1)x(n+1) inverses), so the
 cost is O(N log N) for well-spread formations: each layer touches every unassigned agent once
@@ -18,7 +18,7 @@ and the depth grows like log N. Point location inside ``EXP(Q, c)`` needs no sea
 barycentric coordinates λ of a point and μ of ``c`` with respect to ``Q``, the point lies in the
 child that replaces vertex k iff ``λ_j − μ_j λ_k / μ_k ≥ 0`` for all j.
 
-Uncooperative agents ``V_u`` (Algorithm 2, item 7):
+Uncooperative agents ``V_u`` (Algorithm 2; docs/design.md):
 
 * ``mode="prune"`` (default, the abstract's "prunes edges"): the Nominal DNN is built over all
   agents; an uncooperative agent still subdivides the simplex it was chosen in, but loses its
@@ -42,7 +42,8 @@ from swarm_cover_env.core.validation import as_finite_array, as_index_array
 __all__ = ["DNNGraph", "barycentric_inverse", "build_dnn"]
 
 Mode = Literal["prune", "clamp-first"]
-BARY_TOL = 1e-12  # closed-simplex tolerance on barycentric coordinates (docs/design.md, "Initial simplices")
+# Closed-simplex tolerance on barycentric coordinates (docs/design.md, "Initial simplices").
+BARY_TOL = 1e-12
 CHILD_TOL = 1e-12  # a child of EXP(Q, c) whose replaced coordinate μ_k is below this is flat
 
 

@@ -2,14 +2,16 @@
 
 Paper Sections IV-V. Given a :class:`~swarm_cover_env.core.network.DNNGraph`:
 
-* final desired positions ``p_i`` (eqs. Di, pi) in layer order, mentors first: ``D_i`` is the set
-  of target samples in the closed simplex of the mentors' final positions and ``p_i`` their mean.
-  Leaders and uncooperative agents hold ``p_i = a_i`` (docs/design.md, "Target abstraction"). An empty
-  ``D_i`` (undefined in the paper) follows ``empty`` (item 11); a final simplex that would fold
-  is guarded by blending ``p_i`` toward the mentors' centroid until ``min ϖ >= ε`` (item 12);
-* initial and final barycentric weights ω, ϖ (eqs. init-weights, final-weights);
-* the schedule ``w(t) = (1 − β) ω + β ϖ`` with the quintic ``β = 10τ³ − 15τ⁴ + 6τ⁵`` (eq.
-  w-schedule);
+* final desired positions ``p_i`` (eqs. (12)-(13)) in layer order, mentors first: ``D_i`` is
+  the set of target samples in the closed simplex of the mentors' final positions and ``p_i``
+  their mean. Leaders and uncooperative agents hold ``p_i = a_i``. An empty ``D_i`` (undefined
+  in the paper) follows ``empty``; a final simplex that would fold is guarded by blending
+  ``p_i`` toward the mentors' centroid until ``min ϖ >= ε``; a sliver final simplex keeps the
+  guarded initial weights (docs/design.md, "Target abstraction", "Degeneracy guard",
+  "Degenerate final simplices");
+* initial and final barycentric weights ω, ϖ (eqs. (16)-(17));
+* the schedule ``w(t) = (1 − β) ω + β ϖ`` with the quintic ``β = 10τ³ − 15τ⁴ + 6τ⁵``
+  (eq. (18));
 * the communication matrix ``L(t)`` (eq. (19)) and the global set points ``S(t)`` of Theorem 1,
   obtained by forward substitution in layer order (``L̃22`` is unit lower-triangular);
 * the reference ``r_{i,d} = Σ_j w_ij(t) r_j`` from the mentors' actual positions (eq. (2)).
