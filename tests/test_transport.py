@@ -198,8 +198,13 @@ def _crowded_problem(seed: int, dim: int, ratio: int, n_uncooperative: int):
     direction = rng.normal(size=(n_agents, dim))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     positions = direction * radius * rng.uniform(0, 1, (n_agents, 1)) ** (1 / dim)
-    interior = np.argsort(np.linalg.norm(positions, axis=1))[: n_agents // 2]
-    unc = tuple(sorted(rng.choice(interior[1:], size=n_uncooperative, replace=False).tolist()))
+    from scipy.spatial import ConvexHull
+
+    by_distance = np.argsort(np.linalg.norm(positions, axis=1))
+    interior = np.setdiff1d(by_distance[: n_agents // 2], ConvexHull(positions).vertices)
+    interior = interior[interior != by_distance[0]]  # keep a candidate core cooperative
+    k = min(n_uncooperative, len(interior))
+    unc = tuple(sorted(rng.choice(interior, size=k, replace=False).tolist()))
     return positions, targets, unc
 
 
