@@ -37,7 +37,12 @@ from swarm_cover_env.core.network import build_dnn
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.sim import SimConfig, Simulator, Trajectory
-from swarm_cover_env.core.transport import EMPTY_RULES, TransportNetwork, build_network
+from swarm_cover_env.core.transport import (
+    EMPTY_RULES,
+    LEADER_RULES,
+    TransportNetwork,
+    build_network,
+)
 
 __all__ = ["DEFAULT_MAX_TILT", "Episode", "EpisodeConfig"]
 
@@ -60,11 +65,17 @@ class EpisodeConfig:
         Rule for an empty target set ``D_i`` (``"nearest"``, ``"centroid"``, ``"initial"``).
     max_tilt
         Roll or pitch beyond this (rad) counts as a crash, in (0, π/2).
+    leaders
+        ``"static"`` (the paper) or ``"zone"`` (leaders fly into the zone), see
+        :func:`~swarm_cover_env.core.transport.build_network`.
+    separation
+        ``d_min`` (m) of the spread target abstraction; 0 is the paper's. The flight-time
+        safety filter is ``sim.safety_distance``.
 
     Raises
     ------
     ValueError
-        On an unknown mode or rule, ``tf <= 0`` or a tilt out of range.
+        On an unknown mode or rule, ``tf <= 0``, a tilt out of range or a negative separation.
     """
 
     sim: SimConfig = field(default_factory=SimConfig)
@@ -72,8 +83,18 @@ class EpisodeConfig:
     mode: str = "prune"
     empty: str = "nearest"
     max_tilt: float = DEFAULT_MAX_TILT
+    leaders: str = "static"
+    separation: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.leaders not in LEADER_RULES:
+            raise ValueError(f"leaders must be one of {LEADER_RULES}, got {self.leaders!r}")
+        if not (
+            isinstance(self.separation, int | float)
+            and np.isfinite(self.separation)
+            and self.separation >= 0
+        ):
+            raise ValueError(f"separation must be a finite distance >= 0 m, got {self.separation!r}")
         if self.mode not in ("prune", "clamp-first"):
             raise ValueError(f"mode must be 'prune' or 'clamp-first', got {self.mode!r}")
         if self.empty not in EMPTY_RULES:
@@ -199,6 +220,8 @@ class Episode:
             mode=cfg.mode,  # type: ignore[arg-type]
             empty=cfg.empty,  # type: ignore[arg-type]
             tf=cfg.tf,
+            leaders=cfg.leaders,  # type: ignore[arg-type]
+            separation=cfg.separation,
         )
 
     # State -------------------------------------------------------------------------------

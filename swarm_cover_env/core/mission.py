@@ -118,6 +118,8 @@ def run_missions(
     margin: float = metrics.DEFAULT_MARGIN,
     record_every: float = 0.1,
     faults: Any = (),
+    leaders: str = "static",
+    separation: float = 0.0,
 ) -> list[MissionResult]:
     """Fly a scenario for each seed (batched in one :class:`Episode`) and measure it.
 
@@ -140,6 +142,10 @@ def run_missions(
         Recording interval (s).
     faults
         Extra fault specs for every seed (see :class:`~swarm_cover_env.core.faults.FaultSpec`).
+    leaders, separation
+        Leader rule and spread ``d_min`` (m) of the network, see
+        :class:`~swarm_cover_env.core.episode.EpisodeConfig`; the flight-time safety filter is
+        ``config.safety_distance``.
 
     Returns
     -------
@@ -166,7 +172,14 @@ def run_missions(
     started = time.perf_counter()
     episode = Episode(
         scenarios,
-        EpisodeConfig(sim=config or SimConfig(), tf=tf, mode=mode, empty=empty),
+        EpisodeConfig(
+            sim=config or SimConfig(),
+            tf=tf,
+            mode=mode,
+            empty=empty,
+            leaders=leaders,
+            separation=separation,
+        ),
         faults=faults,
         rngs=[np.random.default_rng(s) for s in seeds],
     )

@@ -27,7 +27,12 @@ from typing import Literal
 
 import numpy as np
 
-from swarm_cover_env.core.control import Gains, SingularControlError, closed_loop_rates
+from swarm_cover_env.core.control import (
+    Gains,
+    SingularControlError,
+    chain_state,
+    closed_loop_rates,
+)
 from swarm_cover_env.core.dynamics import (
     POS,
     STATE_DIM,
@@ -38,6 +43,7 @@ from swarm_cover_env.core.dynamics import (
     hover_state,
 )
 from swarm_cover_env.core.roles import Role
+from swarm_cover_env.core.safety import PredictiveSeparation
 from swarm_cover_env.core.transport import TransportNetwork
 from swarm_cover_env.core.validation import as_finite_array
 
@@ -57,6 +63,7 @@ ReferenceMode = Literal["exact", "hold"]
 # integration diverged from λ·dt ≈ 1.6 on the paper scenarios (measured: stable at 1.4). One
 # keeps a margin and, at the default λ = 2, allows dt up to 0.5 s.
 MAX_LAMBDA_DT = 1.0
+SAFETY_PERIOD = 0.1  # s between safety-filter updates at RK stages ("exact" reference mode)
 
 
 @dataclass(frozen=True)
@@ -78,6 +85,10 @@ class SimConfig:
     singular
         What a singular feedback linearization does: ``"flag"`` (u = 0, agent marked in
         :attr:`Simulator.singular`) or ``"raise"``.
+    safety_distance
+        When > 0 (m), every desired position the agents track (DNN reference or a policy's)
+        passes the pairwise-separation filter of :mod:`~swarm_cover_env.core.safety`, with
+        agents under overrides as fixed obstacles; 0 (default) is the paper's controller.
 
     Raises
     ------
@@ -94,8 +105,18 @@ class SimConfig:
     lam_yaw: float = 2.0
     params: QuadParams = field(default_factory=QuadParams)
     singular: Literal["flag", "raise"] = "flag"
+    safety_distance: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (
+            isinstance(self.safety_distance, int | float)
+            and np.isfinite(self.safety_distance)
+            and self.safety_distance >= 0
+        ):
+            raise ValueError(
+                f"SimConfig.safety_distance must be a finite distance >= 0 m, got "
+                f"{self.safety_distance!r}"
+            )
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"SimConfig.dt must be finite and > 0, got {self.dt!r}")
         Gains.from_poles(self.lam, self.lam_yaw)
@@ -198,12 +219,16 @@ class SwarmReference:
         self.final[: self.dim] = final.T
         if self.dim == 2:
             self.final[2] = self.altitude
-        self._extended = np.empty((self.dim, n_total + len(sources)))
-        self._extended[:, n_total:] = self.final[: self.dim, sources]
         self.initial = np.empty((3, n_total))
         self.initial[: self.dim] = np.concatenate([net.positions for net in networks]).T
         if self.dim == 2:
             self.initial[2] = self.altitude
+        self._extended = np.empty((self.dim, n_total + len(sources)))
+        self._extended[:, n_total:] = self.final[: self.dim, sources]
+        # Flying leaders (leader_rule "zone") follow a + β(t)(p − a); static sources never move.
+        self._source_start = self.initial[: self.dim, sources].copy()
+        self._source_path = self.final[: self.dim, sources] - self._source_start
+        self._moving_sources = bool(np.any(self._source_path != 0.0))
 
     def weights(self, t: float) -> np.ndarray:
         """``(n+1, B·N)`` weights ``w(t) = ω + β (ϖ − ω)`` (sources: [1, 0, …]), cached for t."""
@@ -212,6 +237,10 @@ class SwarmReference:
             beta = tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))  # quintic, as transport.quintic
             np.multiply(self._delta, beta, out=self._weights)
             self._weights += self.omega
+            if self._moving_sources:
+                n_total = self._weights.shape[1]
+                np.multiply(self._source_path, beta, out=self._extended[:, n_total:])
+                self._extended[:, n_total:] += self._source_start
             self._weights_t = t
         return self._weights
 
@@ -327,6 +356,14 @@ class Simulator:
         self._broadcast = np.zeros((3, n_total))
         self._seen = np.empty((3, n_total))
         self._any_override = False  # cached mask.any(): checked at every RK stage
+        self._env_index = np.repeat(np.arange(self.n_envs), self.n_agents)
+        self._safety = (
+            PredictiveSeparation(self.config.safety_distance, self.config.lam)
+            if self.config.safety_distance > 0
+            else None
+        )
+        self._safety_correction: np.ndarray | None = None
+        self._safety_next = -np.inf
         self._any_stale = False
 
     # World-side control of individual agents (faults, scripted agents) --------------------
@@ -409,6 +446,9 @@ class Simulator:
         if self.reference_fn is self.reference:
             self.reference_fn = reference
         self.reference = reference
+        if self._safety is not None:
+            self._safety.reset()
+            self._safety_correction = None
 
     # State views ---------------------------------------------------------------------
     @property
@@ -439,7 +479,7 @@ class Simulator:
 
     # Integration ---------------------------------------------------------------------
     def _rates(self, x: np.ndarray, t: float, held: np.ndarray | None, out: np.ndarray) -> None:
-        desired = held if held is not None else self._reference_now(x, t)
+        desired = held if held is not None else self._reference_now(x, t, stage=True)
         _, bad, saturated, _ = closed_loop_rates(
             x, desired, self._gains, self._params, singular=self.config.singular, out=out
         )
@@ -448,7 +488,15 @@ class Simulator:
         if saturated is not None:
             self.saturated_steps += saturated.reshape(self.n_envs, self.n_agents)
 
-    def _reference_now(self, x: np.ndarray, t: float, out: np.ndarray | None = None) -> np.ndarray:
+    def _reference_now(
+        self,
+        x: np.ndarray,
+        t: float,
+        out: np.ndarray | None = None,
+        *,
+        stage: bool = False,
+        peek: bool = False,
+    ) -> np.ndarray:
         """Reference ``(3, B·N)`` seen by the agents: stale broadcasts in, overrides applied."""
         seen = x[POS]
         if self._any_stale:
@@ -459,19 +507,47 @@ class Simulator:
             desired = self.reference(seen, t, self._desired if out is None else out)
         else:
             desired = np.array(self.reference_fn(seen, t), dtype=np.float64)
-        return self._apply_overrides(desired)
+        return self._apply_overrides(desired, x, t, stage=stage, peek=peek)
 
     def desired_positions(self) -> np.ndarray:
         """``(B, N, 3)`` desired positions the agents would track now, time not advanced.
 
         The configured reference with stale broadcasts and overrides applied.
         """
-        held = self._reference_now(self._x, self.t, out=np.empty((3, self._x.shape[1])))
+        held = self._reference_now(
+            self._x, self.t, out=np.empty((3, self._x.shape[1])), peek=True
+        )
         return held.T.reshape(self.n_envs, self.n_agents, 3).copy()
 
-    def _apply_overrides(self, desired: np.ndarray) -> np.ndarray:
+    def _apply_overrides(
+        self,
+        desired: np.ndarray,
+        x: np.ndarray | None = None,
+        t: float | None = None,
+        *,
+        stage: bool = False,
+        peek: bool = False,
+    ) -> np.ndarray:
+        """Overrides, then (with ``safety_distance > 0``) the predictive separation filter.
+
+        At RK stages (``stage``, "exact" mode) the filter's correction is recomputed once per
+        :data:`SAFETY_PERIOD` and held in between (the filter costs k-d tree sweeps); a
+        ``peek`` (``desired_positions``) leaves the filter's memory untouched.
+        """
         if self._any_override:
             desired[:, self._override] = self._override_desired[:, self._override]
+        if self._safety is not None:
+            t = self.t if t is None else t
+            if stage and self._safety_correction is not None and t < self._safety_next:
+                desired += self._safety_correction
+                return desired
+            chain = chain_state((self._x if x is None else x).T, self._params)
+            fixed = self._override if self._any_override else None
+            filtered = self._safety(desired.T, chain, self._env_index, fixed, t, peek=peek).T
+            if stage:
+                self._safety_correction = filtered - desired
+                self._safety_next = t + SAFETY_PERIOD - 1e-9
+            desired[:] = filtered
         return desired
 
     def _rk4(self, dt: float, held: np.ndarray | None) -> None:

@@ -28,7 +28,8 @@ from typing import Any, Literal
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
+from scipy.optimize import linprog, minimize
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from swarm_cover_env.core.network import (
     DNNGraph,
@@ -39,18 +40,26 @@ from swarm_cover_env.core.network import (
     barycentric_inverse,
     build_dnn,
 )
-from swarm_cover_env.core.validation import as_finite_array
+from swarm_cover_env.core.validation import as_finite_array, as_index_array
 
 __all__ = [
     "EMPTY_RULES",
+    "LEADER_RULES",
     "TransportNetwork",
     "build_network",
     "closest_points_on_simplex",
+    "place_leaders",
     "quintic",
 ]
 
 EmptyRule = Literal["nearest", "centroid", "initial"]
 EMPTY_RULES = ("nearest", "centroid", "initial")
+LeaderRule = Literal["static", "zone"]
+LEADER_RULES = ("static", "zone")
+# Largest ratio between the scale factors of the leaders' affine image along the zone's principal
+# axes: beyond it the follower simplices become slivers (docs/design.md, "Leaders that fly").
+MAX_STRETCH = 3.0
+SPREAD_ITERATIONS = 100  # sweeps of the separation spread per layer (it stops once no pair is left)
 DEGENERACY_EPS = 0.02  # ε: smallest final barycentric weight (docs/design.md, "Degeneracy guard")
 # A final mentor simplex whose shape ratio (|det| over the longest edge to the n-th power) is
 # below this is a sliver: barycentric coordinates in it carry errors of about 1e-16 / ratio,
@@ -212,6 +221,258 @@ def _nearest_points(
     return best_point
 
 
+def _zone_halfspaces(targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Facets ``H x + h <= 0`` of conv(D), the convex stand-in of the zone for leader placement."""
+    dim = targets.shape[1]
+    try:
+        hull = ConvexHull(targets)
+    except QhullError:
+        raise ValueError(
+            f"leaders='zone' needs target samples that span R^{dim} (their convex hull is the "
+            f"region the leaders are placed in), got {len(targets)} degenerate samples"
+        ) from None
+    return hull.equations[:, :-1], hull.equations[:, -1]
+
+
+def place_leaders(
+    positions: Any,
+    leaders: Any,
+    targets: Any,
+    *,
+    inset: float = 0.0,
+    max_stretch: float = MAX_STRETCH,
+) -> np.ndarray:
+    """Final positions of flying leaders: the largest affine image of their polytope in conv(D).
+
+    The leaders' final positions are ``p_k = c + R diag(s) Rᵀ (a_k − ā)``, with ``ā`` the
+    centroid of the leaders' initial positions, ``R`` the principal axes of the target samples
+    (eigenvectors of their covariance) and ``s > 0`` the scale factors along them. ``(s, c)``
+    solve the convex program
+
+        maximize Σ_d log s_d   subject to   H p_k + h <= −inset  for every leader k,
+                                            s_i <= max_stretch · s_j,
+
+    where ``H x + h <= 0`` are the facets of the convex hull of the target samples D: the leaders'
+    polytope is the largest (in volume) axis-stretched copy of the initial one that fits in
+    conv(D). The constraints are linear in (s, c), so the feasible set is convex; the similarity
+    solution (all s_d equal, a linear program solved by HiGHS) starts SLSQP, and the result is
+    scaled back about ``c`` if rounding left any constraint violated. Because the map is affine,
+    every follower's initial barycentric coordinates keep their meaning in the final polytope
+    (docs/design.md, "Leaders that fly").
+
+    Parameters
+    ----------
+    positions
+        ``(N, n)`` initial positions ``a_i`` (m).
+    leaders
+        Indices of the agents to place (``V_0``: the boundary agents and the core).
+    targets
+        ``(M, n)`` target samples D; their convex hull must have an interior.
+    inset
+        Distance (m) the leaders keep inside the facets of conv(D), >= 0.
+    max_stretch
+        Largest ratio between two scale factors, >= 1 (1 keeps the shape: a similarity).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(len(leaders), n)`` final positions, in the same order as ``leaders``.
+
+    Raises
+    ------
+    ValueError
+        On bad shapes, degenerate targets, a negative inset, ``max_stretch < 1``, or an inset
+        so large that no copy of the polytope fits.
+    """
+    pts = as_finite_array(positions, "positions", ndim=2, last_dim=(2, 3))
+    tgt = as_finite_array(targets, "targets", ndim=2, last_dim=pts.shape[1])
+    idx = as_index_array(leaders, "leaders", len(pts))
+    if not (np.isfinite(inset) and inset >= 0):
+        raise ValueError(f"inset must be a finite distance >= 0 m, got {inset!r}")
+    if not (np.isfinite(max_stretch) and max_stretch >= 1):
+        raise ValueError(f"max_stretch must be >= 1, got {max_stretch!r}")
+    dim = pts.shape[1]
+    normals, offsets = _zone_halfspaces(tgt)
+    corners = pts[idx]
+    centre = corners.mean(axis=0)
+    _, axes = np.linalg.eigh(np.cov(tgt.T))
+    local = (corners - centre) @ axes  # (L, n) leaders in the zone's principal frame
+    along = normals @ axes  # (F, n)
+    # Row (facet f, leader k) of the constraints in the variables x = (s_1..s_n, c_1..c_n).
+    scale_part = (local[None, :, :] * along[:, None, :]).reshape(-1, dim)
+    shift_part = np.repeat(normals, len(corners), axis=0)
+    bound = np.repeat(-inset - offsets, len(corners))
+
+    similar = linprog(
+        np.r_[-1.0, np.zeros(dim)],
+        A_ub=np.hstack([scale_part.sum(axis=1, keepdims=True), shift_part]),
+        b_ub=bound,
+        bounds=[(0, None)] + [(None, None)] * dim,
+        method="highs",
+    )
+    if similar.status != 0 or similar.x[0] <= 1e-9:
+        raise ValueError(
+            f"no copy of the leaders' polytope fits {inset} m inside the convex hull of the "
+            "target samples; lower the inset"
+        )
+    x0 = np.r_[np.full(dim, similar.x[0]), similar.x[1:]]
+    a_ub = np.hstack([scale_part, shift_part])
+    pairs = [(i, j) for i in range(dim) for j in range(dim) if i != j]
+    stretch = np.zeros((len(pairs), 2 * dim))
+    for row, (i, j) in enumerate(pairs):
+        stretch[row, i], stretch[row, j] = -1.0, max_stretch  # s_i <= κ s_j
+    constraints = [
+        {"type": "ineq", "fun": lambda x: bound - a_ub @ x, "jac": lambda x: -a_ub},
+        {"type": "ineq", "fun": lambda x: stretch @ x, "jac": lambda x: stretch},
+    ]
+    floor = 1e-6 * similar.x[0]
+    result = minimize(
+        lambda x: -np.sum(np.log(np.maximum(x[:dim], floor))),
+        x0,
+        jac=lambda x: np.r_[-1.0 / np.maximum(x[:dim], floor), np.zeros(dim)],
+        method="SLSQP",
+        bounds=[(floor, None)] * dim + [(None, None)] * dim,
+        constraints=constraints,
+        options={"maxiter": 200, "ftol": 1e-10},
+    )
+    x = result.x if result.success and np.all(np.isfinite(result.x)) else x0
+    if np.sum(np.log(x[:dim])) < np.sum(np.log(x0[:dim])):
+        x = x0
+    scales, shift = x[:dim], x[dim:]
+    # SLSQP meets the constraints only to its tolerance: shrink about c until they hold exactly.
+    slack = bound - shift_part @ shift
+    load = scale_part @ scales
+    if np.any(load > slack):
+        tight = load > 0
+        scales = scales * min(1.0, float(np.min(slack[tight] / load[tight])) * (1 - 1e-12))
+    return shift + (local * scales) @ axes.T
+
+
+def _step_within(
+    start: np.ndarray, step: np.ndarray, normals: np.ndarray, offsets: np.ndarray
+) -> np.ndarray:
+    """Largest ``τ in [0, 1]`` per row with ``start + τ·step`` inside ``H x + h <= 0``, ``(K,)``."""
+    rate = step @ normals.T
+    room = -(start @ normals.T + offsets)  # offsets (F,) or per row (K, F)
+    limit = np.where(rate > 0, room / np.where(rate > 0, rate, 1.0), np.inf)
+    return np.clip(limit.min(axis=1), 0.0, 1.0)
+
+
+def _spread(
+    final: np.ndarray,
+    weights: np.ndarray,
+    mentors: np.ndarray,
+    layers: list[np.ndarray],
+    movable: np.ndarray,
+    d_min: float,
+    epsilon: float,
+    zone: tuple[np.ndarray, np.ndarray],
+    leaders: np.ndarray | None = None,
+    iterations: int = SPREAD_ITERATIONS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Spread final positions to ``d_min`` apart while keeping every follower in its mentors' hull.
+
+    Projected Jacobi relaxation of the pairwise constraints ``‖p_i − p_j‖ >= d_min``. Each
+    sweep finds the pairs closer than ``d_min`` (k-d tree) and pushes them apart along their
+    line: the whole correction on the movable agent of a pair, half each when both move, a
+    fixed direction for coincident points; no push takes an agent farther out of conv(D) than
+    it is (so a flying leader, and a follower inside, stay inside). Then, in layer order,
+    every movable follower takes the point of its mentors' ε-shrunk final simplex nearest its
+    wanted position (its own position when it was not pushed, so a mentor's move does not drag
+    it), which gives ϖ_i >= ε and ``p_i = Σ_j ϖ_ij p_j`` exactly: the paper's positivity and
+    hull guarantees hold after every sweep. It stops when no pair is left or after
+    ``iterations`` sweeps; where the simplices leave no room, pairs remain (the flight-time
+    safety filter is the separate guard).
+
+    Parameters
+    ----------
+    final
+        ``(N, n)`` final positions from the target abstraction.
+    weights
+        ``(N, n+1)`` their ϖ (rows of sources unused).
+    mentors
+        ``(N, n+1)`` mentor indices (-1 for sources).
+    layers
+        Followers of each mentee layer, in forward order.
+    movable
+        ``(N,)`` bool: followers whose ϖ may change, and flying leaders.
+    d_min
+        Separation (m), > 0.
+    epsilon
+        Smallest barycentric weight kept.
+    zone
+        ``(H, h)``: the facets ``H x + h <= 0`` of conv(D) (inset for flying leaders).
+    leaders
+        The flying leaders (movable, kept in ``zone``); None when leaders are static.
+    iterations
+        Maximum number of sweeps.
+
+    Returns
+    -------
+    final, weights
+        The spread positions ``(N, n)`` and weights ``(N, n+1)``.
+    """
+    n = final.shape[1]
+    pos = final.copy()
+    varpi = weights.copy()
+    normals, offsets = zone
+    goal = d_min * (1 + 1e-6)
+    for _ in range(iterations):
+        pairs = cKDTree(pos).query_pairs(goal, output_type="ndarray")
+        if len(pairs) == 0:
+            break
+        i, j = pairs[:, 0], pairs[:, 1]
+        keep = movable[i] | movable[j]
+        i, j = i[keep], j[keep]
+        if len(i) == 0:
+            break
+        diff = pos[i] - pos[j]
+        dist = np.linalg.norm(diff, axis=1)
+        coincident = dist < 1e-9 * d_min
+        if np.any(coincident):
+            # Coincident points have no separating line: use a fixed direction per pair.
+            angle = (i[coincident] * 2.399963229728653 + j[coincident]) % (2 * np.pi)
+            diff[coincident] = 0.0
+            diff[coincident, 0], diff[coincident, 1] = np.cos(angle), np.sin(angle)
+            dist[coincident] = 1.0
+        unit = diff / dist[:, None]
+        need = goal - np.where(coincident, 0.0, dist)
+        both = movable[i] & movable[j]
+        share_i = np.where(both, 0.5, movable[i].astype(np.float64))
+        share_j = np.where(both, 0.5, movable[j].astype(np.float64))
+        push = np.zeros_like(pos)
+        hits = np.zeros(len(pos))
+        np.add.at(push, i, (share_i * need)[:, None] * unit)
+        np.add.at(push, j, -(share_j * need)[:, None] * unit)
+        np.add.at(hits, i, share_i > 0)
+        np.add.at(hits, j, share_j > 0)
+        push /= np.maximum(hits, 1.0)[:, None]
+        # No push takes an agent farther out of conv(D) than it is (inside stays inside).
+        excess = np.maximum((pos @ normals.T + offsets).max(axis=1), 0.0)
+        scale = _step_within(pos, push, normals, offsets[None, :] - excess[:, None])
+        wanted = pos + scale[:, None] * push
+        if leaders is not None:
+            pos[leaders] = wanted[leaders]
+        for members in layers:
+            verts = pos[mentors[members]]
+            inverse, _ = barycentric_inverse(verts)
+            lam = np.where(
+                movable[members, None], _barycentric(inverse, wanted[members]), varpi[members]
+            )
+            out = lam.min(axis=1) < epsilon
+            if np.any(out):
+                shrunk = (1 - (n + 1) * epsilon) * verts[out] + epsilon * verts[out].sum(
+                    axis=1, keepdims=True
+                )
+                nearest = closest_points_on_simplex(wanted[members[out]], shrunk)
+                lam[out] = _barycentric(inverse[out], nearest)
+            lam = np.maximum(lam, epsilon)
+            lam /= lam.sum(axis=1, keepdims=True)
+            varpi[members] = lam
+            pos[members] = np.einsum("kj,kjd->kd", lam, verts)
+    return pos, varpi
+
+
 @dataclass(frozen=True, eq=False)
 class TransportNetwork:
     """The paper's DNN transport for one formation and target set (see :func:`build_network`).
@@ -238,6 +499,11 @@ class TransportNetwork:
         ``p_i = Σ_j ϖ_ij p_j`` (docs/design.md, "Degenerate final simplices").
     empty
         The empty-D_i rule used.
+    leader_rule
+        ``"static"`` (the paper: leaders hold ``p_i = a_i``) or ``"zone"`` (leaders fly to the
+        affine image of their polytope placed by :func:`place_leaders`).
+    separation
+        The ``d_min`` (m) the final positions were spread to (0: the paper's abstraction).
     t0, tf
         Start and end of the weight schedule (s).
     build_seconds
@@ -256,6 +522,8 @@ class TransportNetwork:
     empty: str
     t0: float
     tf: float
+    leader_rule: str = "static"
+    separation: float = 0.0
     build_seconds: float = 0.0
     _layers: list[np.ndarray] = field(default_factory=list, repr=False)
     _safe_mentors: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
@@ -339,20 +607,36 @@ class TransportNetwork:
         vals = np.concatenate([-np.ones(self.n_agents), w[coop].ravel()])
         return sp.csr_matrix((vals, (rows, cols)), shape=(self.n_agents, self.n_agents))
 
-    def offsets(self) -> np.ndarray:
-        """``O`` of Theorem 1 as ``(N, n)``: ``p_i`` for sources, 0 for cooperative agents."""
-        out = self.final_positions.copy()
+    def source_setpoints(self, t: float) -> np.ndarray:
+        """``(N, n)`` set points of the sources at t: ``a_i + β(t) (p_i − a_i)``.
+
+        Only source rows (leaders, uncooperative agents) are meaningful; cooperative rows hold
+        the same formula. Static sources (``p_i = a_i``, always so for uncooperative agents and
+        for leaders under ``leader_rule="static"``) stay at ``a_i`` exactly; flying leaders
+        follow the straight minimum-jerk path of the schedule.
+        """
+        a = self.positions
+        return a + self.beta(t) * (self.final_positions - a)
+
+    def offsets(self, t: float | None = None) -> np.ndarray:
+        """``O(t)`` of Theorem 1 as ``(N, n)``: the sources' set points, 0 for cooperative agents.
+
+        ``t=None`` gives the final value (``p_i`` for sources), which is ``O`` at every t for
+        static leaders.
+        """
+        out = self.final_positions.copy() if t is None else self.source_setpoints(t)
         out[self.cooperative] = 0.0
         return out
 
     def setpoints(self, t: float) -> np.ndarray:
         """Global desired positions ``s_i(t)``, ``(N, n)`` (Theorem 1, eq. (20)).
 
-        Solves ``(I_n ⊗ L(t)) S + O = 0`` by forward substitution layer by layer (mentors are in
-        strictly lower layers); ``s(t0) = a`` and ``s(tf) = p``.
+        Solves ``(I_n ⊗ L(t)) S + O(t) = 0`` by forward substitution layer by layer (mentors
+        are in strictly lower layers), the sources on their paths of :meth:`source_setpoints`;
+        ``s(t0) = a`` and ``s(tf) = p``.
         """
         w = self.weights(t)
-        s = self.final_positions.copy()
+        s = self.source_setpoints(t)
         for members in self._layers:
             s[members] = np.einsum("kj,kjd->kd", w[members], s[self.mentors[members]])
         return s
@@ -370,7 +654,8 @@ class TransportNetwork:
         Returns
         -------
         numpy.ndarray
-            ``(..., N, n)``: ``Σ_j w_ij(t) r_j`` for cooperative agents, ``p_i`` for sources.
+            ``(..., N, n)``: ``Σ_j w_ij(t) r_j`` for cooperative agents, the set points of
+            :meth:`source_setpoints` for sources (``p_i`` when static).
 
         Raises
         ------
@@ -385,7 +670,7 @@ class TransportNetwork:
         w = self.weights(t)
         gathered = actual[..., self._safe_mentors, :]  # (..., N, n+1, n)
         mixed = np.einsum("nk,...nkd->...nd", w, gathered)
-        return np.where(self._cooperative_mask[:, None], mixed, self.final_positions)
+        return np.where(self._cooperative_mask[:, None], mixed, self.source_setpoints(t))
 
     def summary(self) -> dict[str, Any]:
         """Counts for tables and JSON: N, N_B, core, depth, layer sizes, empty count, time."""
@@ -406,19 +691,25 @@ class TransportNetwork:
             "n_degenerate": len(self.degenerate_agents),
             "mode": self.graph.mode,
             "empty": self.empty,
+            "leaders": self.leader_rule,
+            "separation": self.separation,
             "t0": self.t0,
             "tf": self.tf,
             "build_seconds": self.build_seconds,
         }
 
 
-def _check_targets(targets: Any, positions: np.ndarray, drop_outside_targets: bool) -> np.ndarray:
+def _check_targets(
+    targets: Any, positions: np.ndarray, drop_outside_targets: bool, static_leaders: bool = True
+) -> np.ndarray:
     dim = positions.shape[1]
     tgt = as_finite_array(targets, "targets", ndim=2)
     if tgt.shape[0] == 0:
         raise ValueError("targets: the target set D is empty")
     if tgt.shape[1] != dim:
         raise ValueError(f"targets must be (M, {dim}) like positions, got {tgt.shape}")
+    if not static_leaders:  # flying leaders carry the polytope to D: Assumption 1 is not needed
+        return tgt
     equations = _convex_hull(positions).equations
     extent = np.ptp(positions, axis=0).max()
     outside = np.any(tgt @ equations[:, :-1].T + equations[:, -1] > 1e-9 * extent, axis=1)
@@ -470,6 +761,9 @@ def build_network(
     epsilon: float = DEGENERACY_EPS,
     drop_outside_targets: bool = False,
     graph: DNNGraph | None = None,
+    leaders: LeaderRule = "static",
+    leader_inset: float = 0.0,
+    separation: float = 0.0,
 ) -> TransportNetwork:
     """Build the DNN transport of a formation toward a target set (paper Sections III-V).
 
@@ -494,6 +788,18 @@ def build_network(
         Drop samples outside the leading polytope with a warning instead of raising.
     graph
         A prebuilt graph to reuse (must match ``positions`` and ``uncooperative``).
+    leaders
+        ``"static"`` (default, the paper): leaders hold ``p_i = a_i`` and the targets must lie
+        in the leading polytope. ``"zone"``: the leaders (boundary and core) fly to the affine
+        image of their polytope placed in conv(D) by :func:`place_leaders`; the targets may lie
+        anywhere (docs/design.md, "Leaders that fly").
+    leader_inset
+        With ``leaders="zone"``: distance (m) the leaders keep inside conv(D).
+    separation
+        ``d_min`` (m): when > 0, each layer's final positions are spread to at least ``d_min``
+        from every agent placed before them and from each other where their mentors' simplices
+        leave room, keeping ϖ >= ε (see :func:`_spread_layer`); 0 (default) is the paper's
+        abstraction.
 
     Returns
     -------
@@ -510,15 +816,20 @@ def build_network(
     started = time.perf_counter()
     if empty not in EMPTY_RULES:
         raise ValueError(f"empty must be one of {EMPTY_RULES}, got {empty!r}")
+    if leaders not in LEADER_RULES:
+        raise ValueError(f"leaders must be one of {LEADER_RULES}, got {leaders!r}")
     if not (np.isfinite(t0) and np.isfinite(tf) and tf > t0):
         raise ValueError(f"need finite t0 < tf, got t0={t0}, tf={tf}")
+    if not (isinstance(separation, int | float) and np.isfinite(separation) and separation >= 0):
+        raise ValueError(f"separation must be a finite distance >= 0 m, got {separation!r}")
+    static = leaders == "static"
     if graph is None:
         pts = _check_formation(positions)
-        tgt = _check_targets(targets, pts, drop_outside_targets)
+        tgt = _check_targets(targets, pts, drop_outside_targets, static)
         graph = build_dnn(pts, tgt.mean(axis=0), uncooperative, mode=mode)
     else:
         _check_graph(graph, positions, uncooperative, mode)
-        tgt = _check_targets(targets, graph.positions, drop_outside_targets)
+        tgt = _check_targets(targets, graph.positions, drop_outside_targets, static)
     n = graph.dim
     if not 0.0 <= epsilon < 1.0 / (n + 1):
         raise ValueError(f"epsilon must be in [0, 1/(n+1)) = [0, {1 / (n + 1):.3f}), got {epsilon}")
@@ -532,7 +843,9 @@ def build_network(
     omega[coop] = _barycentric(initial_inverse, a[coop])
 
     tree = cKDTree(tgt)
-    p = a.copy()  # leaders and uncooperative agents hold p_i = a_i
+    p = a.copy()  # uncooperative agents (and static leaders) hold p_i = a_i
+    if not static:
+        p[graph.leaders] = place_leaders(a, graph.leaders, tgt, inset=leader_inset)
     varpi = np.zeros_like(omega)
     counts = np.zeros(graph.n_agents, dtype=np.int64)
     empty_agents: list[np.ndarray] = []
@@ -608,6 +921,20 @@ def build_network(
         varpi[members] = weights
         counts[members] = count
 
+    if separation > 0:
+        movable = coop_mask.copy()
+        if degenerate:
+            movable[np.concatenate(degenerate)] = False  # sliver simplices: ϖ would be noise
+        normals, offsets = _zone_halfspaces(tgt)
+        flying = None
+        if not static:
+            movable[graph.leaders] = True
+            flying = graph.leaders
+            offsets = offsets + leader_inset
+        p, varpi = _spread(
+            p, varpi, mentors, layers, movable, separation, epsilon, (normals, offsets), flying
+        )
+
     return TransportNetwork(
         graph=graph,
         targets=tgt,
@@ -625,6 +952,8 @@ def build_network(
         empty=empty,
         t0=float(t0),
         tf=float(tf),
+        leader_rule=leaders,
+        separation=float(separation),
         build_seconds=time.perf_counter() - started,
         _layers=layers,
         _safe_mentors=np.where(mentors >= 0, mentors, 0),

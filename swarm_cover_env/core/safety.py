@@ -1,0 +1,281 @@
+"""A minimal pairwise-separation safety filter on desired positions (docs/design.md, "Separation").
+
+The tracking law (paper eq. (29)) drives each quadcopter toward its desired position; if two
+desired positions are closer than the safety distance, the agents will be too. The filter
+returns desired positions that are at least ``distance`` apart wherever it can, changing them
+as little as it can: a projected Jacobi relaxation of the constraints
+``‖q_i − q_j‖ >= distance`` (position-based dynamics). Each sweep finds the violating pairs
+with one k-d tree over every swarm of the batch (swarms are shifted apart so that no pair
+crosses two swarms), moves both agents of a pair apart along their line by half the deficit
+(the whole deficit when the other agent is fixed), averages the corrections of an agent over
+its pairs, and repeats. No per-agent Python loop; the cost of a sweep is that of one k-d tree
+query. Fixed agents (world-driven: faulty, overridden) are obstacles the others avoid.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from swarm_cover_env.core.validation import as_finite_array
+
+__all__ = [
+    "SAFETY_BUFFER",
+    "SAFETY_ITERATIONS",
+    "PredictiveSeparation",
+    "safety_filter",
+    "separate_flat",
+]
+
+SAFETY_ITERATIONS = 8  # sweeps per call: corrections shrink geometrically, 8 leave < 1 cm here
+# The filter separates predicted positions by distance + buffer (m): the prediction holds the
+# desired position over the horizon, which the next filter calls then change.
+SAFETY_BUFFER = 0.5
+# Look-ahead times in units of the closed loop's time constant 1/λ (1 to 3 s at λ = 2).
+HORIZON_POLES = (2.0, 3.0, 4.0, 6.0)
+SWERVE = 0.5  # share of a push turned sideways (keep-right), see separate_flat
+MAX_REFERENCE_RATE = 20.0  # m/s per axis; a faster change of r_d is a jump (rebuild), not motion
+
+
+def separate_flat(
+    points: np.ndarray,
+    env_index: np.ndarray,
+    distance: float,
+    fixed: np.ndarray | None = None,
+    iterations: int = SAFETY_ITERATIONS,
+    swerve: float = 0.0,
+) -> np.ndarray:
+    """Separate ``points (K, d)`` of several swarms (``env_index (K,)``) to ``distance`` apart.
+
+    Parameters
+    ----------
+    points
+        ``(K, d)`` desired positions (m), any number of swarms stacked.
+    env_index
+        ``(K,)`` int swarm of each point; points of different swarms never interact.
+    distance
+        Safety distance (m), > 0.
+    fixed
+        ``(K,)`` bool, points that do not move (others keep away from them).
+    iterations
+        Largest number of sweeps; it stops early when no pair is left.
+    swerve
+        Share of each push turned 90° in the horizontal plane (both agents of a pair turn the
+        same way about their line, as a keep-right rule): without it an agent heading straight
+        for a fixed one is only pushed back and never passes it.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(K, d)`` filtered positions (a new array; the input is not changed).
+    """
+    pos = np.array(points, dtype=np.float64)
+    if len(pos) < 2:
+        return pos
+    movable = np.ones(len(pos), dtype=bool) if fixed is None else ~np.asarray(fixed, dtype=bool)
+    low = pos.min(axis=0)
+    width = float(np.ptp(pos[:, 0])) + 4.0 * distance + 1.0
+    shift = np.zeros_like(pos)
+    shift[:, 0] = np.asarray(env_index, dtype=np.float64) * width - low[0]
+    goal = distance * (1 + 1e-6)
+    for _ in range(iterations):
+        pairs = cKDTree(pos + shift).query_pairs(goal, output_type="ndarray")
+        if len(pairs) == 0:
+            break
+        i, j = pairs[:, 0], pairs[:, 1]
+        keep = movable[i] | movable[j]
+        i, j = i[keep], j[keep]
+        if len(i) == 0:
+            break
+        diff = pos[i] - pos[j]
+        dist = np.linalg.norm(diff, axis=1)
+        coincident = dist < 1e-9
+        if np.any(coincident):
+            # No separating line: a fixed direction per pair keeps the result deterministic.
+            angle = (i[coincident] * 2.399963229728653 + j[coincident]) % (2 * np.pi)
+            diff[coincident] = 0.0
+            diff[coincident, 0], diff[coincident, 1] = np.cos(angle), np.sin(angle)
+            dist[coincident] = 1.0
+        unit = diff / dist[:, None]
+        if swerve:
+            unit[:, 0] -= swerve * (diff[:, 1] / dist)
+            unit[:, 1] += swerve * (diff[:, 0] / dist)
+        need = goal - np.where(coincident, 0.0, dist)
+        both = movable[i] & movable[j]
+        share_i = np.where(both, 0.5, movable[i].astype(np.float64))
+        share_j = np.where(both, 0.5, movable[j].astype(np.float64))
+        push = np.zeros_like(pos)
+        hits = np.zeros(len(pos))
+        np.add.at(push, i, (share_i * need)[:, None] * unit)
+        np.add.at(push, j, -(share_j * need)[:, None] * unit)
+        np.add.at(hits, i, share_i > 0)
+        np.add.at(hits, j, share_j > 0)
+        pos += push / np.maximum(hits, 1.0)[:, None]
+    return pos
+
+
+def safety_filter(
+    desired: Any,
+    distance: float,
+    fixed: Any = None,
+    iterations: int = SAFETY_ITERATIONS,
+) -> np.ndarray:
+    """Desired positions of B swarms moved apart to ``distance`` (see the module docstring).
+
+    Parameters
+    ----------
+    desired
+        ``(B, N, d)`` or ``(N, d)`` desired positions (m).
+    distance
+        Safety distance (m), > 0.
+    fixed
+        Optional bool mask of the same leading shape: agents that do not move.
+    iterations
+        Largest number of relaxation sweeps, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray
+        Filtered positions, the shape of ``desired``.
+
+    Raises
+    ------
+    ValueError
+        On non-finite positions, a non-positive distance, a mask of the wrong shape or
+        ``iterations < 1``.
+    """
+    arr = as_finite_array(desired, "desired")
+    if arr.ndim not in (2, 3):
+        raise ValueError(f"desired must be (N, d) or (B, N, d), got shape {arr.shape}")
+    if not (np.isfinite(distance) and distance > 0):
+        raise ValueError(f"distance must be a finite distance > 0 m, got {distance!r}")
+    if int(iterations) != iterations or iterations < 1:
+        raise ValueError(f"iterations must be a whole number >= 1, got {iterations!r}")
+    batch = arr.reshape(-1, *arr.shape[-2:])
+    mask = None
+    if fixed is not None:
+        mask = np.asarray(fixed, dtype=bool)
+        if mask.shape != arr.shape[:-1]:
+            raise ValueError(f"fixed must have shape {arr.shape[:-1]}, got {mask.shape}")
+        mask = mask.reshape(-1)
+    env_index = np.repeat(np.arange(len(batch)), batch.shape[1])
+    out = separate_flat(batch.reshape(-1, arr.shape[-1]), env_index, distance, mask, iterations)
+    return out.reshape(arr.shape)
+
+
+class PredictiveSeparation:
+    """The flight-time safety filter of the simulator: separation of predicted positions.
+
+    Under the tracking law (paper eq. (29)) with a desired position ``r_d`` held, the error
+    ``e = r − r_d`` of each axis follows the closed-loop chain with four poles at −λ, so the
+    position after a horizon h is ``r̂ = r_d + φ·(e, ṙ, r̈, r⃛)`` with ``φ`` the first row of
+    ``exp(A h)`` (A the chain's companion matrix): linear in ``r_d`` with gain
+    ``g = 1 − φ_0``. A filter on desired positions alone ignores that the agents lag them by
+    seconds; this one separates the *predicted* positions ``r̂`` to ``distance + buffer``
+    with :func:`separate_flat` and maps the change back, ``r_d' = r_d + (r̂' − r̂)/g``. The
+    horizon is ``HORIZON_POLES/λ`` (2 s at λ = 2: long enough for the chain to respond).
+
+    Parameters
+    ----------
+    distance
+        Safety distance (m), > 0.
+    lam
+        Closed-loop pole λ (1/s) of the position chain.
+    buffer
+        Extra distance (m) kept between predicted positions.
+
+    Raises
+    ------
+    ValueError
+        On a non-positive distance or pole, or a negative buffer.
+    """
+
+    def __init__(self, distance: float, lam: float, buffer: float = SAFETY_BUFFER) -> None:
+        if not (np.isfinite(distance) and distance > 0):
+            raise ValueError(f"distance must be a finite distance > 0 m, got {distance!r}")
+        if not (np.isfinite(lam) and lam > 0):
+            raise ValueError(f"lam must be finite and > 0, got {lam!r}")
+        if not (np.isfinite(buffer) and buffer >= 0):
+            raise ValueError(f"buffer must be finite and >= 0 m, got {buffer!r}")
+        from scipy.linalg import expm
+
+        self.distance = float(distance)
+        self.buffer = float(buffer)
+        self.horizons = np.asarray(HORIZON_POLES) / lam
+        companion = np.zeros((4, 4))
+        companion[[0, 1, 2], [1, 2, 3]] = 1.0
+        companion[3] = [-(lam**4), -4 * lam**3, -6 * lam**2, -4 * lam]
+        self.phi = np.stack([expm(companion * h)[0] for h in self.horizons])  # (H, 4)
+        self.gain = 1.0 - self.phi[:, 0]
+        # Response at each horizon to a unit ramp of r_d: the integral of the step response.
+        self.ramp = np.empty(len(self.horizons))
+        for k, h in enumerate(self.horizons):
+            grid = np.linspace(0.0, h, 201)
+            step = np.array([1.0 - expm(companion * s)[0, 0] for s in grid])
+            self.ramp[k] = float(np.trapezoid(step, grid))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the desired positions seen so far (after a network change: no rate across it)."""
+        self._last: np.ndarray | None = None
+        self._last_t = -np.inf
+        self._rate: np.ndarray | None = None
+
+    def __call__(
+        self,
+        desired: np.ndarray,
+        chain: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        env_index: np.ndarray,
+        fixed: np.ndarray | None = None,
+        t: float | None = None,
+        *,
+        peek: bool = False,
+    ) -> np.ndarray:
+        """Filtered desired positions ``(K, 3)``.
+
+        The desired positions move (a mentee's follows its mentors): their rate, by finite
+        differences between calls at increasing ``t``, enters the prediction through the ramp
+        response (clipped to :data:`MAX_REFERENCE_RATE` so a jump does not count as motion).
+
+        Parameters
+        ----------
+        desired
+            ``(K, 3)`` desired positions (m), before filtering.
+        chain
+            ``(r, ṙ, r̈, r⃛)``, each ``(K, 3)``: the agents' chain states.
+        env_index
+            ``(K,)`` swarm of each agent.
+        fixed
+            ``(K,)`` bool, agents whose desired position is kept (world-driven).
+        t
+            Time of the call (s); None: no rate term.
+        peek
+            Use the remembered rate but do not update the memory (a look at what the agents
+            would track, which must not change the flight).
+        """
+        r, v, a, j = chain
+        rate = None
+        if t is not None:
+            fresh = self._last is not None and self._last.shape == desired.shape
+            if fresh and t > self._last_t and not peek:
+                step = (desired - self._last) / (t - self._last_t)
+                self._rate = np.clip(step, -MAX_REFERENCE_RATE, MAX_REFERENCE_RATE)
+            if t > self._last_t and not peek:
+                self._last, self._last_t = desired.copy(), t
+            if self._rate is not None and self._rate.shape == desired.shape:
+                rate = self._rate
+        out = np.array(desired, dtype=np.float64)
+        # Longest horizon first: it has the most authority (largest gain); shorter horizons
+        # then catch crossings that the long look-ahead passes over.
+        for k in np.argsort(-self.horizons):
+            phi = self.phi[k]
+            predicted = out + phi[0] * (r - out) + phi[1] * v + phi[2] * a + phi[3] * j
+            if rate is not None:
+                predicted += self.ramp[k] * rate
+            moved = separate_flat(
+                predicted, env_index, self.distance + self.buffer, fixed, swerve=SWERVE
+            )
+            out += (moved - predicted) / self.gain[k]
+        return out
