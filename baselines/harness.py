@@ -40,6 +40,20 @@ METRICS: dict[str, tuple[str, bool]] = {
 }
 
 
+# Evaluation settings, fixed whatever the env's reward says, so that a metric means the same
+# in every table: the paper's 10 % convergence margin and a 1 m safety distance.
+EVAL_MARGIN = metrics.DEFAULT_MARGIN
+EVAL_SAFETY_DISTANCE = 1.0
+
+
+def _rate(env: SwarmCoverEnv) -> float:
+    """Share of the current DNN's cooperative, non-faulty agents inside the zone ⊕ 10 %."""
+    coop = np.setdiff1d(env.network.cooperative, env.faults.agents[env.faults.active])
+    return float(
+        metrics.convergence_rate(env.agent_positions(), env.scenario.zone, coop, EVAL_MARGIN)
+    )
+
+
 def run_episode(
     env: SwarmCoverEnv, policy: Policy, seed: int, faults: Sequence[Any] = ()
 ) -> dict[str, Any]:
@@ -55,7 +69,7 @@ def run_episode(
     policy.reset(env, seed)
     controlled = np.flatnonzero(env.controlled)
     frames = [env.agent_positions()]
-    times, rates = [env.time], [env.team_metrics()["convergence_rate"]]
+    times, rates = [env.time], [_rate(env)]
     coverage0 = env.team_metrics()["coverage_cost"]
     spent = 0.0
     steps = 0
@@ -66,9 +80,8 @@ def run_episode(
         obs, _, _, _, infos = env.step(actions)
         steps += 1
         frames.append(env.agent_positions())
-        team = env.team_metrics()
         times.append(env.time)
-        rates.append(team["convergence_rate"])
+        rates.append(_rate(env))
     traj = np.stack(frames)
     final = traj[-1]
     alive_coop = controlled[env.alive[controlled]]
@@ -85,7 +98,7 @@ def run_episode(
         "coverage": metrics.coverage_cost(final[env.alive], env.scenario.targets) / coverage0,
         "w2": w2,
         "min_separation": float(metrics.min_separation(traj).min()),
-        "collisions": metrics.collision_pairs(traj, env.config.reward.safety_distance),
+        "collisions": metrics.collision_pairs(traj, EVAL_SAFETY_DISTANCE),
         "path_length": float(metrics.path_length(traj)[controlled].mean())
         if len(controlled)
         else 0.0,
@@ -165,7 +178,20 @@ def evaluate(
     if min(int(s) for s in seeds) < 0:
         raise ValueError(f"seeds must be >= 0, got {min(int(s) for s in seeds)}")
     chosen = [make_policy(p) if isinstance(p, str) else p for p in policies]
-    env = SwarmCoverEnv(scenario=scenario, **(env_kwargs or {}))
+    base_kwargs = dict(env_kwargs or {})
+    env = SwarmCoverEnv(scenario=scenario, **base_kwargs)
+    worlds: dict[str, SwarmCoverEnv] = {}
+
+    def world_of(policy: Policy) -> SwarmCoverEnv:
+        """The env the policy acts in: the base one, or with its ``env_overrides`` applied."""
+        overrides = dict(getattr(policy, "env_overrides", None) or {})
+        if not overrides:
+            return env
+        key = repr(sorted(overrides.items()))
+        if key not in worlds:
+            worlds[key] = SwarmCoverEnv(scenario=scenario, **{**base_kwargs, **overrides})
+        return worlds[key]
+
     fault_text = ";".join(str(f) for f in faults)
     results = (
         ResultsFile(
@@ -190,7 +216,7 @@ def evaluate(
                 if on_result:
                     on_result({"policy": policy.name, "seed": seed, "skipped": True})
                 continue
-            row = run_episode(env, policy, int(seed), faults)
+            row = run_episode(world_of(policy), policy, int(seed), faults)
             row.update(scenario=str(scenario), faults=fault_text)
             if results:
                 results.append({k: row[k] for k in ROW_FIELDS})

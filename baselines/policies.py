@@ -1,6 +1,9 @@
 """Scripted policies behind one protocol, driving :class:`~swarm_cover_env.env.SwarmCoverEnv`.
 
-Every policy uses only the env's public API: ``reset`` gives it the env (for the scenario's
+A policy may carry ``env_overrides``: EnvConfig fields the world it acts in must have (the
+DNN variants below change how the world drives the leaders and filters desired positions); the
+harness builds the env with them, on the same formations, seeds and faults. Every policy uses
+only the env's public API: ``reset`` gives it the env (for the scenario's
 target samples, roles, :meth:`~swarm_cover_env.env.SwarmCoverEnv.agent_positions` and
 :meth:`~swarm_cover_env.env.SwarmCoverEnv.action_for_desired`); ``act`` maps observations
 and infos to actions of the controlled agents. Positions are commanded through the env's
@@ -10,6 +13,9 @@ action mode, so the same policy works with ``offset``, ``residual`` and ``absolu
 name           policy
 =============  ================================================================================
 dnn            the paper's DNN transport: ``infos[agent]["reference_action"]``
+dnn-zone       the DNN with flying leaders (``leaders="zone"``): every agent ends in conv(D)
+dnn-safe       the DNN with final positions spread to 1 m and the flight-time safety filter
+dnn-zone-safe  both
 dnn-centroid   the DNN with the other reading of an empty D_i (p_i = centroid of its mentors)
 lloyd          Lloyd/CVT coverage: each controlled agent tracks the centroid of its Voronoi
                cell of the target samples (cells from all live agents; leaders hold)
@@ -37,6 +43,9 @@ __all__ = [
     "AssignmentPolicy",
     "DNNCentroidPolicy",
     "DNNPolicy",
+    "DNNSafePolicy",
+    "DNNZonePolicy",
+    "DNNZoneSafePolicy",
     "HoverPolicy",
     "LloydPolicy",
     "Policy",
@@ -95,6 +104,40 @@ class DNNPolicy:
         return {a: infos[a]["reference_action"] for a in self.env.agents}
 
 
+SEPARATION = 1.0  # m: d_min of the "-safe" variants (the evaluation's safety distance)
+
+
+class DNNZonePolicy(DNNPolicy):
+    """The DNN transport with flying leaders (``EnvConfig.leaders = "zone"``)."""
+
+    name = "dnn-zone"
+    description = "DNN transport, leaders fly to the largest affine copy of their polytope in D"
+    env_overrides: dict[str, Any] = {"leaders": "zone"}  # noqa: RUF012 - read-only class data
+
+
+class DNNSafePolicy(DNNPolicy):
+    """The DNN transport with spread final positions and the flight-time safety filter."""
+
+    name = "dnn-safe"
+    description = "DNN transport, final positions spread to 1 m, predictive safety filter"
+    env_overrides: dict[str, Any] = {  # noqa: RUF012 - read-only class data
+        "separation": SEPARATION,
+        "safety_distance": SEPARATION,
+    }
+
+
+class DNNZoneSafePolicy(DNNPolicy):
+    """Flying leaders, spread final positions and the safety filter together."""
+
+    name = "dnn-zone-safe"
+    description = "DNN transport, flying leaders, spread to 1 m, predictive safety filter"
+    env_overrides: dict[str, Any] = {  # noqa: RUF012 - read-only class data
+        "leaders": "zone",
+        "separation": SEPARATION,
+        "safety_distance": SEPARATION,
+    }
+
+
 class DNNCentroidPolicy(_DesiredPolicy):
     """The DNN transport with ``empty="centroid"``: its own network, the env's known V_u."""
 
@@ -119,6 +162,8 @@ class DNNCentroidPolicy(_DesiredPolicy):
                 empty="centroid",
                 mode=self.env.config.mode,
                 tf=self.env.config.tf,
+                leaders=self.env.config.leaders,  # type: ignore[arg-type]
+                separation=self.env.config.separation,
             )
             self._unc = unc
         net: TransportNetwork = self.net  # type: ignore[assignment]
@@ -230,6 +275,9 @@ class RandomPolicy:
 
 POLICIES: dict[str, Callable[[], Policy]] = {
     "dnn": DNNPolicy,
+    "dnn-zone": DNNZonePolicy,
+    "dnn-safe": DNNSafePolicy,
+    "dnn-zone-safe": DNNZoneSafePolicy,
     "dnn-centroid": DNNCentroidPolicy,
     "lloyd": LloydPolicy,
     "assignment": AssignmentPolicy,

@@ -29,7 +29,7 @@ import numpy as np
 
 from swarm_cover_env.core.registry import available_scenarios, make_scenario
 from swarm_cover_env.core.scenarios import Scenario
-from swarm_cover_env.core.transport import EMPTY_RULES, build_network
+from swarm_cover_env.core.transport import EMPTY_RULES, LEADER_RULES, build_network
 
 __all__ = ["main", "parse_seeds"]
 
@@ -81,6 +81,16 @@ def _positive_int(text: str) -> int:
     value = _nonneg_int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (np.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
     return value
 
 
@@ -178,6 +188,8 @@ def _cmd_network(args: argparse.Namespace) -> int:
         mode=args.mode,
         empty=args.empty,
         tf=args.tf,
+        leaders=args.leaders,
+        separation=_spread_of(args),
     )
     elapsed = time.perf_counter() - started
     summary = {
@@ -203,6 +215,7 @@ def _cmd_network(args: argparse.Namespace) -> int:
         ("empty D_i", f"{summary['n_empty_targets']} {summary['empty_target_agents']}"),
         ("guarded p_i", summary["n_guarded"]),
         ("mode / empty rule", f"{summary['mode']} / {summary['empty']}"),
+        ("leaders / spread d_min", f"{summary['leaders']} / {summary['separation']:g} m"),
         ("build time", f"{elapsed * 1e3:.1f} ms"),
     ]
     for name, value in rows:
@@ -236,7 +249,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from swarm_cover_env.core.sim import SimConfig
 
     seeds = args.seeds if args.seeds is not None else [args.seed]
-    config = SimConfig(dt=args.dt, reference=args.reference)
+    config = SimConfig(dt=args.dt, reference=args.reference, safety_distance=_safety_of(args))
     steps = args.duration / config.period
     if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
         raise CLIError(
@@ -254,6 +267,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         mode=args.mode,
         empty=args.empty,
         tf=args.tf,
+        leaders=args.leaders,
+        separation=_spread_of(args),
     )
     wall = time.perf_counter() - started
     first = results[0]
@@ -475,6 +490,41 @@ def _add_dnn_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tf", type=_positive_float, default=15.0, help="end of the weight schedule (s)"
     )
+    parser.add_argument(
+        "--leaders",
+        choices=LEADER_RULES,
+        default="static",
+        help="static: the paper's leaders hold; zone: they fly into the zone",
+    )
+    parser.add_argument(
+        "--separation",
+        type=_nonneg_float,
+        default=0.0,
+        metavar="D",
+        help="keep agents D m apart: spread final positions and filter the flight (0: off)",
+    )
+    parser.add_argument(
+        "--spread",
+        type=_nonneg_float,
+        default=None,
+        metavar="D",
+        help="spread final positions to D m only (overrides --separation for the endpoints)",
+    )
+    parser.add_argument(
+        "--safety",
+        type=_nonneg_float,
+        default=None,
+        metavar="D",
+        help="flight-time safety filter at D m only (overrides --separation for the flight)",
+    )
+
+
+def _spread_of(args: argparse.Namespace) -> float:
+    return float(args.separation if args.spread is None else args.spread)
+
+
+def _safety_of(args: argparse.Namespace) -> float:
+    return float(args.separation if args.safety is None else args.safety)
 
 
 def build_parser() -> argparse.ArgumentParser:

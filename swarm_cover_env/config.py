@@ -162,6 +162,15 @@ class EnvConfig:
         DNN schedule end, closed-loop pole, Algorithm-2 reading and empty-D_i rule.
     max_tilt
         Roll or pitch beyond this (rad) terminates an agent (crash).
+    leaders
+        ``"static"`` (the paper) or ``"zone"`` (leaders fly into the zone and the followers'
+        final positions follow; docs/design.md, "Leaders that fly").
+    separation
+        ``d_min`` (m) of the spread target abstraction (final positions at least this far
+        apart where the zone has room); 0 is the paper's abstraction.
+    safety_distance
+        When > 0 (m), the flight-time pairwise separation filter on every desired position
+        (any policy's, and the world-driven leaders'); 0 is off.
     observation, action, reward
         Sub-configurations.
     faults
@@ -179,6 +188,9 @@ class EnvConfig:
     mode: str = "prune"
     empty: str = "nearest"
     max_tilt: float = DEFAULT_MAX_TILT
+    leaders: str = "static"
+    separation: float = 0.0
+    safety_distance: float = 0.0
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     action: ActionConfig = field(default_factory=ActionConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -203,10 +215,20 @@ class EnvConfig:
         """
         try:
             sim = SimConfig(
-                dt=self.dt, control_period=self.control_period, reference="hold", lam=self.lam
+                dt=self.dt,
+                control_period=self.control_period,
+                reference="hold",
+                lam=self.lam,
+                safety_distance=self.safety_distance,
             )
             return EpisodeConfig(
-                sim=sim, tf=self.tf, mode=self.mode, empty=self.empty, max_tilt=self.max_tilt
+                sim=sim,
+                tf=self.tf,
+                mode=self.mode,
+                empty=self.empty,
+                max_tilt=self.max_tilt,
+                leaders=self.leaders,
+                separation=self.separation,
             )
         except ValueError as exc:
             raise ValueError(f"EnvConfig: {exc}") from None

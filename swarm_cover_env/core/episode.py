@@ -94,7 +94,9 @@ class EpisodeConfig:
             and np.isfinite(self.separation)
             and self.separation >= 0
         ):
-            raise ValueError(f"separation must be a finite distance >= 0 m, got {self.separation!r}")
+            raise ValueError(
+                f"separation must be a finite distance >= 0 m, got {self.separation!r}"
+            )
         if self.mode not in ("prune", "clamp-first"):
             raise ValueError(f"mode must be 'prune' or 'clamp-first', got {self.mode!r}")
         if self.empty not in EMPTY_RULES:

@@ -27,6 +27,7 @@ __all__ = [
     "PredictiveSeparation",
     "safety_filter",
     "separate_flat",
+    "separation_pushes",
 ]
 
 SAFETY_ITERATIONS = 8  # sweeps per call: corrections shrink geometrically, 8 leave < 1 cm here
@@ -37,6 +38,48 @@ SAFETY_BUFFER = 0.5
 HORIZON_POLES = (2.0, 3.0, 4.0, 6.0)
 SWERVE = 0.5  # share of a push turned sideways (keep-right), see separate_flat
 MAX_REFERENCE_RATE = 20.0  # m/s per axis; a faster change of r_d is a jump (rebuild), not motion
+
+
+def separation_pushes(
+    pos: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    movable: np.ndarray,
+    goal: float,
+    swerve: float = 0.0,
+) -> np.ndarray:
+    """One Jacobi sweep of the pairwise constraints ``‖x_i − x_j‖ >= goal``, as moves ``(K, d)``.
+
+    Each pair ``(i[k], j[k])`` (closer than ``goal``, at least one movable) is pushed apart
+    along its line by its deficit: half each when both move, all on the movable one otherwise;
+    coincident points get a fixed direction per pair (deterministic). ``swerve`` turns that
+    share of each push by 90° in the horizontal plane, the same way for both agents of a pair
+    (a keep-right rule). An agent moves by the mean of its pushes; fixed agents do not move.
+    """
+    diff = pos[i] - pos[j]
+    dist = np.linalg.norm(diff, axis=1)
+    coincident = dist < 1e-9
+    if np.any(coincident):
+        # No separating line: a fixed direction per pair keeps the result deterministic.
+        angle = (i[coincident] * 2.399963229728653 + j[coincident]) % (2 * np.pi)
+        diff[coincident] = 0.0
+        diff[coincident, 0], diff[coincident, 1] = np.cos(angle), np.sin(angle)
+        dist[coincident] = 1.0
+    unit = diff / dist[:, None]
+    if swerve:
+        unit[:, 0] -= swerve * (diff[:, 1] / dist)
+        unit[:, 1] += swerve * (diff[:, 0] / dist)
+    need = goal - np.where(coincident, 0.0, dist)
+    both = movable[i] & movable[j]
+    share_i = np.where(both, 0.5, movable[i].astype(np.float64))
+    share_j = np.where(both, 0.5, movable[j].astype(np.float64))
+    push = np.zeros_like(pos)
+    hits = np.zeros(len(pos))
+    np.add.at(push, i, (share_i * need)[:, None] * unit)
+    np.add.at(push, j, -(share_j * need)[:, None] * unit)
+    np.add.at(hits, i, share_i > 0)
+    np.add.at(hits, j, share_j > 0)
+    return push / np.maximum(hits, 1.0)[:, None]
 
 
 def separate_flat(
@@ -89,30 +132,7 @@ def separate_flat(
         i, j = i[keep], j[keep]
         if len(i) == 0:
             break
-        diff = pos[i] - pos[j]
-        dist = np.linalg.norm(diff, axis=1)
-        coincident = dist < 1e-9
-        if np.any(coincident):
-            # No separating line: a fixed direction per pair keeps the result deterministic.
-            angle = (i[coincident] * 2.399963229728653 + j[coincident]) % (2 * np.pi)
-            diff[coincident] = 0.0
-            diff[coincident, 0], diff[coincident, 1] = np.cos(angle), np.sin(angle)
-            dist[coincident] = 1.0
-        unit = diff / dist[:, None]
-        if swerve:
-            unit[:, 0] -= swerve * (diff[:, 1] / dist)
-            unit[:, 1] += swerve * (diff[:, 0] / dist)
-        need = goal - np.where(coincident, 0.0, dist)
-        both = movable[i] & movable[j]
-        share_i = np.where(both, 0.5, movable[i].astype(np.float64))
-        share_j = np.where(both, 0.5, movable[j].astype(np.float64))
-        push = np.zeros_like(pos)
-        hits = np.zeros(len(pos))
-        np.add.at(push, i, (share_i * need)[:, None] * unit)
-        np.add.at(push, j, -(share_j * need)[:, None] * unit)
-        np.add.at(hits, i, share_i > 0)
-        np.add.at(hits, j, share_j > 0)
-        pos += push / np.maximum(hits, 1.0)[:, None]
+        pos += separation_pushes(pos, i, j, movable, goal, swerve)
     return pos
 
 

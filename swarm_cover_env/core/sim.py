@@ -512,11 +512,10 @@ class Simulator:
     def desired_positions(self) -> np.ndarray:
         """``(B, N, 3)`` desired positions the agents would track now, time not advanced.
 
-        The configured reference with stale broadcasts and overrides applied.
+        The configured reference with stale broadcasts and overrides applied, before the
+        safety filter (which :meth:`step` applies to whatever desired positions it is given).
         """
-        held = self._reference_now(
-            self._x, self.t, out=np.empty((3, self._x.shape[1])), peek=True
-        )
+        held = self._reference_now(self._x, self.t, out=np.empty((3, self._x.shape[1])), peek=True)
         return held.T.reshape(self.n_envs, self.n_agents, 3).copy()
 
     def _apply_overrides(
@@ -531,19 +530,20 @@ class Simulator:
         """Overrides, then (with ``safety_distance > 0``) the predictive separation filter.
 
         At RK stages (``stage``, "exact" mode) the filter's correction is recomputed once per
-        :data:`SAFETY_PERIOD` and held in between (the filter costs k-d tree sweeps); a
-        ``peek`` (``desired_positions``) leaves the filter's memory untouched.
+        :data:`SAFETY_PERIOD` and held in between (the filter costs k-d tree sweeps). A
+        ``peek`` (``desired_positions``: what the reference asks, before the world's filter)
+        skips the filter and leaves its memory untouched.
         """
         if self._any_override:
             desired[:, self._override] = self._override_desired[:, self._override]
-        if self._safety is not None:
+        if self._safety is not None and not peek:
             t = self.t if t is None else t
             if stage and self._safety_correction is not None and t < self._safety_next:
                 desired += self._safety_correction
                 return desired
             chain = chain_state((self._x if x is None else x).T, self._params)
             fixed = self._override if self._any_override else None
-            filtered = self._safety(desired.T, chain, self._env_index, fixed, t, peek=peek).T
+            filtered = self._safety(desired.T, chain, self._env_index, fixed, t).T
             if stage:
                 self._safety_correction = filtered - desired
                 self._safety_next = t + SAFETY_PERIOD - 1e-9

@@ -40,6 +40,7 @@ from swarm_cover_env.core.network import (
     barycentric_inverse,
     build_dnn,
 )
+from swarm_cover_env.core.safety import separation_pushes
 from swarm_cover_env.core.validation import as_finite_array, as_index_array
 
 __all__ = [
@@ -426,27 +427,7 @@ def _spread(
         i, j = i[keep], j[keep]
         if len(i) == 0:
             break
-        diff = pos[i] - pos[j]
-        dist = np.linalg.norm(diff, axis=1)
-        coincident = dist < 1e-9 * d_min
-        if np.any(coincident):
-            # Coincident points have no separating line: use a fixed direction per pair.
-            angle = (i[coincident] * 2.399963229728653 + j[coincident]) % (2 * np.pi)
-            diff[coincident] = 0.0
-            diff[coincident, 0], diff[coincident, 1] = np.cos(angle), np.sin(angle)
-            dist[coincident] = 1.0
-        unit = diff / dist[:, None]
-        need = goal - np.where(coincident, 0.0, dist)
-        both = movable[i] & movable[j]
-        share_i = np.where(both, 0.5, movable[i].astype(np.float64))
-        share_j = np.where(both, 0.5, movable[j].astype(np.float64))
-        push = np.zeros_like(pos)
-        hits = np.zeros(len(pos))
-        np.add.at(push, i, (share_i * need)[:, None] * unit)
-        np.add.at(push, j, -(share_j * need)[:, None] * unit)
-        np.add.at(hits, i, share_i > 0)
-        np.add.at(hits, j, share_j > 0)
-        push /= np.maximum(hits, 1.0)[:, None]
+        push = separation_pushes(pos, i, j, movable, goal)
         # No push takes an agent farther out of conv(D) than it is (inside stays inside).
         excess = np.maximum((pos @ normals.T + offsets).max(axis=1), 0.0)
         scale = _step_within(pos, push, normals, offsets[None, :] - excess[:, None])
