@@ -18,7 +18,7 @@ from scipy.stats import qmc
 
 from swarm_cover_env.core.validation import as_finite_array, check_positive
 
-__all__ = ["POLYTOPES", "polygon_formation", "polytope_formation"]
+__all__ = ["POLYTOPES", "irregular_formation", "polygon_formation", "polytope_formation"]
 
 
 def _fill_interior(
@@ -202,3 +202,108 @@ def polytope_formation(
 
     interior = _fill_interior(inside, ctr - radius, ctr + radius, n_agents - n_boundary, sep, rng)
     return np.vstack([vertices, interior])
+
+
+def irregular_formation(
+    n_agents: int,
+    dim: int,
+    rng: np.random.Generator,
+    *,
+    radius: float = 40.0,
+    n_candidates: int | None = None,
+    min_separation: float = 4.0,
+    edge_agents: int = 0,
+    center: Any = None,
+) -> np.ndarray:
+    """A formation with an irregular convex hull: random radii, a random stretch, edge agents.
+
+    The boundary comes from ``n_candidates`` jittered directions (2D: one angle per sector; 3D:
+    a Fibonacci sphere with Gaussian jitter) at radii drawn in ``[0.65, 1] · radius``, stretched by a random factor in
+    ``[0.6, 1]`` along a random axis and rotated at random; the vertices of their convex hull
+    are the boundary agents (candidates that are not vertices are dropped, so N_B varies with
+    the seed). ``edge_agents`` agents sit exactly on hull facets (the case of agents collinear
+    with an edge, or coplanar with a face), the rest is a Poisson-disk fill at least
+    ``min_separation / 2`` inside the facets.
+
+    Parameters
+    ----------
+    n_agents
+        Team size N (boundary included).
+    dim
+        2 or 3.
+    rng
+        Randomness of the whole formation.
+    radius
+        Largest boundary radius (m).
+    n_candidates
+        Boundary candidates (default 10 in 2D, 16 in 3D).
+    min_separation
+        Poisson-disk spacing of the interior (m); 0 gives uniform points.
+    edge_agents
+        Agents placed on the hull facets (not vertices).
+    center
+        Centre (default the origin in 2D and (0, 0, 60) m in 3D, airborne).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(N, dim)``; rows ``0 .. N_B-1`` are the hull vertices, then the edge agents, then the
+        interior.
+
+    Raises
+    ------
+    ValueError
+        On a bad dimension or counts, or if the hull holds fewer than N agents.
+    """
+    if dim not in (2, 3):
+        raise ValueError(f"dim must be 2 or 3, got {dim}")
+    check_positive(radius, "radius")
+    sep = check_positive(min_separation, "min_separation", allow_zero=True)
+    count = (10 if dim == 2 else 16) if n_candidates is None else int(n_candidates)
+    if count < dim + 1:
+        raise ValueError(f"n_candidates must be >= {dim + 1}, got {count}")
+    if edge_agents < 0:
+        raise ValueError(f"edge_agents must be >= 0, got {edge_agents}")
+    if center is None:
+        ctr = np.array([0.0, 0.0]) if dim == 2 else np.array([0.0, 0.0, 60.0])
+    else:
+        ctr = as_finite_array(center, "center", ndim=1, last_dim=dim)
+    # Stratified directions with jitter: irregular, yet around the whole centre (a hull from
+    # directions bunched on one side would be a sliver with no room for the interior).
+    if dim == 2:
+        angle = 2 * np.pi * (np.arange(count) + rng.uniform(0.1, 0.9, count)) / count
+        direction = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    else:
+        k = np.arange(count) + 0.5
+        polar = np.arccos(1 - 2 * k / count)
+        azimuth = np.pi * (1 + 5**0.5) * k
+        direction = np.stack(
+            [np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)], 1
+        )
+        direction += rng.normal(scale=0.25, size=direction.shape)
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    points = direction * rng.uniform(0.65, 1.0, (count, 1))
+    rotation, _ = np.linalg.qr(rng.normal(size=(dim, dim)))
+    stretch = np.ones(dim)
+    stretch[0] = rng.uniform(0.6, 1.0)
+    points = ctr + radius * (points * stretch) @ rotation.T
+    hull = ConvexHull(points)
+    vertices = points[hull.vertices]  # counter-clockwise in 2D
+    n_boundary = len(vertices)
+    if n_agents < n_boundary + 2 + edge_agents:
+        raise ValueError(
+            f"n_agents must be >= N_B + 2 + edge_agents = {n_boundary + 2 + edge_agents} for "
+            f"this hull, got {n_agents}"
+        )
+    facets = hull.simplices[rng.integers(0, len(hull.simplices), edge_agents)]
+    mix = rng.dirichlet(np.full(dim, 4.0), edge_agents)  # away from the facet's corners
+    on_edges = np.einsum("kj,kjd->kd", mix, points[facets])
+    equations = hull.equations
+    margin = max(sep / 2, 1e-9)
+
+    def inside(candidates: np.ndarray) -> np.ndarray:
+        return np.all(candidates @ equations[:, :-1].T + equations[:, -1] <= -margin, axis=1)
+
+    low, high = points.min(axis=0), points.max(axis=0)
+    interior = _fill_interior(inside, low, high, n_agents - n_boundary - edge_agents, sep, rng)
+    return np.vstack([vertices, on_edges, interior])

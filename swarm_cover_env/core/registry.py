@@ -11,7 +11,16 @@ paper-3d       3    80 agents, icosahedron ball r=15 m at (5, 3, 62), 2 m grid  
 paper-3d-u     3    80 agents, icosahedron ball r=15 m at (5, 3, 62), 2 m grid     4
 small          2    20 agents, 8-gon       disc r=8 m at (2, 1), 1 m grid          0
 small-faulty   2    24 agents, 8-gon       disc r=8 m at (2, 1), 1 m grid          2
+irregular      2    60 agents, random hull off-centre ellipse / polygon / disc      0
+irregular-u    2    60 agents, random hull off-centre ellipse / polygon / disc      3
+irregular-3d   3    60 agents, random hull off-centre box / ball                    0
+irregular-3d-u 3    60 agents, random hull off-centre box / ball                    3
 =============  ===  =====================  ======================================  ========
+
+The irregular scenarios (docs/design.md, "Irregular formations") draw everything from the
+seed: an irregular convex hull with 2 agents on its facets (:func:`irregular_formation`), and a
+zone of a random kind, placed off-centre inside the hull, sized 45-85 % of the distance from
+its centre to the nearest facet and sampled on a grid of about 600 points.
 
 The paper-s* geometry follows paper Section VII as read in ``docs/design.md`` (section
 "Scenarios"): boundary agents on a regular polygon of radius 50 m, interior agents Poisson-disk
@@ -29,13 +38,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
-from swarm_cover_env.core.formations import POLYTOPES, polygon_formation, polytope_formation
+from swarm_cover_env.core.formations import (
+    POLYTOPES,
+    irregular_formation,
+    polygon_formation,
+    polytope_formation,
+)
 from swarm_cover_env.core.scenario_files import load_scenario_file
 from swarm_cover_env.core.scenarios import DEFAULT_ALTITUDE, Scenario, pick_uncooperative
-from swarm_cover_env.core.zones import Ball, Disc
+from swarm_cover_env.core.zones import Ball, Box, ConvexPolygon, Disc, Ellipse, TargetZone
 
-__all__ = ["available_scenarios", "make_scenario"]
+__all__ = ["ZONE_KINDS", "available_scenarios", "irregular_zone", "make_scenario"]
 
 
 def _planar(
@@ -86,6 +101,92 @@ def _spatial(
     unc = pick_uncooperative(positions, n_boundary, targets.mean(axis=0), n_uncooperative, rng)
     return Scenario(name, positions, targets, zone, unc, DEFAULT_ALTITUDE, description)
 
+
+ZONE_KINDS = {2: ("ellipse", "polygon", "disc"), 3: ("box", "ball")}
+
+
+def irregular_zone(
+    positions: np.ndarray, kind: str, rng: np.random.Generator, n_samples: int = 600
+) -> tuple[TargetZone, np.ndarray]:
+    """An off-centre zone of ``kind`` inside the formation's hull, and its grid samples.
+
+    The centre is pulled from the hull's vertex centroid 20-55 % of the way toward a random
+    vertex; the zone's largest radius is 45-85 % of the centre's distance to the nearest hull
+    facet (so the zone lies in the leading polytope: Assumption 1 holds for static leaders).
+
+    Raises
+    ------
+    ValueError
+        On a kind unknown for the dimension.
+    """
+    dim = positions.shape[1]
+    if kind not in ZONE_KINDS[dim]:
+        raise ValueError(f"zone kind {kind!r} unknown in {dim}D; known: {ZONE_KINDS[dim]}")
+    hull = ConvexHull(positions)
+    corners = positions[hull.vertices]
+    centroid = corners.mean(axis=0)
+    pick = corners[rng.integers(len(corners))]
+    center = centroid + rng.uniform(0.2, 0.55) * (pick - centroid)
+    room = float(-(hull.equations[:, :-1] @ center + hull.equations[:, -1]).max())
+    size = rng.uniform(0.45, 0.85) * room
+    zone: TargetZone
+    if kind == "ellipse":
+        zone = Ellipse(center, (size, size * rng.uniform(0.35, 1.0)), rng.uniform(0, np.pi))
+    elif kind == "polygon":
+        angle = np.sort(rng.uniform(0, 2 * np.pi, 7))
+        ring = size * rng.uniform(0.7, 1.0, (7, 1)) * np.stack([np.cos(angle), np.sin(angle)], 1)
+        ring = ring[ConvexHull(ring).vertices]
+        zone = ConvexPolygon(center + ring)
+    elif kind == "disc":
+        zone = Disc(center, size)
+    elif kind == "ball":
+        zone = Ball(center, size)
+    else:
+        half = rng.uniform(0.4, 1.0, 3)
+        zone = Box(center, size * half / np.linalg.norm(half))
+    low, high = zone.bounds()
+    probe = rng.uniform(low, high, (4096, dim))
+    volume = float(np.prod(high - low)) * max(zone.contains(probe).mean(), 1e-3)
+    spacing = (volume / n_samples) ** (1.0 / dim)
+    return zone, zone.grid_samples(spacing)
+
+
+def _irregular(
+    name: str,
+    description: str,
+    *,
+    seed: int,
+    dim: int,
+    n_agents: int,
+    radius: float,
+    min_separation: float,
+    edge_agents: int,
+    zone_kind: str,
+    n_samples: int,
+    n_uncooperative: int,
+    altitude: float = DEFAULT_ALTITUDE,
+) -> Scenario:
+    rng = np.random.default_rng(seed)
+    positions = irregular_formation(
+        n_agents, dim, rng, radius=radius, min_separation=min_separation, edge_agents=edge_agents
+    )
+    kind = ZONE_KINDS[dim][rng.integers(len(ZONE_KINDS[dim]))] if zone_kind == "any" else zone_kind
+    zone, targets = irregular_zone(positions, kind, rng, n_samples)
+    n_boundary = len(ConvexHull(positions).vertices)
+    unc = pick_uncooperative(
+        positions, n_boundary + edge_agents, targets.mean(axis=0), n_uncooperative, rng
+    )
+    text = f"{description}; zone: {kind}"
+    return Scenario(name, positions, targets, zone, unc, altitude, text)
+
+
+_IRREGULAR = {
+    "radius": 40.0,
+    "edge_agents": 2,
+    "zone_kind": "any",
+    "n_samples": 600,
+    "n_agents": 60,
+}
 
 _PAPER_2D = {
     "radius": 50.0,
@@ -157,6 +258,46 @@ _REGISTRY: dict[str, tuple[Callable[..., Scenario], dict[str, Any]]] = {
             "n_boundary": 8,
             "n_uncooperative": 0,
             **_SMALL_2D,
+        },
+    ),
+    "irregular": (
+        _irregular,
+        {
+            "description": "Irregular 2D hull, off-centre zone, full cooperation",
+            "dim": 2,
+            "min_separation": 4.0,
+            "n_uncooperative": 0,
+            **_IRREGULAR,
+        },
+    ),
+    "irregular-u": (
+        _irregular,
+        {
+            "description": "Irregular 2D hull, off-centre zone, 3 uncooperative (5 %)",
+            "dim": 2,
+            "min_separation": 4.0,
+            "n_uncooperative": 3,
+            **_IRREGULAR,
+        },
+    ),
+    "irregular-3d": (
+        _irregular,
+        {
+            "description": "Irregular 3D hull, off-centre zone, full cooperation",
+            "dim": 3,
+            "min_separation": 5.0,
+            "n_uncooperative": 0,
+            **_IRREGULAR,
+        },
+    ),
+    "irregular-3d-u": (
+        _irregular,
+        {
+            "description": "Irregular 3D hull, off-centre zone, 3 uncooperative (5 %)",
+            "dim": 3,
+            "min_separation": 5.0,
+            "n_uncooperative": 3,
+            **_IRREGULAR,
         },
     ),
     "small-faulty": (

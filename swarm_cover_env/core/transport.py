@@ -60,6 +60,7 @@ LEADER_RULES = ("static", "zone")
 # Largest ratio between the scale factors of the leaders' affine image along the zone's principal
 # axes: beyond it the follower simplices become slivers (docs/design.md, "Leaders that fly").
 MAX_STRETCH = 3.0
+SPREAD_PATIENCE = 20  # sweeps without a smaller total deficit before the spread stops (no room)
 SPREAD_ITERATIONS = 100  # sweeps of the separation spread per layer (it stops once no pair is left)
 DEGENERACY_EPS = 0.02  # ε: smallest final barycentric weight (docs/design.md, "Degeneracy guard")
 # A final mentor simplex whose shape ratio (|det| over the longest edge to the n-th power) is
@@ -382,8 +383,9 @@ def _spread(
     wanted position (its own position when it was not pushed, so a mentor's move does not drag
     it), which gives ϖ_i >= ε and ``p_i = Σ_j ϖ_ij p_j`` exactly: the paper's positivity and
     hull guarantees hold after every sweep. It stops when no pair is left or after
-    ``iterations`` sweeps; where the simplices leave no room, pairs remain (the flight-time
-    safety filter is the separate guard).
+    ``iterations`` sweeps, or when the pairs' total deficit has not decreased for
+    :data:`SPREAD_PATIENCE` sweeps (by 1 %); where the simplices leave no room, pairs remain (the
+    flight-time safety filter is the separate guard).
 
     Parameters
     ----------
@@ -418,10 +420,21 @@ def _spread(
     varpi = weights.copy()
     normals, offsets = zone
     goal = d_min * (1 + 1e-6)
+    best, since_best = np.inf, 0
     for _ in range(iterations):
         pairs = cKDTree(pos).query_pairs(goal, output_type="ndarray")
         if len(pairs) == 0:
             break
+        # Where the zone has no room the pairs never vanish: stop once their total deficit
+        # stops decreasing.
+        gap = pos[pairs[:, 0]] - pos[pairs[:, 1]]
+        deficit = float(np.sum(goal - np.sqrt(np.einsum("kd,kd->k", gap, gap))))
+        if deficit < 0.99 * best:
+            best, since_best = deficit, 0
+        else:
+            since_best += 1
+            if since_best >= SPREAD_PATIENCE:
+                break
         i, j = pairs[:, 0], pairs[:, 1]
         keep = movable[i] | movable[j]
         i, j = i[keep], j[keep]
