@@ -218,12 +218,12 @@ def irregular_formation(
     """A formation with an irregular convex hull: random radii, a random stretch, edge agents.
 
     The boundary comes from ``n_candidates`` jittered directions (2D: one angle per sector; 3D:
-    a Fibonacci sphere with Gaussian jitter) at radii drawn in ``[0.65, 1] · radius``, stretched by a random factor in
-    ``[0.6, 1]`` along a random axis and rotated at random; the vertices of their convex hull
-    are the boundary agents (candidates that are not vertices are dropped, so N_B varies with
-    the seed). ``edge_agents`` agents sit exactly on hull facets (the case of agents collinear
-    with an edge, or coplanar with a face), the rest is a Poisson-disk fill at least
-    ``min_separation / 2`` inside the facets.
+    a Fibonacci sphere with Gaussian jitter) at radii drawn in ``[0.65, 1] · radius``,
+    stretched by a random factor in ``[0.6, 1]`` along a random axis and rotated at random;
+    the vertices of their convex hull are the boundary agents (candidates that are not
+    vertices are dropped, so N_B varies with the seed). ``edge_agents`` agents sit exactly on
+    hull facets (the case of agents collinear with an edge, or coplanar with a face), the rest
+    is a Poisson-disk fill at least ``min_separation / 2`` inside the facets.
 
     Parameters
     ----------

@@ -25,6 +25,7 @@ __all__ = [
     "SAFETY_BUFFER",
     "SAFETY_ITERATIONS",
     "PredictiveSeparation",
+    "close_pairs",
     "safety_filter",
     "separate_flat",
     "separation_pushes",
@@ -38,6 +39,29 @@ SAFETY_BUFFER = 0.5
 HORIZON_POLES = (2.0, 3.0, 4.0, 6.0)
 SWERVE = 0.5  # share of a push turned sideways (keep-right), see separate_flat
 MAX_REFERENCE_RATE = 20.0  # m/s per axis; a faster change of r_d is a jump (rebuild), not motion
+
+
+def close_pairs(
+    points: np.ndarray, distance: float, shift: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``i < j`` of ``points (K, d)`` closer than ``distance``, in lexicographic order.
+
+    A k-d tree finds candidates (on ``points + shift`` when swarms are shifted apart) with a
+    slightly larger radius; membership is then decided on the exact distances of the unshifted
+    points and the pairs are sorted, so the result (and every sum over it) does not depend on
+    the tree, the shift or the other swarms of a batch: batched equals single, bit for bit.
+    """
+    probe = points if shift is None else points + shift
+    pairs = cKDTree(probe).query_pairs(distance + 1e-6, output_type="ndarray")
+    if len(pairs) == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty
+    i, j = pairs.min(axis=1), pairs.max(axis=1)
+    gap = points[i] - points[j]
+    keep = np.einsum("kd,kd->k", gap, gap) < distance * distance
+    i, j = i[keep], j[keep]
+    order = np.lexsort((j, i))
+    return i[order], j[order]
 
 
 def separation_pushes(
@@ -124,10 +148,7 @@ def separate_flat(
     shift[:, 0] = np.asarray(env_index, dtype=np.float64) * width - low[0]
     goal = distance * (1 + 1e-6)
     for _ in range(iterations):
-        pairs = cKDTree(pos + shift).query_pairs(goal, output_type="ndarray")
-        if len(pairs) == 0:
-            break
-        i, j = pairs[:, 0], pairs[:, 1]
+        i, j = close_pairs(pos, goal, shift)
         keep = movable[i] | movable[j]
         i, j = i[keep], j[keep]
         if len(i) == 0:

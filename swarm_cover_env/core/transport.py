@@ -40,7 +40,7 @@ from swarm_cover_env.core.network import (
     barycentric_inverse,
     build_dnn,
 )
-from swarm_cover_env.core.safety import separation_pushes
+from swarm_cover_env.core.safety import close_pairs, separation_pushes
 from swarm_cover_env.core.validation import as_finite_array, as_index_array
 
 __all__ = [
@@ -422,12 +422,12 @@ def _spread(
     goal = d_min * (1 + 1e-6)
     best, since_best = np.inf, 0
     for _ in range(iterations):
-        pairs = cKDTree(pos).query_pairs(goal, output_type="ndarray")
-        if len(pairs) == 0:
+        i, j = close_pairs(pos, goal)
+        if len(i) == 0:
             break
         # Where the zone has no room the pairs never vanish: stop once their total deficit
         # stops decreasing.
-        gap = pos[pairs[:, 0]] - pos[pairs[:, 1]]
+        gap = pos[i] - pos[j]
         deficit = float(np.sum(goal - np.sqrt(np.einsum("kd,kd->k", gap, gap))))
         if deficit < 0.99 * best:
             best, since_best = deficit, 0
@@ -435,7 +435,6 @@ def _spread(
             since_best += 1
             if since_best >= SPREAD_PATIENCE:
                 break
-        i, j = pairs[:, 0], pairs[:, 1]
         keep = movable[i] | movable[j]
         i, j = i[keep], j[keep]
         if len(i) == 0:
