@@ -48,3 +48,24 @@ def run_cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str
         timeout=timeout,
         check=False,
     )
+
+
+def irregular_problem(seed: int, dim: int, n_agents: int, n_uncooperative: int, kind: str):
+    """An irregular hull with agents on its facets, an off-centre zone of ``kind`` inside it.
+
+    Returns ``(positions, targets, zone, uncooperative)``; the uncooperative agents are interior
+    agents (never vertices or facet agents).
+    """
+    from swarm_cover_env.core.formations import irregular_formation
+    from swarm_cover_env.core.registry import irregular_zone
+
+    rng = np.random.default_rng(seed)
+    positions = irregular_formation(
+        n_agents, dim, rng, radius=40.0, min_separation=0.0, edge_agents=2
+    )
+    zone, targets = irregular_zone(positions, kind, rng, n_samples=300)
+    n_fixed = len(ConvexHull(positions).vertices) + 2
+    interior = np.arange(n_fixed, n_agents)
+    k = min(n_uncooperative, len(interior) - 1)
+    unc = tuple(sorted(rng.choice(interior, size=k, replace=False).tolist())) if k else ()
+    return positions, targets, zone, unc

@@ -5,13 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import random_problem
+from conftest import irregular_problem, random_problem
 from hypothesis import given
 from hypothesis import strategies as st
+from scipy.spatial import ConvexHull, cKDTree
 
 from swarm_cover_env import build_network, make_scenario
 from swarm_cover_env.core.network import _barycentric, barycentric_inverse
-from swarm_cover_env.core.transport import DEGENERACY_EPS, closest_points_on_simplex, quintic
+from swarm_cover_env.core.transport import (
+    DEGENERACY_EPS,
+    closest_points_on_simplex,
+    place_leaders,
+    quintic,
+)
 
 problems = st.builds(
     lambda seed, n, dim, k, mode, empty: (*random_problem(seed, n, dim, k), mode, empty),
@@ -259,3 +265,182 @@ def test_prebuilt_graph_is_checked_against_the_arguments():
         build_network(
             scen.positions, scen.targets, scen.uncooperative, graph=graph, mode="clamp-first"
         )
+
+
+# Flying leaders, spread final positions ------------------------------------------------------
+
+irregular = st.builds(
+    lambda seed, dim, n, k, kind: (*irregular_problem(seed, dim, n, k, kind[dim]), dim),
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.sampled_from([2, 3]),
+    n=st.integers(20, 70),
+    k=st.integers(0, 3),
+    kind=st.fixed_dictionaries(
+        {2: st.sampled_from(["ellipse", "polygon", "disc"]), 3: st.sampled_from(["box", "ball"])}
+    ),
+)
+
+
+def _in_hull(points: np.ndarray, samples: np.ndarray, tol: float = 1e-7) -> np.ndarray:
+    equations = ConvexHull(samples).equations
+    return np.all(points @ equations[:, :-1].T + equations[:, -1] <= tol, axis=1)
+
+
+@given(irregular)
+def test_zone_leaders_bring_every_cooperative_agent_into_the_zone(problem):
+    positions, targets, zone, unc, dim = problem
+    net = build_network(positions, targets, leaders="zone")
+    p = net.final_positions
+    # Every final position, leaders included, lies in conv(D), inside the (convex) zone.
+    assert np.all(_in_hull(p, targets))
+    assert np.all(zone.contains(p, margin=1e-6))
+    # The leaders' final polytope is an affine image of their initial one.
+    lead = net.leaders
+    design = np.hstack([positions[lead], np.ones((len(lead), 1))])
+    fit, *_ = np.linalg.lstsq(design, p[lead], rcond=None)
+    np.testing.assert_allclose(design @ fit, p[lead], atol=1e-8 * np.ptp(targets))
+    assert np.linalg.det(fit[:dim]) > 0  # no reflection: the formation is not turned inside out
+    # Known uncooperative agents inside the zone keep that guarantee (convexity, by layers).
+    if unc:
+        inside = _in_hull(positions[list(unc)], targets)
+        net_u = build_network(positions, targets, unc, leaders="zone")
+        if inside.all():
+            assert np.all(_in_hull(net_u.final_positions[net_u.cooperative], targets))
+        np.testing.assert_array_equal(net_u.final_positions[list(unc)], positions[list(unc)])
+
+
+@given(irregular, st.sampled_from([0.0, 1.0]))
+def test_theorem_1_holds_with_moving_leaders(problem, separation):
+    positions, targets, _zone, unc, _dim = problem
+    net = build_network(positions, targets, unc, leaders="zone", separation=separation)
+    a, p = net.positions, net.final_positions
+    coop = net.cooperative
+    assert net.final_weights[coop].min(initial=1.0) >= DEGENERACY_EPS - 1e-12
+    np.testing.assert_allclose(
+        np.einsum("kj,kjd->kd", net.final_weights[coop], p[net.mentors[coop]]), p[coop], atol=1e-9
+    )
+    scale = max(1.0, float(np.abs(a).max()))
+    np.testing.assert_allclose(net.setpoints(net.t0), a, atol=1e-9 * scale)
+    np.testing.assert_allclose(net.setpoints(net.tf), p, atol=1e-9 * scale)
+    sources = net.graph.sources
+    for t in (0.7, 3.1, 7.5, 12.0, 14.9):
+        s = net.setpoints(t)
+        residual = sp.kron(sp.eye(net.dim), net.laplacian(t)) @ s.T.ravel()
+        residual += net.offsets(t).T.ravel()
+        assert np.abs(residual).max() < 1e-9 * scale
+        np.testing.assert_allclose(net.reference(s, t), s, atol=1e-9 * scale)
+        # Sources fly the straight minimum-jerk path a + β(t)(p − a).
+        beta = float(quintic(t, net.t0, net.tf))
+        np.testing.assert_allclose(s[sources], a[sources] + beta * (p - a)[sources], atol=1e-12)
+
+
+def test_static_leaders_stay_the_paper_default():
+    scen = make_scenario("paper-s2", 1)
+    default = build_network(scen.positions, scen.targets, scen.uncooperative)
+    explicit = build_network(
+        scen.positions, scen.targets, scen.uncooperative, leaders="static", separation=0.0
+    )
+    np.testing.assert_array_equal(default.final_positions, explicit.final_positions)
+    np.testing.assert_array_equal(default.final_weights, explicit.final_weights)
+    sources = default.graph.sources
+    np.testing.assert_array_equal(default.source_setpoints(7.0)[sources], scen.positions[sources])
+    assert default.summary()["leaders"] == "static"
+
+
+def test_zone_leaders_transport_to_a_zone_outside_the_formation():
+    scen = make_scenario("small", 0)
+    far = scen.targets + np.array([200.0, -50.0])  # far outside the leading polytope
+    with pytest.raises(ValueError, match="Assumption 1"):
+        build_network(scen.positions, far)
+    net = build_network(scen.positions, far, leaders="zone")
+    assert np.all(_in_hull(net.final_positions, far))
+
+
+def test_place_leaders_is_the_largest_stretched_copy():
+    scen = make_scenario("irregular", 3)
+    graph_net = build_network(scen.positions, scen.targets)
+    lead = graph_net.leaders
+    hull = ConvexHull(scen.positions[lead])
+    similar = place_leaders(scen.positions, lead, scen.targets, max_stretch=1.0)
+    stretched = place_leaders(scen.positions, lead, scen.targets)
+    assert np.all(_in_hull(similar, scen.targets)) and np.all(_in_hull(stretched, scen.targets))
+    # A similarity keeps every distance ratio; the stretched copy is at least as large.
+    ratio = np.linalg.norm(similar[1:] - similar[0], axis=1) / np.linalg.norm(
+        scen.positions[lead][1:] - scen.positions[lead][0], axis=1
+    )
+    np.testing.assert_allclose(ratio, ratio[0], rtol=1e-9)
+    assert ConvexHull(stretched).volume >= ConvexHull(similar).volume * (1 - 1e-9)
+    assert ConvexHull(similar).volume / hull.volume == pytest.approx(ratio[0] ** 2, rel=1e-9)
+    # An inset keeps the leaders that far inside every facet of conv(D).
+    inset = place_leaders(scen.positions, lead, scen.targets, inset=1.0)
+    equations = ConvexHull(scen.targets).equations
+    assert np.all(inset @ equations[:, :-1].T + equations[:, -1] <= -1.0 + 1e-9)
+
+
+def test_place_leaders_and_options_reject_bad_input():
+    scen = make_scenario("small", 0)
+    lead = build_network(scen.positions, scen.targets).leaders
+    with pytest.raises(ValueError, match="inset"):
+        place_leaders(scen.positions, lead, scen.targets, inset=-1.0)
+    with pytest.raises(ValueError, match="no copy"):
+        place_leaders(scen.positions, lead, scen.targets, inset=100.0)
+    with pytest.raises(ValueError, match="max_stretch"):
+        place_leaders(scen.positions, lead, scen.targets, max_stretch=0.5)
+    with pytest.raises(ValueError, match="span"):
+        place_leaders(scen.positions, lead, np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))
+    with pytest.raises(ValueError, match="leaders must be one of"):
+        build_network(scen.positions, scen.targets, leaders="fly")
+    for bad in (-1.0, float("nan"), "1"):
+        with pytest.raises(ValueError, match="separation"):
+            build_network(scen.positions, scen.targets, separation=bad)
+
+
+@given(problems, st.sampled_from(["static", "zone"]))
+def test_spread_keeps_the_guarantees_and_never_adds_close_pairs(problem, leaders):
+    positions, targets, unc, mode, empty = problem
+    base = build_network(positions, targets, unc, mode=mode, empty=empty, leaders=leaders)
+    d_min = 0.05 * float(np.ptp(targets, axis=0).min())
+    net = build_network(
+        positions, targets, unc, mode=mode, empty=empty, leaders=leaders, separation=d_min
+    )
+    coop, p = net.cooperative, net.final_positions
+    m = net.mentors[coop]
+    assert net.final_weights[coop].min(initial=1.0) >= DEGENERACY_EPS - 1e-12
+    np.testing.assert_allclose(net.final_weights[coop].sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("kj,kjd->kd", net.final_weights[coop], p[m]), p[coop], atol=1e-9
+    )
+    # Same graph, same initial weights; sources untouched when static.
+    np.testing.assert_array_equal(net.initial_weights, base.initial_weights)
+    np.testing.assert_array_equal(p[net.uncooperative], positions[list(net.uncooperative)])
+
+    def deficit(points: np.ndarray) -> float:
+        dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
+        gaps = np.clip(d_min - dist[np.triu_indices(len(points), 1)], 0, None)
+        return float(gaps.sum())
+
+    assert deficit(p) <= deficit(base.final_positions) + 1e-9
+
+
+@pytest.mark.parametrize("name", ["paper-s1", "paper-s2", "paper-3d"])
+def test_spread_separates_the_paper_scenarios_to_one_metre(name):
+    for seed in (3, 4):
+        scen = make_scenario(name, seed)
+        for leaders in ("static", "zone"):
+            base = build_network(scen.positions, scen.targets, scen.uncooperative, leaders=leaders)
+            net = build_network(
+                scen.positions, scen.targets, scen.uncooperative, leaders=leaders, separation=1.0
+            )
+            pairs = cKDTree(net.final_positions).query_pairs(0.99)
+            before = cKDTree(base.final_positions).query_pairs(0.99)
+            assert before  # the paper's abstraction leaves close pairs here
+            if leaders == "zone":
+                assert not pairs, (name, seed, len(pairs))
+            else:
+                # Static leaders: agents pinned next to an uncooperative agent outside the zone
+                # may keep a pair (no room toward D); the flight-time filter keeps them apart.
+                assert len(pairs) <= len(before) // 2, (name, seed, len(pairs), len(before))
+            # Convergence of the final positions is kept.
+            coop = net.cooperative
+            inside = scen.zone.contains(net.final_positions[coop], margin=0.1).mean()
+            assert inside >= scen.zone.contains(base.final_positions[coop], margin=0.1).mean()

@@ -106,13 +106,19 @@ ZONE_KINDS = {2: ("ellipse", "polygon", "disc"), 3: ("box", "ball")}
 
 
 def irregular_zone(
-    positions: np.ndarray, kind: str, rng: np.random.Generator, n_samples: int = 600
+    positions: np.ndarray,
+    kind: str,
+    rng: np.random.Generator,
+    n_samples: int = 600,
+    room_per_agent: float | None = None,
 ) -> tuple[TargetZone, np.ndarray]:
     """An off-centre zone of ``kind`` inside the formation's hull, and its grid samples.
 
     The centre is pulled from the hull's vertex centroid 20-55 % of the way toward a random
     vertex; the zone's largest radius is 45-85 % of the centre's distance to the nearest hull
-    facet (so the zone lies in the leading polytope: Assumption 1 holds for static leaders).
+    facet (so the zone lies in the leading polytope: Assumption 1 holds for static leaders),
+    then enlarged (up to 95 % of that distance) until it offers ``room_per_agent`` (default
+    4 m² in 2D, 8 m³ in 3D) to each of the N agents where the hull allows it.
 
     Raises
     ------
@@ -129,24 +135,40 @@ def irregular_zone(
     center = centroid + rng.uniform(0.2, 0.55) * (pick - centroid)
     room = float(-(hull.equations[:, :-1] @ center + hull.equations[:, -1]).max())
     size = rng.uniform(0.45, 0.85) * room
-    zone: TargetZone
+    # The zone's shape, drawn once; `shaped(size)` scales it.
     if kind == "ellipse":
-        zone = Ellipse(center, (size, size * rng.uniform(0.35, 1.0)), rng.uniform(0, np.pi))
+        ratio, angle = rng.uniform(0.35, 1.0), rng.uniform(0, np.pi)
     elif kind == "polygon":
-        angle = np.sort(rng.uniform(0, 2 * np.pi, 7))
-        ring = size * rng.uniform(0.7, 1.0, (7, 1)) * np.stack([np.cos(angle), np.sin(angle)], 1)
+        turn = np.sort(rng.uniform(0, 2 * np.pi, 7))
+        ring = rng.uniform(0.7, 1.0, (7, 1)) * np.stack([np.cos(turn), np.sin(turn)], 1)
         ring = ring[ConvexHull(ring).vertices]
-        zone = ConvexPolygon(center + ring)
-    elif kind == "disc":
-        zone = Disc(center, size)
-    elif kind == "ball":
-        zone = Ball(center, size)
-    else:
+    elif kind == "box":
         half = rng.uniform(0.4, 1.0, 3)
-        zone = Box(center, size * half / np.linalg.norm(half))
-    low, high = zone.bounds()
-    probe = rng.uniform(low, high, (4096, dim))
-    volume = float(np.prod(high - low)) * max(zone.contains(probe).mean(), 1e-3)
+        half /= np.linalg.norm(half)
+
+    def shaped(radius: float) -> TargetZone:
+        if kind == "ellipse":
+            return Ellipse(center, (radius, radius * ratio), angle)
+        if kind == "polygon":
+            return ConvexPolygon(center + radius * ring)
+        if kind == "disc":
+            return Disc(center, radius)
+        if kind == "ball":
+            return Ball(center, radius)
+        return Box(center, radius * half)
+
+    def volume_of(zone: TargetZone) -> float:
+        low, high = zone.bounds()
+        probe = rng.uniform(low, high, (4096, dim))
+        return float(np.prod(high - low)) * max(zone.contains(probe).mean(), 1e-3)
+
+    zone = shaped(size)
+    volume = volume_of(zone)
+    wanted = len(positions) * (room_per_agent or (4.0 if dim == 2 else 8.0))
+    if volume < wanted:
+        size = min(0.95 * room, size * (wanted / volume) ** (1.0 / dim))
+        zone = shaped(size)
+        volume = volume_of(zone)
     spacing = (volume / n_samples) ** (1.0 / dim)
     return zone, zone.grid_samples(spacing)
 

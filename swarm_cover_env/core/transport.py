@@ -378,8 +378,8 @@ def _spread(
     sweep finds the pairs closer than ``d_min`` (k-d tree) and pushes them apart along their
     line: the whole correction on the movable agent of a pair, half each when both move, a
     fixed direction for coincident points; no push takes an agent farther out of conv(D) than
-    it is (so a flying leader, and a follower inside, stay inside). Then, in layer order,
-    every movable follower takes the point of its mentors' ε-shrunk final simplex nearest its
+    it was before plus ``d_min / 2`` (flying leaders stay inside it, so every follower does).
+    Then, in layer order, every movable follower takes the point of its mentors' ε-shrunk final simplex nearest its
     wanted position (its own position when it was not pushed, so a mentor's move does not drag
     it), which gives ϖ_i >= ε and ``p_i = Σ_j ϖ_ij p_j`` exactly: the paper's positivity and
     hull guarantees hold after every sweep. It stops when no pair is left or after
@@ -420,6 +420,9 @@ def _spread(
     varpi = weights.copy()
     normals, offsets = zone
     goal = d_min * (1 + 1e-6)
+    allowed = np.maximum((pos @ normals.T + offsets).max(axis=1), 0.0) + 0.5 * d_min
+    if leaders is not None:
+        allowed[leaders] = 0.0
     best, since_best = np.inf, 0
     for _ in range(iterations):
         i, j = close_pairs(pos, goal)
@@ -440,8 +443,10 @@ def _spread(
         if len(i) == 0:
             break
         push = separation_pushes(pos, i, j, movable, goal)
-        # No push takes an agent farther out of conv(D) than it is (inside stays inside).
-        excess = np.maximum((pos @ normals.T + offsets).max(axis=1), 0.0)
+        # No push takes an agent farther out of conv(D) than it was before the spread plus
+        # d_min/2 (so that agents crowded just outside it can still part); flying leaders stay
+        # in conv(D), so every follower does.
+        excess = np.maximum((pos @ normals.T + offsets).max(axis=1), allowed)
         scale = _step_within(pos, push, normals, offsets[None, :] - excess[:, None])
         wanted = pos + scale[:, None] * push
         if leaders is not None:
