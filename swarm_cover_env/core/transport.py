@@ -375,17 +375,16 @@ def _spread(
     """Spread final positions to ``d_min`` apart while keeping every follower in its mentors' hull.
 
     Projected Jacobi relaxation of the pairwise constraints ``‖p_i − p_j‖ >= d_min``. Each
-    sweep finds the pairs closer than ``d_min`` (k-d tree) and pushes them apart along their
-    line: the whole correction on the movable agent of a pair, half each when both move, a
-    fixed direction for coincident points; no push takes an agent farther out of conv(D) than
-    it was before plus ``d_min / 2`` (flying leaders stay inside it, so every follower does).
-    Then, in layer order, every movable follower takes the point of its mentors' ε-shrunk final simplex nearest its
-    wanted position (its own position when it was not pushed, so a mentor's move does not drag
-    it), which gives ϖ_i >= ε and ``p_i = Σ_j ϖ_ij p_j`` exactly: the paper's positivity and
-    hull guarantees hold after every sweep. It stops when no pair is left or after
-    ``iterations`` sweeps, or when the pairs' total deficit has not decreased for
-    :data:`SPREAD_PATIENCE` sweeps (by 1 %); where the simplices leave no room, pairs remain (the
-    flight-time safety filter is the separate guard).
+    sweep finds the pairs closer than ``d_min`` and pushes them apart along their line
+    (:func:`~swarm_cover_env.core.safety.separation_pushes`). No push takes an agent farther
+    out of conv(D) than it was before plus ``d_min / 2``; flying leaders stay inside it, so
+    every follower does. Then, in layer order, every movable follower takes the point of its
+    mentors' ε-shrunk final simplex nearest its wanted position (its own position when it was
+    not pushed, so a mentor's move does not drag it), which gives ϖ_i >= ε and
+    ``p_i = Σ_j ϖ_ij p_j`` exactly: the paper's positivity and hull guarantees hold after every
+    sweep. It stops when no pair is left, after ``iterations`` sweeps, or when the pairs' total
+    deficit has not decreased (by 1 %) for :data:`SPREAD_PATIENCE` sweeps; where the simplices
+    leave no room, pairs remain (the flight-time safety filter is the separate guard).
 
     Parameters
     ----------
