@@ -12,6 +12,7 @@ from conftest import run_cli
 
 from baselines.harness import evaluate, run_episode, summarize
 from baselines.policies import POLICIES, AssignmentPolicy, LloydPolicy, Policy, make_policy
+from swarm_cover_env.config import RewardConfig
 from swarm_cover_env.core import metrics
 from swarm_cover_env.env import SwarmCoverEnv
 
@@ -187,3 +188,37 @@ def test_eval_cli_csv_json_and_resume(tmp_path):
         assert len(list(csv.DictReader(handle))) == 4
     bad = run_cli("eval", "small", "--policies", "teleport")
     assert bad.returncode != 0 and "teleport" in bad.stderr
+
+
+def test_dnn_variants_act_in_their_own_world_on_the_same_formations():
+    names = ["dnn", "dnn-zone", "dnn-safe", "dnn-zone-safe"]
+    rows = {r["policy"]: r for r in evaluate("irregular", names, [10])}
+    # Flying leaders: every cooperative agent ends in the zone on an irregular formation,
+    # where the paper's static leaders leave some outside.
+    assert rows["dnn"]["rate"] < 1.0
+    assert rows["dnn-zone"]["rate"] == 1.0 and rows["dnn-zone-safe"]["rate"] == 1.0
+    assert rows["dnn-zone"]["coverage"] < rows["dnn"]["coverage"]
+    for name in ("dnn-safe", "dnn-zone-safe"):
+        assert rows[name]["collisions"] < rows["dnn"]["collisions"] / 4, name
+    # Spread + filter on the paper's scenario: the flights keep a metre, the paper's do not.
+    paper = {r["policy"]: r for r in evaluate("paper-s1", ["dnn", "dnn-safe"], [8])}
+    assert paper["dnn"]["min_separation"] < 0.5 and paper["dnn"]["collisions"] > 5
+    assert paper["dnn-safe"]["min_separation"] >= 0.95 and paper["dnn-safe"]["collisions"] == 0
+    assert paper["dnn-safe"]["rate"] == paper["dnn"]["rate"] == 1.0
+    assert make_policy("dnn-zone-safe").env_overrides == {
+        "leaders": "zone",
+        "separation": 1.0,
+        "safety_distance": 1.0,
+    }
+
+
+def test_evaluation_metrics_do_not_follow_the_reward_settings():
+    base = evaluate("small", ["dnn"], [1])[0]
+    changed = evaluate(
+        "small",
+        ["dnn"],
+        [1],
+        env_kwargs={"reward": RewardConfig(margin=0.5, safety_distance=5.0)},
+    )[0]
+    for key in ("rate", "collisions", "coverage", "min_separation"):
+        assert changed[key] == base[key], key

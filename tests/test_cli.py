@@ -88,6 +88,33 @@ def test_run_command(tmp_path):
     assert np.abs(first.astype(int) - last.astype(int)).sum() > 0  # the agents moved
 
 
+def test_run_with_flying_leaders_and_separation(tmp_path):
+    out = tmp_path / "run.json"
+    args = ["run", "irregular", "--seeds", "3-4", "--dt", "0.05", "--json", str(out)]
+    plain = run_cli(*args)
+    assert plain.returncode == 0, plain.stderr
+    paper = json.loads(out.read_text())
+    assert paper["leaders"] == "static" and paper["spread_m"] == 0 and paper["safety_m"] == 0
+    proc = run_cli(*args, "--leaders", "zone", "--separation", "1.0")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert data["leaders"] == "zone" and data["spread_m"] == 1.0 and data["safety_m"] == 1.0
+    for seed, before in zip(data["seeds"], paper["seeds"], strict=True):
+        assert seed["rate"] == 1.0 and seed["rate"] >= before["rate"]
+        assert seed["min_separation_m"] >= 0.95 > before["min_separation_m"]
+    # Each half alone: --spread moves only the endpoints, --safety only filters the flight.
+    proc = run_cli(*args, "--separation", "1.0", "--safety", "0")
+    assert proc.returncode == 0, proc.stderr
+    only = json.loads(out.read_text())
+    assert only["spread_m"] == 1.0 and only["safety_m"] == 0.0
+    proc = run_cli("network", "small", "--leaders", "zone", "--separation", "1")
+    assert proc.returncode == 0 and "zone / 1 m" in proc.stdout
+    proc = run_cli("run", "small", "--leaders", "fly")
+    assert proc.returncode == 2 and "invalid choice" in proc.stderr
+    proc = run_cli("run", "small", "--separation", "-1")
+    assert proc.returncode == 2 and "must be finite and >= 0" in proc.stderr
+
+
 def test_run_bad_arguments():
     proc = run_cli("run", "small", "--dt", "-1")
     assert proc.returncode != 0 and "dt" in proc.stderr

@@ -356,3 +356,21 @@ def test_pettingzoo_registry():
     for _ in range(5):
         _, _, _, truncs, _ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
     assert all(truncs.values()) and not env.agents
+
+
+def test_env_settings_for_leaders_spread_and_safety():
+    env = SwarmCoverEnv(scenario="small", leaders="zone", separation=1.0, safety_distance=1.0)
+    _, infos = env.reset(seed=3)
+    assert env.network.leader_rule == "zone" and env.network.separation == 1.0
+    assert env.sim.config.safety_distance == 1.0
+    # The world flies the leaders into the zone; the DNN's actions bring the rest.
+    while env.agents:
+        _, _, _, _, infos = env.step({a: infos[a]["reference_action"] for a in env.agents})
+    assert env.scenario.zone.contains(env.agent_positions(), margin=0.1).all()
+    for field, value in (
+        ("leaders", "fly"),
+        ("separation", -1.0),
+        ("safety_distance", float("nan")),
+    ):
+        with pytest.raises(ValueError, match=field):
+            SwarmCoverEnv(scenario="small", **{field: value})

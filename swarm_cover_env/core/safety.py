@@ -26,6 +26,7 @@ __all__ = [
     "SAFETY_ITERATIONS",
     "PredictiveSeparation",
     "close_pairs",
+    "pair_threshold",
     "safety_filter",
     "separate_flat",
     "separation_pushes",
@@ -35,6 +36,7 @@ SAFETY_ITERATIONS = 8  # sweeps per call: corrections shrink geometrically, 8 le
 # The filter separates predicted positions by distance + buffer (m): the prediction holds the
 # desired position over the horizon, which the next filter calls then change.
 SAFETY_BUFFER = 0.5
+BUFFER_MOTION = 0.5  # m: an agent with this much motion ahead (or more) keeps the whole buffer
 # Look-ahead times in units of the closed loop's time constant 1/λ (1 to 3 s at λ = 2).
 HORIZON_POLES = (2.0, 3.0, 4.0, 6.0)
 SWERVE = 0.5  # share of a push turned sideways (keep-right), see separate_flat
@@ -42,26 +44,40 @@ MAX_REFERENCE_RATE = 20.0  # m/s per axis; a faster change of r_d is a jump (reb
 
 
 def close_pairs(
-    points: np.ndarray, distance: float, shift: np.ndarray | None = None
+    points: np.ndarray,
+    distance: float,
+    shift: np.ndarray | None = None,
+    extra: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs ``i < j`` of ``points (K, d)`` closer than ``distance``, in lexicographic order.
+    """Pairs ``i < j`` of ``points (K, d)`` closer than their threshold, in lexicographic order.
 
-    A k-d tree finds candidates (on ``points + shift`` when swarms are shifted apart) with a
-    slightly larger radius; membership is then decided on the exact distances of the unshifted
-    points and the pairs are sorted, so the result (and every sum over it) does not depend on
-    the tree, the shift or the other swarms of a batch: batched equals single, bit for bit.
+    The threshold of a pair is ``distance``, plus ``(extra_i + extra_j) / 2`` when ``extra``
+    ``(K,)`` is given. A k-d tree finds candidates (on ``points + shift`` when swarms are
+    shifted apart) with a slightly larger radius; membership is then decided on the exact
+    distances of the unshifted points and the pairs are sorted, so the result (and every sum
+    over it) does not depend on the tree, the shift or the other swarms of a batch: batched
+    equals single, bit for bit.
     """
     probe = points if shift is None else points + shift
-    pairs = cKDTree(probe).query_pairs(distance + 1e-6, output_type="ndarray")
+    reach = distance + (0.0 if extra is None else float(np.max(extra, initial=0.0)))
+    pairs = cKDTree(probe).query_pairs(reach + 1e-6, output_type="ndarray")
     if len(pairs) == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty
     i, j = pairs.min(axis=1), pairs.max(axis=1)
     gap = points[i] - points[j]
-    keep = np.einsum("kd,kd->k", gap, gap) < distance * distance
+    limit = pair_threshold(distance, i, j, extra)
+    keep = np.einsum("kd,kd->k", gap, gap) < limit * limit
     i, j = i[keep], j[keep]
     order = np.lexsort((j, i))
     return i[order], j[order]
+
+
+def pair_threshold(
+    distance: float, i: np.ndarray, j: np.ndarray, extra: np.ndarray | None
+) -> float | np.ndarray:
+    """``distance + (extra_i + extra_j) / 2`` per pair (just ``distance`` without ``extra``)."""
+    return distance if extra is None else distance + 0.5 * (extra[i] + extra[j])
 
 
 def separation_pushes(
@@ -69,16 +85,21 @@ def separation_pushes(
     i: np.ndarray,
     j: np.ndarray,
     movable: np.ndarray,
-    goal: float,
+    goal: float | np.ndarray,
     swerve: float = 0.0,
+    priority: np.ndarray | None = None,
 ) -> np.ndarray:
     """One Jacobi sweep of the pairwise constraints ``‖x_i − x_j‖ >= goal``, as moves ``(K, d)``.
+
+    ``goal`` is one distance or one per pair.
 
     Each pair ``(i[k], j[k])`` (closer than ``goal``, at least one movable) is pushed apart
     along its line by its deficit: half each when both move, all on the movable one otherwise;
     coincident points get a fixed direction per pair (deterministic). ``swerve`` turns that
     share of each push by 90° in the horizontal plane, the same way for both agents of a pair
-    (a keep-right rule). An agent moves by the mean of its pushes; fixed agents do not move.
+    (a keep-right rule). With ``priority (K,)``, of two movable agents the one of lower
+    priority takes the whole push (equal priorities share it). An agent moves by the mean of its
+    pushes; fixed agents do not move.
     """
     diff = pos[i] - pos[j]
     dist = np.linalg.norm(diff, axis=1)
@@ -97,6 +118,10 @@ def separation_pushes(
     both = movable[i] & movable[j]
     share_i = np.where(both, 0.5, movable[i].astype(np.float64))
     share_j = np.where(both, 0.5, movable[j].astype(np.float64))
+    if priority is not None:
+        lower, higher = priority[i] < priority[j], priority[i] > priority[j]
+        share_i = np.where(both & lower, 1.0, np.where(both & higher, 0.0, share_i))
+        share_j = np.where(both & higher, 1.0, np.where(both & lower, 0.0, share_j))
     push = np.zeros_like(pos)
     hits = np.zeros(len(pos))
     np.add.at(push, i, (share_i * need)[:, None] * unit)
@@ -113,6 +138,8 @@ def separate_flat(
     fixed: np.ndarray | None = None,
     iterations: int = SAFETY_ITERATIONS,
     swerve: float = 0.0,
+    extra: np.ndarray | None = None,
+    priority: np.ndarray | None = None,
 ) -> np.ndarray:
     """Separate ``points (K, d)`` of several swarms (``env_index (K,)``) to ``distance`` apart.
 
@@ -128,6 +155,11 @@ def separate_flat(
         ``(K,)`` bool, points that do not move (others keep away from them).
     iterations
         Largest number of sweeps; it stops early when no pair is left.
+    extra
+        ``(K,)`` optional per-point margins (m): a pair must be ``distance`` plus the mean of
+        its two margins apart.
+    priority
+        ``(K,)`` optional: of two movable points, the lower priority gives way.
     swerve
         Share of each push turned 90° in the horizontal plane (both agents of a pair turn the
         same way about their line, as a keep-right rule): without it an agent heading straight
@@ -148,12 +180,14 @@ def separate_flat(
     shift[:, 0] = np.asarray(env_index, dtype=np.float64) * width - low[0]
     goal = distance * (1 + 1e-6)
     for _ in range(iterations):
-        i, j = close_pairs(pos, goal, shift)
+        i, j = close_pairs(pos, goal, shift, extra)
         keep = movable[i] | movable[j]
         i, j = i[keep], j[keep]
         if len(i) == 0:
             break
-        pos += separation_pushes(pos, i, j, movable, goal, swerve)
+        pos += separation_pushes(
+            pos, i, j, movable, pair_threshold(goal, i, j, extra), swerve, priority
+        )
     return pos
 
 
@@ -271,6 +305,7 @@ class PredictiveSeparation:
         env_index: np.ndarray,
         fixed: np.ndarray | None = None,
         t: float | None = None,
+        priority: np.ndarray | None = None,
         *,
         peek: bool = False,
     ) -> np.ndarray:
@@ -283,13 +318,16 @@ class PredictiveSeparation:
         Parameters
         ----------
         desired
-            ``(K, 3)`` desired positions (m), before filtering.
+            ``(K, d)`` desired positions (m), before filtering (d = 2 in planar missions).
         chain
-            ``(r, ṙ, r̈, r⃛)``, each ``(K, 3)``: the agents' chain states.
+            ``(r, ṙ, r̈, r⃛)``, each ``(K, d)``: the agents' chain states.
         env_index
             ``(K,)`` swarm of each agent.
         fixed
             ``(K,)`` bool, agents whose desired position is kept (world-driven).
+        priority
+            ``(K,)``: of two agents, the lower priority gives way (the simulator ranks leaders
+            above followers: the formation's frame is not pushed out of the zone).
         t
             Time of the call (s); None: no rate term.
         peek
@@ -308,6 +346,15 @@ class PredictiveSeparation:
             if self._rate is not None and self._rate.shape == desired.shape:
                 rate = self._rate
         out = np.array(desired, dtype=np.float64)
+        # The buffer covers prediction errors, which vanish with the motion still ahead of an
+        # agent (its predicted displacement at the longest horizon): agents settled at their
+        # separated final positions are left alone.
+        far = int(np.argmax(self.horizons))
+        phi = self.phi[far]
+        ahead = (phi[0] - 1.0) * (r - out) + phi[1] * v + phi[2] * a + phi[3] * j + (out - r)
+        if rate is not None:
+            ahead += self.ramp[far] * rate
+        margin = self.buffer * np.clip(np.linalg.norm(ahead, axis=1) / BUFFER_MOTION, 0.0, 1.0)
         # Longest horizon first: it has the most authority (largest gain); shorter horizons
         # then catch crossings that the long look-ahead passes over.
         for k in np.argsort(-self.horizons):
@@ -316,7 +363,13 @@ class PredictiveSeparation:
             if rate is not None:
                 predicted += self.ramp[k] * rate
             moved = separate_flat(
-                predicted, env_index, self.distance + self.buffer, fixed, swerve=SWERVE
+                predicted,
+                env_index,
+                self.distance,
+                fixed,
+                swerve=SWERVE,
+                extra=margin,
+                priority=priority,
             )
             out += (moved - predicted) / self.gain[k]
         return out

@@ -199,6 +199,8 @@ class SwarmReference:
         coop = np.concatenate([net.graph.roles == Role.COOPERATIVE for net in networks])
         self.cooperative = np.flatnonzero(coop)  # flat indices of cooperative agents
         sources = np.flatnonzero(~coop)
+        # Safety-filter ranks: followers give way to sources (leaders, uncooperative agents).
+        self.priority = (~coop).astype(np.float64)
         mentors = np.concatenate([net.mentors for net in networks]) + offsets[:, None]
         # Sources (leaders, uncooperative agents) read a "virtual mentor" column that holds their
         # p_i with weight 1, so one gather serves every agent and no scattered write is needed.
@@ -541,9 +543,16 @@ class Simulator:
             if stage and self._safety_correction is not None and t < self._safety_next:
                 desired += self._safety_correction
                 return desired
-            chain = chain_state((self._x if x is None else x).T, self._params)
+            # Planar missions keep their common altitude: separation in the horizontal plane.
+            axes = self.reference.dim
+            chain = tuple(
+                c[:, :axes] for c in chain_state((self._x if x is None else x).T, self._params)
+            )
             fixed = self._override if self._any_override else None
-            filtered = self._safety(desired.T, chain, self._env_index, fixed, t).T
+            filtered = desired.copy()
+            filtered[:axes] = self._safety(
+                desired[:axes].T, chain, self._env_index, fixed, t, priority=self.reference.priority
+            ).T
             if stage:
                 self._safety_correction = filtered - desired
                 self._safety_next = t + SAFETY_PERIOD - 1e-9
