@@ -51,7 +51,7 @@ def close_pairs(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pairs ``i < j`` of ``points (K, d)`` closer than their threshold, in lexicographic order.
 
-    The threshold of a pair is ``distance``, plus ``(extra_i + extra_j) / 2`` when ``extra``
+    The threshold of a pair is ``distance``, plus ``max(extra_i, extra_j)`` when ``extra``
     ``(K,)`` is given. A k-d tree finds candidates (on ``points + shift`` when swarms are
     shifted apart) with a slightly larger radius; membership is then decided on the exact
     distances of the unshifted points and the pairs are sorted, so the result (and every sum
@@ -76,8 +76,11 @@ def close_pairs(
 def pair_threshold(
     distance: float, i: np.ndarray, j: np.ndarray, extra: np.ndarray | None
 ) -> float | np.ndarray:
-    """``distance + (extra_i + extra_j) / 2`` per pair (just ``distance`` without ``extra``)."""
-    return distance if extra is None else distance + 0.5 * (extra[i] + extra[j])
+    """``distance + max(extra_i, extra_j)`` per pair (just ``distance`` without ``extra``).
+
+    The larger margin counts: a moving agent keeps its whole buffer against one at rest.
+    """
+    return distance if extra is None else distance + np.maximum(extra[i], extra[j])
 
 
 def separation_pushes(
@@ -156,7 +159,7 @@ def separate_flat(
     iterations
         Largest number of sweeps; it stops early when no pair is left.
     extra
-        ``(K,)`` optional per-point margins (m): a pair must be ``distance`` plus the mean of
+        ``(K,)`` optional per-point margins (m): a pair must be ``distance`` plus the larger of
         its two margins apart.
     priority
         ``(K,)`` optional: of two movable points, the lower priority gives way.
