@@ -444,3 +444,35 @@ def test_spread_separates_the_paper_scenarios_to_one_metre(name):
             coop = net.cooperative
             inside = scen.zone.contains(net.final_positions[coop], margin=0.1).mean()
             assert inside >= scen.zone.contains(base.final_positions[coop], margin=0.1).mean()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "name, floor",
+    [("irregular", 1.0), ("irregular-3d", 1.0), ("irregular-u", 0.99), ("irregular-3d-u", 0.99)],
+)
+def test_zone_leader_flights_converge_on_irregular_formations(name, floor):
+    from swarm_cover_env.core.mission import run_missions
+
+    seeds = list(range(10))
+    paper = run_missions(name, seeds, duration=25.0)
+    zone = run_missions(name, seeds, duration=25.0, leaders="zone")
+    rates = np.array([r.rate for r in zone])
+    assert rates.mean() >= floor and rates.min() >= floor - 0.05, rates
+    if floor == 1.0:
+        assert np.all(rates == 1.0)
+    assert rates.mean() >= np.mean([r.rate for r in paper])
+
+
+@pytest.mark.slow
+def test_known_uncooperative_agents_keep_the_plan_unknown_ones_break_it():
+    from swarm_cover_env.core.mission import run_missions
+
+    seeds = [2, 3]
+    known = run_missions("irregular", seeds, leaders="zone", faults=["static:3"])
+    unknown = run_missions("irregular", seeds, leaders="zone", faults=["static:3:unknown"])
+    for k, u in zip(known, unknown, strict=True):
+        # Known: clamped sources, every agent reaches its planned p_i (tracking error only).
+        assert k.max_final_error < 0.2 and k.rate == 1.0
+        # Unknown: the mentees follow where the faulty agents are, not where the plan has them.
+        assert u.max_final_error > 1.0
