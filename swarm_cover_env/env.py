@@ -18,13 +18,15 @@ from pettingzoo import ParallelEnv
 from swarm_cover_env.actions import ActionMap
 from swarm_cover_env.config import EnvConfig, config_from_kwargs
 from swarm_cover_env.core.episode import Episode
-from swarm_cover_env.core.faults import FaultSpec
+from swarm_cover_env.core.faults import FAULT_MODES, FaultSpec
 from swarm_cover_env.core.registry import make_scenario
 from swarm_cover_env.core.roles import ROLE_NAMES, Role
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.transport import TransportNetwork, quintic
 from swarm_cover_env.observations import OBS_BOUND, Observer, StepFrame
 from swarm_cover_env.rewards import RewardModel
+
+NO_FAULT = -1  # ``infos[agent]["fault"]`` of a healthy agent
 
 __all__ = ["SwarmCoverEnv"]
 
@@ -42,8 +44,7 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     agents).
 
     ## Agents
-    ``uas_0 … uas_{N-1}``; roles in ``infos[agent]["role"]`` (boundary, core, cooperative,
-    uncooperative). A crashed agent (altitude below 0, tilt beyond ``max_tilt``, or singular
+    ``uas_0 … uas_{N-1}``. A crashed agent (altitude below 0, tilt beyond ``max_tilt``, or singular
     control) is terminated and leaves ``agents``.
 
     ## Action Space
@@ -88,8 +89,23 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     ==========  =========================================================  ==========
 
     ``reward_i = coverage + (1 − mix)·mean_j(local_j) + mix·local_i`` (mean over controlled
-    agents). ``infos[agent]["metrics"]`` holds the convergence rate, coverage cost and minimum
+    agents). :meth:`team_metrics` gives the convergence rate, coverage cost and minimum
     separation.
+
+    ## Infos
+    Every value is a number or a fixed-shape array, with the same keys at every step (so that
+    array-only libraries such as TorchRL can stack them):
+
+    ====================  =========  ==========================================================
+    key                   dtype      meaning
+    ====================  =========  ==========================================================
+    ``role``              int64      role code: ``env.role_names[code]`` is ``"boundary"``,
+                                     ``"core"``, ``"cooperative"`` or ``"uncooperative"``
+    ``controlled``        bool       the agent's action drives it
+    ``action_overridden`` bool       the world drives it (leader, faulty, uncooperative)
+    ``reference_action``  float32    ``(n,)`` the action that reproduces the DNN transport
+    ``fault``             int64      active fault mode, ``env.fault_names[code]``; -1 for none
+    ====================  =========  ==========================================================
 
     ## Starting State
     Agents hover at the scenario's formation (a new formation per reset seed when
@@ -148,6 +164,7 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         self.agent_index = {name: i for i, name in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self.role_names = ROLE_NAMES
+        self.fault_names = FAULT_MODES
         self._observer = Observer(
             self.config.observation,
             self.dim,
@@ -473,21 +490,22 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     def _infos(self) -> dict[str, dict[str, Any]]:
         roles, ctrl = self.roles, self.controlled
         ref = self.reference_actions()
-        team = self.team_metrics()
         sched = self.faults
         faulty = {
             int(a): m
             for a, m, act in zip(sched.agents, sched.modes, sched.active, strict=True)
             if act
         }
+        fault_code = np.full(self.n_agents, NO_FAULT, dtype=np.int64)
+        for agent, mode in faulty.items():
+            fault_code[agent] = FAULT_MODES.index(mode)
         return {
             name: {
-                "role": ROLE_NAMES[roles[i]],
-                "controlled": bool(ctrl[i]),
-                "action_overridden": not bool(ctrl[i]),
+                "role": np.int64(roles[i]),
+                "controlled": np.bool_(ctrl[i]),
+                "action_overridden": np.bool_(not ctrl[i]),
                 "reference_action": ref[i],
-                "fault": faulty.get(i),
-                "metrics": team,
+                "fault": fault_code[i],
             }
             for i, name in enumerate(self.possible_agents)
         }

@@ -77,8 +77,7 @@ class SwarmCoverGymEnv(gymnasium.Env):
 
     def _info(self, infos: dict[str, dict[str, Any]]) -> dict[str, Any]:
         ref = self.inner.reference_actions()[self.slots].ravel()
-        any_info = next(iter(infos.values()), {"metrics": self.inner.team_metrics()})
-        return {"metrics": any_info["metrics"], "reference_action": ref.astype(np.float32)}
+        return {"metrics": self.inner.team_metrics(), "reference_action": ref.astype(np.float32)}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Apply the joint action ``(n_controlled * n,)``.

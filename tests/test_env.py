@@ -14,6 +14,7 @@ from swarm_cover_env import swarm_cover_v0
 from swarm_cover_env.config import EnvConfig
 from swarm_cover_env.core.faults import FaultSpec, parse_fault_spec
 from swarm_cover_env.core.mission import run_missions
+from swarm_cover_env.core.roles import Role
 from swarm_cover_env.env import SwarmCoverEnv
 
 
@@ -99,11 +100,11 @@ def test_observations_stay_in_space_with_random_actions():
 def test_roles_and_overrides_in_infos():
     env = SwarmCoverEnv(scenario="small-faulty")
     _, infos = env.reset(seed=0)
-    roles = [infos[a]["role"] for a in env.possible_agents]
+    roles = [env.role_names[infos[a]["role"]] for a in env.possible_agents]
     assert roles.count("boundary") == 8 and roles.count("core") == 1
     assert roles.count("uncooperative") == 2
     for a in env.possible_agents:
-        assert infos[a]["controlled"] == (infos[a]["role"] == "cooperative")
+        assert infos[a]["controlled"] == (infos[a]["role"] == Role.COOPERATIVE)
         assert infos[a]["action_overridden"] == (not infos[a]["controlled"])
     # Actions of world-driven agents are ignored: random actions for them change nothing.
     env2 = SwarmCoverEnv(scenario="small-faulty")
@@ -175,7 +176,7 @@ def test_static_known_fault_prunes_edges():
     faulty = env.faults.agents
     assert np.all(env.network.mentors[faulty] == -1)
     assert not np.isin(env.network.graph.edges()[:, 1], faulty).any()
-    assert all(infos[f"uas_{a}"]["role"] == "uncooperative" for a in faulty)
+    assert all(infos[f"uas_{a}"]["role"] == Role.UNCOOPERATIVE for a in faulty)
 
 
 def test_unknown_fault_keeps_nominal_dnn():
@@ -374,3 +375,27 @@ def test_env_settings_for_leaders_spread_and_safety():
     ):
         with pytest.raises(ValueError, match=field):
             SwarmCoverEnv(scenario="small", **{field: value})
+
+
+def test_infos_are_numeric_with_stable_keys_and_shapes():
+    env = SwarmCoverEnv(scenario="small", faults=("freeze:2@0.5",))
+    _, infos = env.reset(seed=4)
+    keys = {"role", "controlled", "action_overridden", "reference_action", "fault"}
+    seen_fault = False
+    for _ in range(30):
+        for name, info in infos.items():
+            assert set(info) == keys, name
+            assert isinstance(info["role"], np.integer) and 0 <= info["role"] < len(Role)
+            assert isinstance(info["fault"], np.integer)
+            assert isinstance(info["controlled"], np.bool_)
+            assert info["reference_action"].shape == (env.dim,)
+            assert info["reference_action"].dtype == np.float32
+            if info["fault"] >= 0:
+                seen_fault = True
+                assert env.fault_names[info["fault"]] == "freeze"
+                assert env.role_names[info["role"]] == "uncooperative"
+        _, _, _, _, infos = env.step({a: infos[a]["reference_action"] for a in env.agents})
+    assert seen_fault
+    assert env.fault_names[-1] != "none"  # -1 is "no fault", not an index the code uses
+    team = env.team_metrics()
+    assert set(team) == {"time", "convergence_rate", "coverage_cost", "min_separation"}

@@ -37,6 +37,8 @@ def test_readme_names_no_file_outside_the_repository():
 @pytest.mark.slow
 @pytest.mark.parametrize("index", range(len(BLOCKS)))
 def test_readme_block_runs(index, tmp_path):
+    if "torchrl" in BLOCKS[index]:
+        pytest.importorskip("torchrl", reason="the TorchRL block needs pip install -e '.[torchrl]'")
     proc = subprocess.run(
         [sys.executable, "-c", BLOCKS[index]],
         capture_output=True,

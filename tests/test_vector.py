@@ -79,7 +79,7 @@ def test_reset_uses_set_options_and_seeds_and_fills_reset_infos():
     vec.seed(11)
     vec.reset()
     assert len(vec.reset_infos) == vec.num_envs
-    assert all(info["controlled"] and info["fault"] is None for info in vec.reset_infos)
+    assert all(info["controlled"] and info["fault"] == -1 for info in vec.reset_infos)
     envs = vec.envs
     assert all(len(env.faults.agents) == 2 for env in envs)
     expected = SwarmCoverVecEnv(n_envs=1, seed=0, scenario="small").envs[0]
