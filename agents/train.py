@@ -2,9 +2,17 @@
 
 Readable top to bottom (CleanRL style): arguments in a dataclass, one run directory per
 ``{scenario}__{algo}__s{seed}``, checkpoints every ``checkpoint_every`` steps, SB3's CSV log
-written as training goes, a progress bar, and ``resume=True`` to continue from the newest
-checkpoint after an interruption. At the end the policy is evaluated with the env's
-convergence rule against the DNN transport on the same seeds.
+written as training goes (episode return, length, convergence rate and coverage per rollout),
+a progress bar, a learning-curve plot, and ``resume=True`` to continue from the newest
+checkpoint after an interruption. At the end the policy is evaluated against the DNN transport
+on the same seeds, in the same world.
+
+Everything the environment is built with (its :class:`~swarm_cover_env.config.EnvConfig`: the
+action mode, rewards, observation settings, DNN options) is an argument, written into every
+saved model archive (``swarm_cover_env_config.json`` inside the zip) and used again when the
+model is evaluated (:class:`SB3Policy`) or resumed. The default action mode is ``residual``
+with a DNN-preserving start: the policy's mean action is zero and its exploration small
+(log σ = −2), so the untrained policy *is* the DNN transport and learning starts from it.
 
 Usage: ``swarm-cover train small --timesteps 50000`` (see :func:`swarm_cover_env.cli.main`).
 """
@@ -14,13 +22,23 @@ from __future__ import annotations
 import json
 import os
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["SB3Policy", "TrainArgs", "evaluate_model", "load_policy", "train"]
+__all__ = [
+    "SB3Policy",
+    "TrainArgs",
+    "embed_env_config",
+    "evaluate_model",
+    "load_policy",
+    "model_env_overrides",
+    "plot_learning_curve",
+    "saved_env_config",
+    "train",
+]
 
 
 @dataclass(frozen=True)
@@ -47,6 +65,15 @@ class TrainArgs:
         Continue from the newest checkpoint in the run directory.
     eval_seeds
         Seeds of the final evaluation.
+    action_mode
+        The env's action mode (``"residual"``, ``"offset"`` or ``"absolute"``); residual
+        starts from the DNN (see the module docstring).
+    env
+        Further :class:`~swarm_cover_env.config.EnvConfig` fields (JSON data; the ``action``,
+        ``observation`` and ``reward`` sub-configurations as dicts of their fields), e.g.
+        ``{"reward": {"coverage": 5.0}, "leaders": "zone"}``.
+    log_std_init
+        Initial log σ of the policy in residual mode (DNN-preserving start).
     """
 
     scenario: str = "small"
@@ -58,6 +85,9 @@ class TrainArgs:
     checkpoint_every: int = 10_000
     resume: bool = False
     eval_seeds: tuple[int, ...] = (100, 101, 102)
+    action_mode: str = "residual"
+    env: dict[str, Any] = field(default_factory=dict)
+    log_std_init: float = -2.0
 
     def __post_init__(self) -> None:
         if self.algo not in ("ppo", "sac"):
@@ -65,12 +95,176 @@ class TrainArgs:
         for name in ("timesteps", "n_envs", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        self.env_config()  # bad env settings fail here, naming the field
+
+    def env_config(self) -> Any:
+        """The :class:`~swarm_cover_env.config.EnvConfig` training runs in.
+
+        Raises
+        ------
+        TypeError, ValueError
+            On an unknown or out-of-range field of ``env`` or a bad ``action_mode``.
+        """
+        from swarm_cover_env.config import EnvConfig, env_config_from_dict, env_config_to_dict
+
+        data = env_config_to_dict(EnvConfig(scenario=self.scenario))
+        data["action"]["mode"] = self.action_mode
+        for key, value in self.env.items():
+            if key in ("action", "observation", "reward") and isinstance(value, dict):
+                data[key] = {**data[key], **value}
+            else:
+                data[key] = value
+        return env_config_from_dict(data)
 
     @property
     def run_dir(self) -> Path:
         """``out/{scenario}__{algo}__s{seed}``."""
         stem = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
         return Path(self.out) / f"{stem}__{self.algo}__s{self.seed}"
+
+
+CONFIG_MEMBER = "swarm_cover_env_config.json"  # the EnvConfig inside a saved model archive
+
+
+def embed_env_config(path: str | Path, config: Any) -> None:
+    """Write ``config`` (an EnvConfig) into the model archive at ``path``.
+
+    SB3 reads only its own members of the zip, so the model stays loadable anywhere.
+    """
+    import zipfile
+
+    from swarm_cover_env.config import env_config_to_dict
+
+    text = json.dumps(env_config_to_dict(config), indent=2)
+    with zipfile.ZipFile(path, "a") as archive:
+        if CONFIG_MEMBER not in archive.namelist():
+            archive.writestr(CONFIG_MEMBER, text)
+
+
+def saved_env_config(path: str | Path) -> Any | None:
+    """The EnvConfig saved in a model archive, or None for a model saved without one."""
+    import zipfile
+
+    from swarm_cover_env.config import env_config_from_dict
+
+    with zipfile.ZipFile(path) as archive:
+        if CONFIG_MEMBER not in archive.namelist():
+            return None
+        return env_config_from_dict(json.loads(archive.read(CONFIG_MEMBER)))
+
+
+# EnvConfig fields that belong to the evaluation, not to the model: where, what and which faults.
+_WORLD_FIELDS = ("scenario", "scenario_overrides", "randomize_formation", "faults")
+
+
+def model_env_overrides(config: Any | None) -> dict[str, Any]:
+    """EnvConfig fields a model must be evaluated with (all but the scenario and faults)."""
+    if config is None:
+        return {}
+    import dataclasses
+
+    return {
+        f.name: getattr(config, f.name)
+        for f in dataclasses.fields(config)
+        if f.name not in _WORLD_FIELDS
+    }
+
+
+def _dnn_preserving_start(model: Any, log_std: float) -> None:
+    """Zero the policy's action head and shrink its exploration: the mean action is 0."""
+    import torch
+
+    policy = model.policy
+    with torch.no_grad():
+        if hasattr(policy, "action_net"):  # PPO / A2C
+            policy.action_net.weight.zero_()
+            policy.action_net.bias.zero_()
+            policy.log_std.fill_(log_std)
+        else:  # SAC: state-dependent σ
+            actor = policy.actor
+            actor.mu.weight.zero_()
+            actor.mu.bias.zero_()
+            actor.log_std.weight.zero_()
+            actor.log_std.bias.fill_(log_std)
+
+
+def _episode_callback() -> Any:
+    """Logs the mean final convergence rate and coverage of the episodes of each rollout."""
+    from collections import deque
+
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class EpisodeStats(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.rates: deque[float] = deque(maxlen=100)
+            self.coverage: deque[float] = deque(maxlen=100)
+
+        def _on_step(self) -> bool:
+            for info in self.locals.get("infos", []):
+                episode = info.get("episode")
+                if episode is not None:
+                    self.rates.append(episode["rate"])
+                    self.coverage.append(episode["coverage"])
+            if self.rates:
+                self.logger.record("rollout/ep_rate_mean", float(np.mean(self.rates)))
+                self.logger.record("rollout/ep_coverage_mean", float(np.mean(self.coverage)))
+            return True
+
+    return EpisodeStats()
+
+
+def _checkpoint_callback(save_freq: int, run_dir: Path, config: Any) -> Any:
+    """SB3's checkpoints, each with the EnvConfig written into it."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    class ConfiguredCheckpoint(CheckpointCallback):
+        def _on_step(self) -> bool:
+            keep = super()._on_step()
+            if self.n_calls % self.save_freq == 0:
+                embed_env_config(self._checkpoint_path(extension="zip"), config)
+            return keep
+
+    return ConfiguredCheckpoint(save_freq=save_freq, save_path=str(run_dir), name_prefix="model")
+
+
+def plot_learning_curve(run_dir: Path) -> Path | None:
+    """``learning_curve.png`` from ``progress.csv``: return, rate and coverage against steps."""
+    import csv
+
+    path = run_dir / "progress.csv"
+    if not path.exists():
+        return None
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    series = {
+        "rollout/ep_rew_mean": "episode return",
+        "rollout/ep_rate_mean": "convergence rate",
+        "rollout/ep_coverage_mean": "coverage H_T/H_0",
+    }
+    present = {k: v for k, v in series.items() if any(r.get(k) for r in rows)}
+    if not present:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(present), figsize=(4.5 * len(present), 3.4), squeeze=False)
+    for ax, (key, label) in zip(axes[0], present.items(), strict=True):
+        points = [
+            (float(r["time/total_timesteps"]), float(r[key]))
+            for r in rows
+            if r.get(key) and r.get("time/total_timesteps")
+        ]
+        ax.plot(*zip(*points, strict=True), marker=".")
+        ax.set_xlabel("agent transitions")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = run_dir / "learning_curve.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
 
 
 def _latest_checkpoint(run_dir: Path) -> Path | None:
@@ -168,7 +362,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
         first run's (other than ``timesteps``).
     """
     from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
 
     from swarm_cover_env.vector import SwarmCoverVecEnv
 
@@ -178,7 +372,8 @@ def train(args: TrainArgs) -> dict[str, Any]:
     if args.resume and checkpoint is None:
         raise ValueError(f"resume: no checkpoint in {run_dir}")
     _check_args_file(args, run_dir)
-    vec = SwarmCoverVecEnv(n_envs=args.n_envs, seed=args.seed, scenario=args.scenario)
+    config = args.env_config()
+    vec = SwarmCoverVecEnv(n_envs=args.n_envs, seed=args.seed, config=config)
     algo = {"ppo": PPO, "sac": SAC}[args.algo]
     logger = None
     try:
@@ -191,32 +386,37 @@ def train(args: TrainArgs) -> dict[str, Any]:
                 # eight whole minibatches per rollout (SB3 warns about a truncated last one)
                 kwargs.update(n_steps=n_steps, batch_size=n_steps * vec.num_envs // 8)
             model = algo("MlpPolicy", vec, **kwargs)
+            if config.action.mode == "residual":
+                _dnn_preserving_start(model, args.log_std_init)
         logger = _csv_logger(run_dir, model.num_timesteps if checkpoint is not None else None)
         model.set_logger(logger)
         remaining = max(0, args.timesteps - model.num_timesteps)
-        saver = CheckpointCallback(
-            save_freq=max(1, args.checkpoint_every // vec.num_envs),
-            save_path=str(run_dir),
-            name_prefix="model",
-        )
+        saver = _checkpoint_callback(max(1, args.checkpoint_every // vec.num_envs), run_dir, config)
         if remaining:
             model.learn(
                 remaining,
-                callback=saver,
+                callback=CallbackList([saver, _episode_callback()]),
                 progress_bar=True,
                 reset_num_timesteps=checkpoint is None,
             )
         final = run_dir / f"model_{model.num_timesteps}_steps.zip"
         model.save(final)
+        embed_env_config(final, config)
     finally:
         if logger is not None:
             logger.close()
         vec.close()
+    curve = plot_learning_curve(run_dir)
     learned = evaluate_model(final, args.scenario, args.eval_seeds)
     from baselines.harness import evaluate
 
-    dnn = [r["rate"] for r in evaluate(args.scenario, ["dnn"], list(args.eval_seeds))]
+    world = model_env_overrides(config)
+    dnn = [
+        r["rate"] for r in evaluate(args.scenario, ["dnn"], list(args.eval_seeds), env_kwargs=world)
+    ]
     summary = {
+        "learning_curve": None if curve is None else str(curve),
+        "action_mode": config.action.mode,
         "run_dir": str(run_dir),
         "timesteps": model.num_timesteps,
         "model": str(final),
@@ -262,6 +462,10 @@ class SB3Policy:
         loader: type[BaseAlgorithm] = SAC if "SAC" in algo_name else PPO
         self.model = loader.load(str(path), device="cpu")
         self.name = f"sb3:{Path(path).name}"
+        # The world the model was trained in (action mode, observation, rewards, DNN options):
+        # the harness builds the env with these, so a residual model is scored as residual.
+        self.env_config = saved_env_config(path)
+        self.env_overrides = model_env_overrides(self.env_config)
 
     def reset(self, env: Any, seed: int) -> None:
         """Remember the env."""
@@ -303,6 +507,6 @@ def evaluate_model(path: str | Path, scenario: str, seeds: tuple[int, ...] | lis
     from baselines.harness import run_episode
     from swarm_cover_env.env import SwarmCoverEnv
 
-    env = SwarmCoverEnv(scenario=scenario)
     policy = SB3Policy(path)
+    env = SwarmCoverEnv(scenario=scenario, **policy.env_overrides)
     return float(np.mean([run_episode(env, policy, int(s))["rate"] for s in seeds]))

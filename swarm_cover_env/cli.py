@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm_cover_env.config import ACTION_MODES
 from swarm_cover_env.core.registry import available_scenarios, make_scenario
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.transport import EMPTY_RULES, LEADER_RULES, build_network
@@ -81,6 +82,16 @@ def _positive_int(text: str) -> int:
     value = _nonneg_int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _json_object(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object, got {type(value).__name__}")
     return value
 
 
@@ -469,6 +480,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         out=args.out,
         checkpoint_every=args.checkpoint_every,
         resume=args.resume,
+        action_mode=args.action_mode,
+        env=args.env,
     )
     summary = train(targs)
     _console().print(
@@ -608,6 +621,19 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default="runs", help="parent directory of the run directory")
     tr.add_argument("--checkpoint-every", type=_positive_int, default=10_000)
     tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+    tr.add_argument(
+        "--action-mode",
+        choices=ACTION_MODES,
+        default="residual",
+        help="residual (default: starts from the DNN), offset or absolute",
+    )
+    tr.add_argument(
+        "--env",
+        type=_json_object,
+        default={},
+        metavar="JSON",
+        help='further EnvConfig fields, e.g. \'{"reward": {"coverage": 5}, "leaders": "zone"}\'',
+    )
     tr.set_defaults(func=_cmd_train)
 
     return parser

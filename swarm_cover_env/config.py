@@ -27,6 +27,8 @@ __all__ = [
     "ObservationConfig",
     "RewardConfig",
     "config_from_kwargs",
+    "env_config_from_dict",
+    "env_config_to_dict",
 ]
 
 ACTION_MODES = ("offset", "residual", "absolute")
@@ -256,3 +258,52 @@ def config_from_kwargs(config: EnvConfig | None, kwargs: dict[str, Any]) -> EnvC
             f"EnvConfig fields: {sorted(names)}"
         )
     return dataclasses.replace(base, **kwargs) if kwargs else base
+
+
+_SUBCONFIGS = {
+    "observation": ObservationConfig,
+    "action": ActionConfig,
+    "reward": RewardConfig,
+}
+
+
+def env_config_to_dict(config: EnvConfig) -> dict[str, Any]:
+    """Plain JSON-able data of ``config`` (sub-configurations and faults as dicts).
+
+    Raises
+    ------
+    ValueError
+        If the scenario is a :class:`Scenario` object (only names and ``.toml`` paths are
+        data that can be saved with a model).
+    """
+    if isinstance(config.scenario, Scenario):
+        raise ValueError(
+            "EnvConfig.scenario is a Scenario object; save a scenario name or .toml path"
+        )
+    data = dataclasses.asdict(config)
+    data["scenario"] = str(config.scenario)
+    data["faults"] = [dataclasses.asdict(f) for f in config.faults]
+    return data
+
+
+def env_config_from_dict(data: dict[str, Any]) -> EnvConfig:
+    """The :class:`EnvConfig` that :func:`env_config_to_dict` wrote (round trip).
+
+    Raises
+    ------
+    TypeError, ValueError
+        On unknown fields (named) or values out of range.
+    """
+    names = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise TypeError(f"saved EnvConfig has unknown field(s) {unknown}")
+    fields = dict(data)
+    for key, cls in _SUBCONFIGS.items():
+        if isinstance(fields.get(key), dict):
+            fields[key] = cls(**fields[key])
+    if "faults" in fields:
+        fields["faults"] = tuple(fields["faults"])
+    if "scenario_overrides" in fields:
+        fields["scenario_overrides"] = dict(fields["scenario_overrides"])
+    return EnvConfig(**fields)

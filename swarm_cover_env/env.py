@@ -487,6 +487,11 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
             "min_separation": frame.min_separation,
         }
 
+    @property
+    def initial_coverage_cost(self) -> float:
+        """Coverage cost H_0 at reset (m²): divide ``team_metrics()["coverage_cost"]`` by it."""
+        return float(self._reward.initial_cost)
+
     def _infos(self) -> dict[str, dict[str, Any]]:
         roles, ctrl = self.roles, self.controlled
         ref = self.reference_actions()

@@ -13,10 +13,18 @@ agent leaves control mid-episode (crash, or a fault that makes it world-driven) 
 ``done`` once with its terminal observation; until its environment resets it is a dead slot:
 observation zeros, reward 0, ``done`` False and ``infos[i]["dead"]`` True (mask those
 transitions if your algorithm can). Returned arrays are copies.
+
+Episode statistics, as SB3's ``Monitor``/``VecMonitor`` would give them: when a slot's episode
+ends (its environment's, or its agent's when lost), its info carries ``info["episode"]`` with
+the slot's return ``r``, length ``l``, wall time ``t`` (s since the VecEnv was built) and the
+team's final convergence ``rate`` and coverage cost ``coverage`` (H_T/H_0). SB3 logs
+``rollout/ep_rew_mean`` and ``rollout/ep_len_mean`` from it; ``agents.train`` adds the rate and
+coverage.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -70,6 +78,9 @@ class SwarmCoverVecEnv(VecEnv):
         )
         self._obs = np.zeros((self.num_envs, first.obs_dim), dtype=np.float32)
         self._dead = np.zeros(self.num_envs, dtype=bool)
+        self._returns = np.zeros(self.num_envs, dtype=np.float64)
+        self._lengths = np.zeros(self.num_envs, dtype=np.int64)
+        self._started = time.perf_counter()
         self._actions: np.ndarray | None = None
         self._pending_seed = [base + k for k in range(len(self.envs))]
 
@@ -92,6 +103,8 @@ class SwarmCoverVecEnv(VecEnv):
         for j, name in enumerate(names):
             self._obs[lo + j] = obs[name]
         self._dead[lo : lo + len(names)] = False
+        self._returns[lo : lo + len(names)] = 0.0
+        self._lengths[lo : lo + len(names)] = 0
         slot_infos = [dict(infos[name]) for name in names]
         self.reset_infos[lo : lo + len(names)] = slot_infos
         return slot_infos
@@ -158,10 +171,13 @@ class SwarmCoverVecEnv(VecEnv):
                     infos[slot] = {"dead": True}
                     continue
                 rewards[slot] = rew.get(name, 0.0)
+                self._returns[slot] += rewards[slot]
+                self._lengths[slot] += 1
                 info = dict(env_infos.get(name, {}))
                 lost = terms.get(name, False) or not still[env.agent_index[name]]
                 if episode_over or lost:
                     dones[slot] = True
+                    info["episode"] = self._episode_stats(env, slot)
                     info["terminal_observation"] = obs.get(name, np.zeros_like(self._obs[slot]))
                     info["TimeLimit.truncated"] = bool(truncs.get(name, False)) and not bool(
                         terms.get(name, False)
@@ -176,6 +192,17 @@ class SwarmCoverVecEnv(VecEnv):
                 self._reset_env(k)
         self._actions = None
         return self._obs.copy(), rewards, dones, infos
+
+    def _episode_stats(self, env: SwarmCoverEnv, slot: int) -> dict[str, float]:
+        team = env.team_metrics()
+        initial = env.initial_coverage_cost
+        return {
+            "r": float(self._returns[slot]),
+            "l": int(self._lengths[slot]),
+            "t": round(time.perf_counter() - self._started, 6),
+            "rate": float(team["convergence_rate"]),
+            "coverage": float(team["coverage_cost"] / initial) if initial else float("nan"),
+        }
 
     def close(self) -> None:
         """Close every environment."""

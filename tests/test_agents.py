@@ -86,3 +86,103 @@ def test_resumed_twice_keeps_one_continuous_log_and_refuses_changed_arguments(tm
     assert saved["timesteps"] == 600  # the first run's arguments are kept
     with pytest.raises(ValueError, match="n_envs was 1"):
         train(TrainArgs(timesteps=5000, resume=True, **{**base, "n_envs": 2}))
+
+
+def test_residual_model_round_trip_and_dnn_preserving_start(tmp_path):
+    from baselines.harness import run_episode
+    from swarm_cover_env.env import SwarmCoverEnv
+
+    args = TrainArgs(
+        scenario="small",
+        timesteps=256,
+        n_envs=1,
+        checkpoint_every=128,
+        out=str(tmp_path),
+        eval_seeds=(100,),
+        env={"reward": {"coverage": 3.0}, "observation": {"k_neighbors": 2}},
+    )
+    summary = train(args)
+    assert summary["action_mode"] == "residual"
+    # The saved archive carries the EnvConfig; evaluation rebuilds that world.
+    policy = make_policy(f"sb3:{summary['model']}")
+    config = policy.env_config
+    assert config.action.mode == "residual" and config.reward.coverage == 3.0
+    assert config.observation.k_neighbors == 2
+    assert policy.env_overrides["action"].mode == "residual"
+    for checkpoint in args.run_dir.glob("model_*_steps.zip"):
+        assert make_policy(f"sb3:{checkpoint}").env_config == config
+    # A DNN-preserving start: with zero mean actions the policy flies the DNN exactly.
+    fresh = TrainArgs(
+        scenario="small",
+        timesteps=1,
+        n_envs=1,
+        checkpoint_every=1,
+        out=str(tmp_path / "fresh"),
+        eval_seeds=(100,),
+    )
+    from stable_baselines3 import PPO
+
+    from agents.train import _dnn_preserving_start
+    from swarm_cover_env.vector import SwarmCoverVecEnv
+
+    vec = SwarmCoverVecEnv(n_envs=1, seed=0, config=fresh.env_config())
+    model = PPO("MlpPolicy", vec, seed=0, n_steps=8, batch_size=8)
+    _dnn_preserving_start(model, -2.0)
+    path = tmp_path / "untrained.zip"
+    model.save(path)
+    from agents.train import embed_env_config
+
+    embed_env_config(path, fresh.env_config())
+    untrained = make_policy(f"sb3:{path}")
+    env = SwarmCoverEnv(scenario="small", **untrained.env_overrides)
+    learned = run_episode(env, untrained, 7)
+    dnn = run_episode(env, make_policy("dnn"), 7)
+    for key in ("rate", "coverage", "min_separation", "path_length"):
+        assert learned[key] == dnn[key], key
+
+
+def test_vecenv_reports_episode_statistics_and_training_logs_them(tmp_path):
+    import numpy as np
+
+    from swarm_cover_env.vector import SwarmCoverVecEnv
+
+    vec = SwarmCoverVecEnv(n_envs=2, seed=0, scenario="small", mission_time=1.0)
+    vec.reset()
+    episodes, total = [], np.zeros(vec.num_envs)
+    for _ in range(10):
+        _, rewards, dones, infos = vec.step(np.zeros((vec.num_envs, 2)))
+        total += rewards
+        for slot, (done, info) in enumerate(zip(dones, infos, strict=True)):
+            if done:
+                episodes.append(info["episode"])
+                assert info["episode"]["r"] == pytest.approx(total[slot], abs=1e-5)
+                total[slot] = 0.0
+    assert len(episodes) == vec.num_envs
+    assert all(e["l"] == 10 and 0 <= e["rate"] <= 1 and e["coverage"] > 0 for e in episodes)
+    summary = train(
+        TrainArgs(
+            scenario="small",
+            timesteps=1200,
+            n_envs=1,
+            checkpoint_every=600,
+            out=str(tmp_path),
+            eval_seeds=(100,),
+            env={"mission_time": 5.0},
+        )
+    )
+    import csv
+
+    run = TrainArgs(scenario="small", out=str(tmp_path)).run_dir
+    rows = list(csv.DictReader((run / "progress.csv").read_text().splitlines()))
+    for key in ("rollout/ep_rew_mean", "rollout/ep_rate_mean", "rollout/ep_coverage_mean"):
+        assert any(r.get(key) for r in rows), key
+    assert summary["learning_curve"] and (run / "learning_curve.png").stat().st_size > 5000
+
+
+def test_train_cli_env_settings_are_checked(tmp_path):
+    proc = run_cli("train", "small", "--env", '{"leaders": "fly"}', "--out", str(tmp_path))
+    assert proc.returncode == 2 and "leaders" in proc.stderr
+    proc = run_cli("train", "small", "--env", "[1]", "--out", str(tmp_path))
+    assert proc.returncode == 2 and "JSON object" in proc.stderr
+    proc = run_cli("train", "small", "--env", '{"colour": 1}', "--out", str(tmp_path))
+    assert proc.returncode == 2 and "colour" in proc.stderr
