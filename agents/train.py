@@ -74,6 +74,11 @@ class TrainArgs:
         ``{"reward": {"coverage": 5.0}, "leaders": "zone"}``.
     log_std_init
         Initial log σ of the policy in residual mode (DNN-preserving start).
+    teacher
+        When set (a scripted policy's name, e.g. ``"dnn-lloyd"``), a fresh run first distils
+        it by DAgger (:mod:`agents.dagger`) and PPO then fine-tunes for ``timesteps``.
+    dagger_rounds, dagger_episodes
+        DAgger rounds and episodes per round.
     """
 
     scenario: str = "small"
@@ -88,8 +93,16 @@ class TrainArgs:
     action_mode: str = "residual"
     env: dict[str, Any] = field(default_factory=dict)
     log_std_init: float = -2.0
+    teacher: str | None = None
+    dagger_rounds: int = 3
+    dagger_episodes: int = 4
 
     def __post_init__(self) -> None:
+        if self.teacher is not None:
+            from baselines.policies import POLICIES
+
+            if self.teacher not in POLICIES:
+                raise ValueError(f"teacher must be one of {sorted(POLICIES)}, got {self.teacher!r}")
         if self.algo not in ("ppo", "sac"):
             raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
         for name in ("timesteps", "n_envs", "checkpoint_every"):
@@ -388,6 +401,22 @@ def train(args: TrainArgs) -> dict[str, Any]:
             model = algo("MlpPolicy", vec, **kwargs)
             if config.action.mode == "residual":
                 _dnn_preserving_start(model, args.log_std_init)
+            if args.teacher is not None:
+                from agents.dagger import DaggerArgs, dagger
+
+                model, history = dagger(
+                    DaggerArgs(
+                        scenario=args.scenario,
+                        teacher=args.teacher,
+                        rounds=args.dagger_rounds,
+                        episodes_per_round=args.dagger_episodes,
+                        seed=args.seed,
+                        action_mode=args.action_mode,
+                        env=args.env,
+                    ),
+                    model=model,
+                )
+                _write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
         logger = _csv_logger(run_dir, model.num_timesteps if checkpoint is not None else None)
         model.set_logger(logger)
         remaining = max(0, args.timesteps - model.num_timesteps)

@@ -17,6 +17,8 @@ dnn-zone       the DNN with flying leaders (``leaders="zone"``): every agent end
 dnn-safe       the DNN with final positions spread to 1 m and the flight-time safety filter
 dnn-zone-safe  both
 dnn-centroid   the DNN with the other reading of an empty D_i (p_i = centroid of its mentors)
+dnn-lloyd      a local teacher: the DNN's desired position plus a Lloyd step toward the
+               centroid of the agent's Voronoi cell of D, clipped to ±2 m per axis
 lloyd          Lloyd/CVT coverage: each controlled agent tracks the centroid of its Voronoi
                cell of the target samples (cells from all live agents; leaders hold)
 assignment     optimal-transport style: k-means goals, optimal assignment, minimum-jerk paths
@@ -42,6 +44,7 @@ __all__ = [
     "POLICIES",
     "AssignmentPolicy",
     "DNNCentroidPolicy",
+    "DNNLloydPolicy",
     "DNNPolicy",
     "DNNSafePolicy",
     "DNNZonePolicy",
@@ -170,6 +173,45 @@ class DNNCentroidPolicy(_DesiredPolicy):
         return net.reference(self.env.agent_positions(), self.env.time)
 
 
+def _voronoi_centroids(
+    positions: np.ndarray, live: np.ndarray, targets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, n)`` centroid of each live agent's Voronoi cell of the samples, ``(N,)`` counts."""
+    _, owner = cKDTree(positions[live]).query(targets)
+    owner = live[owner]
+    counts = np.bincount(owner, minlength=len(positions))
+    sums = np.zeros_like(positions)
+    np.add.at(sums, owner, targets)
+    centroid = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], positions)
+    return centroid, counts
+
+
+LLOYD_STEP = 2.0  # m: largest per-axis Lloyd correction of the dnn-lloyd teacher
+
+
+class DNNLloydPolicy(_DesiredPolicy):
+    """A local teacher for imitation: the DNN's desired position plus a clipped Lloyd step.
+
+    Each controlled agent asks for ``r_d + clip(c_i − r_i, ±LLOYD_STEP)`` with ``r_d`` the DNN
+    transport's desired position and ``c_i`` the centroid of its Voronoi cell of the target
+    samples (cells from every live agent). An agent whose cell is empty keeps the DNN's ``r_d``.
+    Local: an agent needs its Voronoi neighbours and the samples of its cell.
+    """
+
+    name = "dnn-lloyd"
+    description = "DNN desired position + Lloyd step toward the own Voronoi centroid (±2 m)"
+
+    def desired(self) -> np.ndarray:
+        """The DNN's desired positions, shifted by the clipped Lloyd step for controlled agents."""
+        env = self.env
+        pos = env.agent_positions()
+        ref = env.reference_positions()
+        centroid, counts = _voronoi_centroids(pos, np.flatnonzero(env.alive), env.scenario.targets)
+        step = np.clip(centroid - pos, -LLOYD_STEP, LLOYD_STEP)
+        shift = np.where((counts > 0)[:, None] & env.controlled[:, None], step, 0.0)
+        return ref + shift
+
+
 class LloydPolicy(_DesiredPolicy):
     """Lloyd/CVT coverage of the target samples (Cortés et al. 2004).
 
@@ -187,14 +229,7 @@ class LloydPolicy(_DesiredPolicy):
         """Cell centroids for controlled agents, current positions for the rest."""
         env = self.env
         pos = env.agent_positions()
-        targets = env.scenario.targets
-        live = np.flatnonzero(env.alive)
-        _, owner = cKDTree(pos[live]).query(targets)
-        owner = live[owner]
-        counts = np.bincount(owner, minlength=env.n_agents)
-        sums = np.zeros_like(pos)
-        np.add.at(sums, owner, targets)
-        centroid = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], pos)
+        centroid, _ = _voronoi_centroids(pos, np.flatnonzero(env.alive), env.scenario.targets)
         return np.where(env.controlled[:, None], centroid, pos)
 
 
@@ -279,6 +314,7 @@ POLICIES: dict[str, Callable[[], Policy]] = {
     "dnn-safe": DNNSafePolicy,
     "dnn-zone-safe": DNNZoneSafePolicy,
     "dnn-centroid": DNNCentroidPolicy,
+    "dnn-lloyd": DNNLloydPolicy,
     "lloyd": LloydPolicy,
     "assignment": AssignmentPolicy,
     "hover": HoverPolicy,

@@ -482,6 +482,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         resume=args.resume,
         action_mode=args.action_mode,
         env=args.env,
+        teacher=args.teacher,
+        dagger_rounds=args.dagger_rounds,
     )
     summary = train(targs)
     _console().print(
@@ -621,6 +623,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default="runs", help="parent directory of the run directory")
     tr.add_argument("--checkpoint-every", type=_positive_int, default=10_000)
     tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+    tr.add_argument(
+        "--teacher",
+        default=None,
+        metavar="POLICY",
+        help="distil this scripted policy by DAgger first (e.g. dnn-lloyd), then PPO",
+    )
+    tr.add_argument("--dagger-rounds", type=_positive_int, default=3, help="DAgger rounds")
     tr.add_argument(
         "--action-mode",
         choices=ACTION_MODES,

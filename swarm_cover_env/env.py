@@ -373,6 +373,10 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         """``(N, 3)`` DNN reference from the positions mentees see (with stale broadcasts)."""
         return self._running().sim.desired_positions()[0]
 
+    def reference_positions(self) -> np.ndarray:
+        """``(N, n)`` the DNN transport's desired positions now (what ``reference_action`` asks)."""
+        return self._reference()[:, : self.dim].copy()
+
     def agent_positions(self) -> np.ndarray:
         """``(N, n)`` copy of the agents' actual positions (m), planar missions x-y only."""
         return self._running().sim.positions[0][:, : self.dim].copy()

@@ -1,0 +1,192 @@
+"""DAgger: distil a teacher policy into SB3's shared per-agent policy (Ross et al., 2011).
+
+Readable top to bottom. Round 0 flies the teacher; every later round flies the learner and
+asks the teacher what it would have done in the states the *learner* visits, so the dataset
+covers the learner's own mistakes (plain behaviour cloning of the DNN in offset mode learns
+"keep doing what you do" and never starts agents at rest: this fixes it). After each round the
+policy's mean action is fitted to the aggregated teacher actions (mean squared error, Adam,
+mini-batches). Any harness :class:`~baselines.policies.Policy` can teach (``dnn``,
+``dnn-lloyd``, ``assignment``, ...); the result is an ordinary SB3 PPO model, so PPO can
+fine-tune it (``agents.train``) and ``swarm-cover eval`` can score it.
+
+The `imitation` package would do this too but pins gymnasium 0.29 and SB3 2.2; this module is
+the few lines it needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+__all__ = ["DaggerArgs", "dagger", "teacher_dataset"]
+
+
+@dataclass(frozen=True)
+class DaggerArgs:
+    """DAgger settings.
+
+    Attributes
+    ----------
+    scenario
+        Scenario name or ``.toml`` path.
+    teacher
+        Name of a scripted policy of :data:`baselines.policies.POLICIES`.
+    rounds
+        DAgger rounds (round 0 flies the teacher), >= 1.
+    episodes_per_round
+        Episodes (formations) per round, >= 1; round k flies seeds
+        ``seed + k * episodes_per_round + e``.
+    epochs
+        Passes over the aggregated dataset after each round, >= 1.
+    batch_size, learning_rate
+        Mini-batch size and Adam step.
+    seed
+        Seed of the formations, the model and the mini-batch order.
+    action_mode, env
+        The env the policy acts in, as in :class:`agents.train.TrainArgs`.
+    """
+
+    scenario: str = "small"
+    teacher: str = "dnn-lloyd"
+    rounds: int = 3
+    episodes_per_round: int = 4
+    epochs: int = 20
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    seed: int = 0
+    action_mode: str = "residual"
+    env: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from baselines.policies import POLICIES
+
+        if self.teacher not in POLICIES:
+            raise ValueError(f"teacher must be one of {sorted(POLICIES)}, got {self.teacher!r}")
+        for name in ("rounds", "episodes_per_round", "epochs", "batch_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+
+    def env_config(self) -> Any:
+        """The EnvConfig the policy is trained in (see ``TrainArgs.env_config``)."""
+        from agents.train import TrainArgs
+
+        return TrainArgs(
+            scenario=self.scenario, action_mode=self.action_mode, env=self.env
+        ).env_config()
+
+
+def teacher_dataset(
+    env: Any,
+    teacher: Any,
+    learner: Any | None,
+    seed: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fly one episode and label every controlled agent's observation with the teacher's action.
+
+    Parameters
+    ----------
+    env
+        A :class:`~swarm_cover_env.env.SwarmCoverEnv`.
+    teacher
+        The policy that labels (a harness Policy).
+    learner
+        The SB3 model that flies (deterministic actions), or None to fly the teacher.
+    seed
+        Reset seed and formation seed.
+
+    Returns
+    -------
+    observations, actions
+        ``(K, D)`` float32 and ``(K, n)`` float32, one row per controlled agent per step.
+    """
+    obs, infos = env.reset(seed=seed, options={"formation_seed": seed})
+    teacher.reset(env, seed)
+    xs, ys = [], []
+    while env.agents:
+        labels = teacher.act(obs, infos)
+        controlled = [a for a in env.agents if env.controlled[env.agent_index[a]]]
+        if controlled:
+            xs.append(np.stack([obs[a] for a in controlled]))
+            ys.append(np.clip(np.stack([labels[a] for a in controlled]), -1.0, 1.0))
+        if learner is None or not controlled:
+            actions = labels
+        else:
+            predicted, _ = learner.predict(xs[-1], deterministic=True)
+            actions = {**labels, **dict(zip(controlled, predicted, strict=True))}
+        obs, _, _, _, infos = env.step({a: actions[a] for a in env.agents})
+    if not xs:
+        return np.zeros((0, env.obs_dim), np.float32), np.zeros((0, env.dim), np.float32)
+    return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
+
+
+def _fit(model: Any, x: np.ndarray, y: np.ndarray, args: DaggerArgs, rng: np.random.Generator):
+    """Fit the policy's mean action to ``y`` by mini-batch MSE; returns the last epoch's loss."""
+    import torch
+
+    policy = model.policy
+    optimizer = torch.optim.Adam(policy.parameters(), lr=args.learning_rate)
+    obs = torch.as_tensor(x)
+    target = torch.as_tensor(y)
+    loss_value = float("nan")
+    for _ in range(args.epochs):
+        order = rng.permutation(len(x))
+        total = 0.0
+        for start in range(0, len(x), args.batch_size):
+            rows = torch.as_tensor(order[start : start + args.batch_size])
+            mean = policy.get_distribution(obs[rows]).distribution.mean
+            loss = torch.mean((mean - target[rows]) ** 2)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) * len(rows)
+        loss_value = total / len(x)
+    return loss_value
+
+
+def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[str, float]]]:
+    """Run DAgger; returns the PPO model and one record per round (dataset size, loss).
+
+    ``model``: continue from this SB3 PPO model (its env must match), else a new one with the
+    DNN-preserving start of ``agents.train`` (residual mode).
+    """
+    import torch
+    from stable_baselines3 import PPO
+
+    from agents.train import _dnn_preserving_start
+    from baselines.policies import make_policy
+    from swarm_cover_env.env import SwarmCoverEnv
+    from swarm_cover_env.vector import SwarmCoverVecEnv
+
+    config = args.env_config()
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    if model is None:
+        vec = SwarmCoverVecEnv(n_envs=1, seed=args.seed, config=config)
+        model = PPO("MlpPolicy", vec, seed=args.seed, n_steps=64, batch_size=64, verbose=0)
+        if config.action.mode == "residual":
+            _dnn_preserving_start(model, -2.0)
+    env = SwarmCoverEnv(config=config)
+    teacher = make_policy(args.teacher)
+    xs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    history = []
+    total = args.rounds * args.episodes_per_round
+    with tqdm(total=total, desc=f"DAgger({args.teacher})", leave=False) as bar:
+        for round_index in range(args.rounds):
+            learner = None if round_index == 0 else model
+            for e in range(args.episodes_per_round):
+                seed = args.seed + round_index * args.episodes_per_round + e
+                x, y = teacher_dataset(env, teacher, learner, seed)
+                xs.append(x)
+                ys.append(y)
+                bar.update(1)
+            x_all, y_all = np.concatenate(xs), np.concatenate(ys)
+            loss = _fit(model, x_all, y_all, args, rng)
+            history.append({"round": round_index, "samples": len(x_all), "loss": loss})
+    env.close()
+    return model, history
