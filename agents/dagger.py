@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from agents.common import build_env_config, dnn_preserving_start
+
 __all__ = ["DaggerArgs", "dagger", "teacher_dataset"]
 
 
@@ -72,12 +74,8 @@ class DaggerArgs:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
 
     def env_config(self) -> Any:
-        """The EnvConfig the policy is trained in (see ``TrainArgs.env_config``)."""
-        from agents.train import TrainArgs
-
-        return TrainArgs(
-            scenario=self.scenario, action_mode=self.action_mode, env=self.env
-        ).env_config()
+        """The EnvConfig the policy is trained in (see :func:`agents.common.build_env_config`)."""
+        return build_env_config(self.scenario, self.action_mode, self.env)
 
 
 def teacher_dataset(
@@ -157,7 +155,6 @@ def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[s
     import torch
     from stable_baselines3 import PPO
 
-    from agents.train import _dnn_preserving_start
     from baselines.policies import make_policy
     from swarm_cover_env.env import SwarmCoverEnv
     from swarm_cover_env.vector import SwarmCoverVecEnv
@@ -169,7 +166,7 @@ def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[s
         vec = SwarmCoverVecEnv(n_envs=1, seed=args.seed, config=config)
         model = PPO("MlpPolicy", vec, seed=args.seed, n_steps=64, batch_size=64, verbose=0)
         if config.action.mode == "residual":
-            _dnn_preserving_start(model, -2.0)
+            dnn_preserving_start(model, -2.0)
     env = SwarmCoverEnv(config=config)
     teacher = make_policy(args.teacher)
     xs: list[np.ndarray] = []

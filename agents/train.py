@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from agents.common import build_env_config, dnn_preserving_start
+
 __all__ = [
     "SB3Policy",
     "TrainArgs",
@@ -118,16 +120,7 @@ class TrainArgs:
         TypeError, ValueError
             On an unknown or out-of-range field of ``env`` or a bad ``action_mode``.
         """
-        from swarm_cover_env.config import EnvConfig, env_config_from_dict, env_config_to_dict
-
-        data = env_config_to_dict(EnvConfig(scenario=self.scenario))
-        data["action"]["mode"] = self.action_mode
-        for key, value in self.env.items():
-            if key in ("action", "observation", "reward") and isinstance(value, dict):
-                data[key] = {**data[key], **value}
-            else:
-                data[key] = value
-        return env_config_from_dict(data)
+        return build_env_config(self.scenario, self.action_mode, self.env)
 
     @property
     def run_dir(self) -> Path:
@@ -181,24 +174,6 @@ def model_env_overrides(config: Any | None) -> dict[str, Any]:
         for f in dataclasses.fields(config)
         if f.name not in _WORLD_FIELDS
     }
-
-
-def _dnn_preserving_start(model: Any, log_std: float) -> None:
-    """Zero the policy's action head and shrink its exploration: the mean action is 0."""
-    import torch
-
-    policy = model.policy
-    with torch.no_grad():
-        if hasattr(policy, "action_net"):  # PPO / A2C
-            policy.action_net.weight.zero_()
-            policy.action_net.bias.zero_()
-            policy.log_std.fill_(log_std)
-        else:  # SAC: state-dependent σ
-            actor = policy.actor
-            actor.mu.weight.zero_()
-            actor.mu.bias.zero_()
-            actor.log_std.weight.zero_()
-            actor.log_std.bias.fill_(log_std)
 
 
 def _episode_callback() -> Any:
@@ -400,7 +375,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
                 kwargs.update(n_steps=n_steps, batch_size=n_steps * vec.num_envs // 8)
             model = algo("MlpPolicy", vec, **kwargs)
             if config.action.mode == "residual":
-                _dnn_preserving_start(model, args.log_std_init)
+                dnn_preserving_start(model, args.log_std_init)
             if args.teacher is not None:
                 from agents.dagger import DaggerArgs, dagger
 

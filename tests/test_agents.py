@@ -122,12 +122,12 @@ def test_residual_model_round_trip_and_dnn_preserving_start(tmp_path):
     )
     from stable_baselines3 import PPO
 
-    from agents.train import _dnn_preserving_start
+    from agents.common import dnn_preserving_start
     from swarm_cover_env.vector import SwarmCoverVecEnv
 
     vec = SwarmCoverVecEnv(n_envs=1, seed=0, config=fresh.env_config())
     model = PPO("MlpPolicy", vec, seed=0, n_steps=8, batch_size=8)
-    _dnn_preserving_start(model, -2.0)
+    dnn_preserving_start(model, -2.0)
     path = tmp_path / "untrained.zip"
     model.save(path)
     from agents.train import embed_env_config
