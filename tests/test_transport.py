@@ -220,10 +220,13 @@ def _crowded_problem(seed: int, dim: int, ratio: int, n_uncooperative: int):
     ratio=st.integers(2, 30),
     k=st.integers(0, 3),
     mode=st.sampled_from(["prune", "clamp-first"]),
+    leaders=st.sampled_from(["static", "zone"]),
 )
-def test_many_more_agents_than_samples_build_and_keep_invariants(seed, dim, ratio, k, mode):
+def test_many_more_agents_than_samples_build_and_keep_invariants(
+    seed, dim, ratio, k, mode, leaders
+):
     positions, targets, unc = _crowded_problem(seed, dim, ratio, k)
-    net = build_network(positions, targets, unc, mode=mode)
+    net = build_network(positions, targets, unc, mode=mode, leaders=leaders)
     coop = net.cooperative
     m = net.mentors[coop]
     omega, varpi, p = net.initial_weights[coop], net.final_weights[coop], net.final_positions
@@ -236,6 +239,8 @@ def test_many_more_agents_than_samples_build_and_keep_invariants(seed, dim, rati
     np.testing.assert_allclose(np.einsum("kj,kjd->kd", varpi, p[m]), p[coop], atol=1e-9 * scale)
     np.testing.assert_allclose(net.setpoints(net.t0), net.positions, atol=1e-9 * scale)
     np.testing.assert_allclose(net.setpoints(net.tf), p, atol=1e-9 * scale)
+    if leaders == "zone" and not unc:
+        assert np.all(_in_hull(p, targets, tol=1e-7 * scale))  # dense swarms end in conv(D)
 
 
 def test_siblings_sharing_one_sample_no_longer_raise_and_are_reported():
