@@ -481,3 +481,45 @@ def test_known_uncooperative_agents_keep_the_plan_unknown_ones_break_it():
         assert k.max_final_error < 0.2 and k.rate == 1.0
         # Unknown: the mentees follow where the faulty agents are, not where the plan has them.
         assert u.max_final_error > 1.0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_zone_leaders_on_squares_with_edge_agents_and_balls_with_box_zones(seed):
+    from swarm_cover_env.core.zones import Box, Ellipse
+
+    rng = np.random.default_rng(seed)
+    # A square whose edges carry collinear agents (not hull vertices), an off-centre ellipse.
+    side = np.linspace(-30, 30, 7)
+    edges = np.concatenate(
+        [
+            np.stack([side, np.full(7, -30.0)], 1),
+            np.stack([side, np.full(7, 30.0)], 1),
+            np.stack([np.full(5, -30.0), side[1:-1]], 1),
+            np.stack([np.full(5, 30.0), side[1:-1]], 1),
+        ]
+    )
+    square = np.vstack([edges, rng.uniform(-27, 27, (40, 2))])
+    ellipse = Ellipse(rng.uniform(-12, 12, 2), (12.0, 6.0), rng.uniform(0, np.pi))
+    # A ball-shaped 3D formation and an off-centre box.
+    direction = rng.normal(size=(60, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    ball = np.array([0.0, 0.0, 60.0]) + 30 * direction * rng.uniform(0.3, 1, (60, 1)) ** (1 / 3)
+    box = Box(np.array([0.0, 0.0, 60.0]) + rng.uniform(-8, 8, 3), np.array([8.0, 5.0, 4.0]))
+    for positions, zone, spacing in ((square, ellipse, 1.0), (ball, box, 1.5)):
+        targets = zone.grid_samples(spacing)
+        hull = set(ConvexHull(positions).vertices.tolist())
+        interior = [i for i in range(len(positions)) if i not in hull]
+        paper = build_network(positions, targets)
+        for unc in ((), tuple(sorted(rng.choice(interior[:-1], 3, replace=False).tolist()))):
+            try:
+                net = build_network(positions, targets, unc, leaders="zone", separation=1.0)
+            except ValueError as exc:  # the draw hit the would-be core: a documented refusal
+                assert "core" in str(exc)
+                continue
+            coop = net.cooperative
+            inside = zone.contains(net.final_positions[coop], margin=0.1)
+            if not unc:
+                assert inside.all()
+                assert inside.mean() >= zone.contains(paper.final_positions[coop], 0.1).mean()
+            else:
+                assert inside.mean() >= 0.9
