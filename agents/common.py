@@ -4,7 +4,21 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["build_env_config", "dnn_preserving_start"]
+__all__ = ["build_env_config", "check_teacher", "dnn_preserving_start"]
+
+
+def check_teacher(name: str) -> None:
+    """Refuse a teacher that is not a scripted policy of the harness.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not in :data:`baselines.policies.POLICIES` (the known names are listed).
+    """
+    from baselines.policies import POLICIES
+
+    if name not in POLICIES:
+        raise ValueError(f"teacher must be one of {sorted(POLICIES)}, got {name!r}")
 
 
 def build_env_config(scenario: str, action_mode: str, env: dict[str, Any]) -> Any:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from agents.common import build_env_config, dnn_preserving_start
+from agents.common import build_env_config, check_teacher, dnn_preserving_start
 
 __all__ = ["DaggerArgs", "dagger", "teacher_dataset"]
 
@@ -63,10 +63,7 @@ class DaggerArgs:
     env: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from baselines.policies import POLICIES
-
-        if self.teacher not in POLICIES:
-            raise ValueError(f"teacher must be one of {sorted(POLICIES)}, got {self.teacher!r}")
+        check_teacher(self.teacher)
         for name in ("rounds", "episodes_per_round", "epochs", "batch_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

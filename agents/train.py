@@ -19,6 +19,7 @@ Usage: ``swarm-cover train small --timesteps 50000`` (see :func:`swarm_cover_env
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -28,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.common import build_env_config, dnn_preserving_start
+from agents.common import build_env_config, check_teacher, dnn_preserving_start
 
 __all__ = [
     "SB3Policy",
@@ -101,10 +102,7 @@ class TrainArgs:
 
     def __post_init__(self) -> None:
         if self.teacher is not None:
-            from baselines.policies import POLICIES
-
-            if self.teacher not in POLICIES:
-                raise ValueError(f"teacher must be one of {sorted(POLICIES)}, got {self.teacher!r}")
+            check_teacher(self.teacher)
         if self.algo not in ("ppo", "sac"):
             raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
         for name in ("timesteps", "n_envs", "checkpoint_every"):
@@ -167,8 +165,6 @@ def model_env_overrides(config: Any | None) -> dict[str, Any]:
     """EnvConfig fields a model must be evaluated with (all but the scenario and faults)."""
     if config is None:
         return {}
-    import dataclasses
-
     return {
         f.name: getattr(config, f.name)
         for f in dataclasses.fields(config)

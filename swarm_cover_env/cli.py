@@ -95,24 +95,23 @@ def _json_object(text: str) -> dict[str, Any]:
     return value
 
 
-def _nonneg_float(text: str) -> float:
+def _bounded_float(text: str, *, allow_zero: bool) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (np.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
+    if not (np.isfinite(value) and (value >= 0 if allow_zero else value > 0)):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise argparse.ArgumentTypeError(f"must be finite and {bound}, got {text}")
     return value
+
+
+def _nonneg_float(text: str) -> float:
+    return _bounded_float(text, allow_zero=True)
 
 
 def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (np.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
-    return value
+    return _bounded_float(text, allow_zero=False)
 
 
 def _check_output(path: str | None, option: str, *, directory: bool = False) -> None:

@@ -43,6 +43,7 @@ from swarm_cover_env.core.transport import (
     TransportNetwork,
     build_network,
 )
+from swarm_cover_env.core.validation import check_positive
 
 __all__ = ["DEFAULT_MAX_TILT", "Episode", "EpisodeConfig"]
 
@@ -89,14 +90,7 @@ class EpisodeConfig:
     def __post_init__(self) -> None:
         if self.leaders not in LEADER_RULES:
             raise ValueError(f"leaders must be one of {LEADER_RULES}, got {self.leaders!r}")
-        if not (
-            isinstance(self.separation, int | float)
-            and np.isfinite(self.separation)
-            and self.separation >= 0
-        ):
-            raise ValueError(
-                f"separation must be a finite distance >= 0 m, got {self.separation!r}"
-            )
+        check_positive(self.separation, "separation", allow_zero=True)
         if self.mode not in ("prune", "clamp-first"):
             raise ValueError(f"mode must be 'prune' or 'clamp-first', got {self.mode!r}")
         if self.empty not in EMPTY_RULES:

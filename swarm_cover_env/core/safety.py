@@ -17,9 +17,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.linalg import expm
 from scipy.spatial import cKDTree
 
-from swarm_cover_env.core.validation import as_finite_array
+from swarm_cover_env.core.validation import as_finite_array, check_positive
 
 __all__ = [
     "SAFETY_BUFFER",
@@ -225,10 +226,11 @@ def safety_filter(
         ``iterations < 1``.
     """
     arr = as_finite_array(desired, "desired")
-    if arr.ndim not in (2, 3):
-        raise ValueError(f"desired must be (N, d) or (B, N, d), got shape {arr.shape}")
-    if not (np.isfinite(distance) and distance > 0):
-        raise ValueError(f"distance must be a finite distance > 0 m, got {distance!r}")
+    if arr.ndim not in (2, 3) or arr.shape[-1] not in (2, 3):
+        raise ValueError(
+            f"desired must be (N, d) or (B, N, d) with d = 2 or 3, got shape {arr.shape}"
+        )
+    check_positive(distance, "distance")
     if int(iterations) != iterations or iterations < 1:
         raise ValueError(f"iterations must be a whole number >= 1, got {iterations!r}")
     batch = arr.reshape(-1, *arr.shape[-2:])
@@ -271,14 +273,9 @@ class PredictiveSeparation:
     """
 
     def __init__(self, distance: float, lam: float, buffer: float = SAFETY_BUFFER) -> None:
-        if not (np.isfinite(distance) and distance > 0):
-            raise ValueError(f"distance must be a finite distance > 0 m, got {distance!r}")
-        if not (np.isfinite(lam) and lam > 0):
-            raise ValueError(f"lam must be finite and > 0, got {lam!r}")
-        if not (np.isfinite(buffer) and buffer >= 0):
-            raise ValueError(f"buffer must be finite and >= 0 m, got {buffer!r}")
-        from scipy.linalg import expm
-
+        check_positive(distance, "distance")
+        check_positive(lam, "lam")
+        check_positive(buffer, "buffer", allow_zero=True)
         self.distance = float(distance)
         self.buffer = float(buffer)
         self.horizons = np.asarray(HORIZON_POLES) / lam
@@ -309,10 +306,8 @@ class PredictiveSeparation:
         fixed: np.ndarray | None = None,
         t: float | None = None,
         priority: np.ndarray | None = None,
-        *,
-        peek: bool = False,
     ) -> np.ndarray:
-        """Filtered desired positions ``(K, 3)``.
+        """Filtered desired positions ``(K, d)``.
 
         The desired positions move (a mentee's follows its mentors): their rate, by finite
         differences between calls at increasing ``t``, enters the prediction through the ramp
@@ -333,18 +328,15 @@ class PredictiveSeparation:
             above followers: the formation's frame is not pushed out of the zone).
         t
             Time of the call (s); None: no rate term.
-        peek
-            Use the remembered rate but do not update the memory (a look at what the agents
-            would track, which must not change the flight).
         """
         r, v, a, j = chain
         rate = None
         if t is not None:
             fresh = self._last is not None and self._last.shape == desired.shape
-            if fresh and t > self._last_t and not peek:
+            if fresh and t > self._last_t:
                 step = (desired - self._last) / (t - self._last_t)
                 self._rate = np.clip(step, -MAX_REFERENCE_RATE, MAX_REFERENCE_RATE)
-            if t > self._last_t and not peek:
+            if t > self._last_t:
                 self._last, self._last_t = desired.copy(), t
             if self._rate is not None and self._rate.shape == desired.shape:
                 rate = self._rate

@@ -45,7 +45,7 @@ from swarm_cover_env.core.dynamics import (
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.safety import PredictiveSeparation
 from swarm_cover_env.core.transport import TransportNetwork
-from swarm_cover_env.core.validation import as_finite_array
+from swarm_cover_env.core.validation import as_finite_array, check_positive
 
 __all__ = [
     "MAX_LAMBDA_DT",
@@ -108,15 +108,7 @@ class SimConfig:
     safety_distance: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (
-            isinstance(self.safety_distance, int | float)
-            and np.isfinite(self.safety_distance)
-            and self.safety_distance >= 0
-        ):
-            raise ValueError(
-                f"SimConfig.safety_distance must be a finite distance >= 0 m, got "
-                f"{self.safety_distance!r}"
-            )
+        check_positive(self.safety_distance, "SimConfig.safety_distance", allow_zero=True)
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"SimConfig.dt must be finite and > 0, got {self.dt!r}")
         Gains.from_poles(self.lam, self.lam_yaw)

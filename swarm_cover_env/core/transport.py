@@ -41,7 +41,7 @@ from swarm_cover_env.core.network import (
     build_dnn,
 )
 from swarm_cover_env.core.safety import close_pairs, separation_pushes
-from swarm_cover_env.core.validation import as_finite_array, as_index_array
+from swarm_cover_env.core.validation import as_finite_array, as_index_array, check_positive
 
 __all__ = [
     "EMPTY_RULES",
@@ -289,8 +289,7 @@ def place_leaders(
     pts = as_finite_array(positions, "positions", ndim=2, last_dim=(2, 3))
     tgt = as_finite_array(targets, "targets", ndim=2, last_dim=pts.shape[1])
     idx = as_index_array(leaders, "leaders", len(pts))
-    if not (np.isfinite(inset) and inset >= 0):
-        raise ValueError(f"inset must be a finite distance >= 0 m, got {inset!r}")
+    check_positive(inset, "inset", allow_zero=True)
     if not (np.isfinite(max_stretch) and max_stretch >= 1):
         raise ValueError(f"max_stretch must be >= 1, got {max_stretch!r}")
     dim = pts.shape[1]
@@ -817,8 +816,7 @@ def build_network(
         raise ValueError(f"leaders must be one of {LEADER_RULES}, got {leaders!r}")
     if not (np.isfinite(t0) and np.isfinite(tf) and tf > t0):
         raise ValueError(f"need finite t0 < tf, got t0={t0}, tf={tf}")
-    if not (isinstance(separation, int | float) and np.isfinite(separation) and separation >= 0):
-        raise ValueError(f"separation must be a finite distance >= 0 m, got {separation!r}")
+    check_positive(separation, "separation", allow_zero=True)
     static = leaders == "static"
     if graph is None:
         pts = _check_formation(positions)

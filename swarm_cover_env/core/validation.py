@@ -7,6 +7,7 @@ expected, instead of turning into NaN further down.
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Iterable
 from typing import Any
 
@@ -102,13 +103,16 @@ def as_index_array(values: Iterable[int] | np.ndarray, name: str, size: int) -> 
 
 
 def check_positive(value: float, name: str, *, allow_zero: bool = False) -> float:
-    """Return ``value`` as a float after checking it is finite and positive.
+    """Return ``value`` as a float after checking it is a finite, positive number.
 
     Raises
     ------
     ValueError
-        If the value is NaN, infinite, negative, or zero when ``allow_zero`` is False.
+        If the value is not a real number (a string or a bool is refused, not parsed), is
+        NaN, infinite, negative, or zero when ``allow_zero`` is False.
     """
+    if isinstance(value, str | bytes | bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a number, got {value!r}")
     number = float(value)
     if not np.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
