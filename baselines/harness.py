@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 from scipy import stats
+from scipy.spatial import cKDTree
 
 from baselines.policies import Policy, make_policy
 from swarm_cover_env.core import metrics
@@ -47,11 +48,40 @@ EVAL_SAFETY_DISTANCE = 1.0
 
 
 def _rate(env: SwarmCoverEnv) -> float:
-    """Share of the current DNN's cooperative, non-faulty agents inside the zone ⊕ 10 %."""
-    coop = np.setdiff1d(env.network.cooperative, env.faults.agents[env.faults.active])
+    """Share of the Nominal DNN's cooperative, non-faulty agents inside the zone ⊕ 10 %."""
     return float(
-        metrics.convergence_rate(env.agent_positions(), env.scenario.zone, coop, EVAL_MARGIN)
+        metrics.convergence_rate(
+            env.agent_positions(), env.scenario.zone, env.scored_agents(), EVAL_MARGIN
+        )
     )
+
+
+def detection_stats(env: SwarmCoverEnv) -> dict[str, Any]:
+    """Online detection of the finished episode against the truth.
+
+    Returns
+    -------
+    dict
+        ``flags`` (agents flagged), ``true_flags`` (of them, faulty), ``false_flags``,
+        ``watched_faulty`` (faulty agents some healthy mentee watched, the ones a
+        decentralized test can see), ``missed_faulty`` (of those, never flagged) and
+        ``detection_delay`` (mean seconds from onset to flag over the true flags, NaN if none).
+    """
+    sched = env.faults
+    onset = {int(a): float(o) for a, o in zip(sched.agents, sched.onsets, strict=True)}
+    events = env.detections()
+    flagged = {int(e["agent"]): float(e["time"]) for e in events}
+    true = [a for a in flagged if a in onset]
+    observed = env.watched_faulty()
+    delays = [flagged[a] - onset[a] for a in true]
+    return {
+        "flags": len(flagged),
+        "true_flags": len(true),
+        "false_flags": len(flagged) - len(true),
+        "watched_faulty": len(observed),
+        "missed_faulty": len(set(observed) - set(flagged)),
+        "detection_delay": float(np.mean(delays)) if delays else float("nan"),
+    }
 
 
 def run_episode(
@@ -62,8 +92,11 @@ def run_episode(
     Returns
     -------
     dict
-        ``policy``, ``seed``, every key of :data:`METRICS`, plus ``times`` and ``rates``
-        (per step) and ``faulty`` (the faulty agents).
+        ``policy``, ``seed``, every key of :data:`METRICS` and of :func:`detection_stats`,
+        plus ``times`` and ``rates`` (per step), ``faulty`` (the faulty agents), ``missed_agents``
+        (scored agents outside the zone at the end) and ``nearest_faulty`` (per scored agent,
+        its initial distance to the nearest faulty agent in formation spacings, inf without
+        faults).
     """
     obs, infos = env.reset(seed=seed, options={"formation_seed": seed, "faults": list(faults)})
     policy.reset(env, seed)
@@ -106,6 +139,26 @@ def run_episode(
         "times": times,
         "rates": rates,
         "faulty": env.faults.agents.tolist(),
+        **detection_stats(env),
+        **_locality(env, final),
+    }
+
+
+def _locality(env: SwarmCoverEnv, final: np.ndarray) -> dict[str, Any]:
+    """Which scored agents missed, and how far (in formation spacings) each began from a fault."""
+    scored = env.scored_agents()
+    inside = metrics.converged(final, env.scenario.zone, EVAL_MARGIN)
+    start = env.scenario.positions
+    spacing = float(np.median(cKDTree(start).query(start, k=2)[0][:, 1]))
+    faulty = env.faults.agents
+    nearest = (
+        cKDTree(start[faulty]).query(start[scored])[0] / spacing
+        if len(faulty)
+        else np.full(len(scored), np.inf)
+    )
+    return {
+        "missed_agents": scored[~inside[scored]].tolist(),
+        "nearest_faulty": nearest.tolist(),
     }
 
 
@@ -123,7 +176,15 @@ def experiment_definition(
     }
 
 
-ROW_FIELDS = ["scenario", "faults", "policy", "seed", *METRICS]
+DETECTION_FIELDS = [
+    "flags",
+    "true_flags",
+    "false_flags",
+    "watched_faulty",
+    "missed_faulty",
+    "detection_delay",
+]
+ROW_FIELDS = ["scenario", "faults", "policy", "seed", *METRICS, *DETECTION_FIELDS]
 
 
 def evaluate(

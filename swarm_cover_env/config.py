@@ -173,6 +173,10 @@ class EnvConfig:
     safety_distance
         When > 0 (m), the flight-time pairwise separation filter on every desired position
         (any policy's, and the world-driven leaders'); 0 is off.
+    detect
+        Run the mentees' online detection of uncooperative agents every episode (on anyway
+        for a fault of awareness ``"detected"``); flags are in the ``detected`` info and in
+        :meth:`~swarm_cover_env.env.SwarmCoverEnv.detections`.
     observation, action, reward
         Sub-configurations.
     faults
@@ -193,6 +197,7 @@ class EnvConfig:
     leaders: str = "static"
     separation: float = 0.0
     safety_distance: float = 0.0
+    detect: bool = False
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     action: ActionConfig = field(default_factory=ActionConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -231,8 +236,9 @@ class EnvConfig:
                 max_tilt=self.max_tilt,
                 leaders=self.leaders,
                 separation=self.separation,
+                detect=self.detect,
             )
-        except ValueError as exc:
+        except (TypeError, ValueError) as exc:
             raise ValueError(f"EnvConfig: {exc}") from None
 
     @property

@@ -105,6 +105,7 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     ``action_overridden`` bool       the world drives it (leader, faulty, uncooperative)
     ``reference_action``  float32    ``(n,)`` the action that reproduces the DNN transport
     ``fault``             int64      active fault mode, ``env.fault_names[code]``; -1 for none
+    ``detected``          bool       flagged by its mentees' online detection (``detect``)
     ====================  =========  ==========================================================
 
     ## Starting State
@@ -305,6 +306,23 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     def controlled(self) -> np.ndarray:
         """``(N,)`` bool, agents whose actions drive them (cooperative, healthy, alive)."""
         return (self.roles == Role.COOPERATIVE) & self.alive
+
+    def detections(self) -> list[dict[str, Any]]:
+        """Online detection's flags this episode, in time order.
+
+        Each is a dict: ``agent``, ``time``, ``observers`` (its mentees that flagged it),
+        ``residual`` and ``bound`` (m).
+        """
+        events = self._running().detections
+        return [{k: v for k, v in e.as_dict().items() if k != "env"} for e in events]
+
+    def watched_faulty(self) -> list[int]:
+        """Faulty agents a healthy mentee watched after their onset (detectable ones)."""
+        return self._running().watched_faulty(0).tolist()
+
+    def scored_agents(self) -> np.ndarray:
+        """Agents a convergence rate counts: cooperative in the Nominal DNN, not faulty."""
+        return self._running().scored_agents(0)
 
     def inject_fault(self, spec: FaultSpec | dict[str, Any] | str) -> np.ndarray:
         """Inject a fault mid-episode; its onset is ``max(spec.onset, now)``.
@@ -508,6 +526,8 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         fault_code = np.full(self.n_agents, NO_FAULT, dtype=np.int64)
         for agent, mode in faulty.items():
             fault_code[agent] = FAULT_MODES.index(mode)
+        detected = np.zeros(self.n_agents, dtype=bool)
+        detected[self._running().flagged(0)] = True
         return {
             name: {
                 "role": np.int64(roles[i]),
@@ -515,6 +535,7 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
                 "action_overridden": np.bool_(not ctrl[i]),
                 "reference_action": ref[i],
                 "fault": fault_code[i],
+                "detected": detected[i],
             }
             for i, name in enumerate(self.possible_agents)
         }

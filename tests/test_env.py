@@ -378,9 +378,9 @@ def test_env_settings_for_leaders_spread_and_safety():
 
 
 def test_infos_are_numeric_with_stable_keys_and_shapes():
-    env = SwarmCoverEnv(scenario="small", faults=("freeze:2@0.5",))
+    env = SwarmCoverEnv(scenario="small", faults=("freeze:2@0.5:detected",))
     _, infos = env.reset(seed=4)
-    keys = {"role", "controlled", "action_overridden", "reference_action", "fault"}
+    keys = {"role", "controlled", "action_overridden", "reference_action", "fault", "detected"}
     seen_fault = False
     for _ in range(30):
         for name, info in infos.items():
@@ -388,6 +388,7 @@ def test_infos_are_numeric_with_stable_keys_and_shapes():
             assert isinstance(info["role"], np.integer) and 0 <= info["role"] < len(Role)
             assert isinstance(info["fault"], np.integer)
             assert isinstance(info["controlled"], np.bool_)
+            assert isinstance(info["detected"], np.bool_)
             assert info["reference_action"].shape == (env.dim,)
             assert info["reference_action"].dtype == np.float32
             if info["fault"] >= 0:

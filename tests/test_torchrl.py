@@ -37,6 +37,7 @@ def test_check_env_specs_and_rollout_on_every_registered_id(env_id):
         "action_overridden",
         "reference_action",
         "fault",
+        "detected",
     }
     assert info["reference_action"].shape[-1] == group["action"].shape[-1]
     # Fault codes: -1 healthy, 0 = "static" for the scenario's own uncooperative agents.

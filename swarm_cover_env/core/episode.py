@@ -7,6 +7,11 @@
   known from t = 0: paper Scenario 2) followed by any extra :class:`FaultSpec`;
 * the DNN transport network of each swarm, rebuilt as the Actual DNN (paper Section III-B)
   whenever the set of *known* faulty agents changes;
+* with online detection (``EpisodeConfig.detect`` or a fault of awareness ``"detected"``), the
+  mentees' residual test of :mod:`~swarm_cover_env.core.detection`: a flagged agent joins
+  ``V_u``, the Actual DNN is rebuilt mid-flight (Algorithm 2 on the initial formation, the
+  weight schedule kept) and blended in from the reference the agents had, so that every
+  desired position is continuous in time;
 * the batched :class:`~swarm_cover_env.core.sim.Simulator`.
 
 Every front end drives this one object: :func:`~swarm_cover_env.core.mission.run_missions`
@@ -14,7 +19,8 @@ Every front end drives this one object: :func:`~swarm_cover_env.core.mission.run
 actions as desired positions) and, through it, the baselines and the vector environments.
 The order within a step is fixed: integrate one control period, then advance the fault
 behaviours to the new time (onsets, overrides, frozen broadcasts, thrust cuts) and rebuild
-networks whose known faulty set changed.
+networks whose known faulty set changed; then, when detecting, test the watched agents and
+re-plan the swarms where one was flagged.
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from swarm_cover_env.core.control import chain_state
+from swarm_cover_env.core.detection import DetectionEvent, ResidualDetector
 from swarm_cover_env.core.dynamics import EULER, POS
 from swarm_cover_env.core.faults import (
     FaultSchedule,
@@ -45,9 +53,13 @@ from swarm_cover_env.core.transport import (
 )
 from swarm_cover_env.core.validation import check_positive
 
-__all__ = ["DEFAULT_MAX_TILT", "Episode", "EpisodeConfig"]
+__all__ = ["DEFAULT_MAX_TILT", "DEFAULT_REPLAN_BLEND", "Episode", "EpisodeConfig"]
 
 DEFAULT_MAX_TILT = float(np.deg2rad(80.0))  # rad; beyond it an agent counts as crashed
+# s over which a mid-flight re-plan is blended in: with a quintic ramp a jump J of the desired
+# position is spread at a peak rate of 1.875 J / 2 s, below the agents' cruise speeds for the
+# few-metre jumps that re-planning makes (the settling time 4.7/λ of the loop is 2.4 s at λ = 2)
+DEFAULT_REPLAN_BLEND = 2.0
 
 
 @dataclass(frozen=True)
@@ -72,6 +84,11 @@ class EpisodeConfig:
     separation
         ``d_min`` (m) of the spread target abstraction; 0 is the paper's. The flight-time
         safety filter is ``sim.safety_distance``.
+    detect
+        Run the online detection of uncooperative agents even when no fault asks for it
+        (awareness ``"detected"`` switches it on): for false-positive measurements.
+    replan_blend
+        Seconds over which a re-planned DNN is blended in (> 0).
 
     Raises
     ------
@@ -86,8 +103,13 @@ class EpisodeConfig:
     max_tilt: float = DEFAULT_MAX_TILT
     leaders: str = "static"
     separation: float = 0.0
+    detect: bool = False
+    replan_blend: float = DEFAULT_REPLAN_BLEND
 
     def __post_init__(self) -> None:
+        if not isinstance(self.detect, bool | np.bool_):
+            raise TypeError(f"detect must be a bool, got {self.detect!r}")
+        check_positive(self.replan_blend, "replan_blend")
         if self.leaders not in LEADER_RULES:
             raise ValueError(f"leaders must be one of {LEADER_RULES}, got {self.leaders!r}")
         check_positive(self.separation, "separation", allow_zero=True)
@@ -131,6 +153,11 @@ class Episode:
         The batched simulator.
     nominal_roles
         ``(B, N)`` roles in the Nominal DNN (no uncooperative agent): who may become faulty.
+    detector
+        The :class:`~swarm_cover_env.core.detection.ResidualDetector`, or None when not
+        detecting.
+    detections
+        Every :class:`~swarm_cover_env.core.detection.DetectionEvent` so far, in time order.
 
     Raises
     ------
@@ -180,9 +207,15 @@ class Episode:
         )
         self.schedules = [self._schedule(k, scen, specs) for k, scen in enumerate(scens)]
         self._known = [sched.known_agents(0.0) for sched in self.schedules]
+        self._flagged = [np.zeros(0, dtype=np.int64) for _ in scens]
+        self._held: list[dict[int, np.ndarray]] = [{} for _ in scens]  # flagged, holding still
         self.networks = [self._build(k, known) for k, known in enumerate(self._known)]
         self.sim = Simulator(self.networks, self.config.sim, altitude=self.altitude)
+        self.detections: list[DetectionEvent] = []
+        self.detector: ResidualDetector | None = None
         self._apply_faults()
+        if self.config.detect or any(s.awareness == "detected" for s in specs):
+            self._start_detection()
 
     # Construction ------------------------------------------------------------------------
     def lift(self, points: np.ndarray) -> np.ndarray:
@@ -238,6 +271,29 @@ class Episode:
         sched = self.schedules[k]
         return np.sort(sched.agents[sched.active])
 
+    def scored_agents(self, k: int = 0) -> np.ndarray:
+        """Sorted agents of swarm ``k`` that a convergence rate counts.
+
+        Cooperative in the Nominal DNN and not faulty: an agent flagged by mistake still
+        counts (as a miss if it is one).
+        """
+        return np.setdiff1d(
+            np.flatnonzero(self.nominal_roles[k] == Role.COOPERATIVE), self.active_faulty(k)
+        )
+
+    def watched_faulty(self, k: int = 0) -> np.ndarray:
+        """Sorted faulty agents of swarm ``k`` that a healthy mentee watched after onset.
+
+        These are the ones a decentralized test can find; empty when not detecting.
+        """
+        if self.detector is None:
+            return np.zeros(0, dtype=np.int64)
+        return np.array(sorted(self._watched_faulty[k]), dtype=np.int64)
+
+    def flagged(self, k: int = 0) -> np.ndarray:
+        """Sorted agents of swarm ``k`` flagged by online detection so far."""
+        return self._flagged[k].copy()
+
     def crashed(self) -> np.ndarray:
         """``(B, N)`` bool: below the ground, tilted beyond ``max_tilt``, or singular control."""
         state = self.sim.state
@@ -260,11 +316,111 @@ class Episode:
             As :meth:`Simulator.step <swarm_cover_env.core.sim.Simulator.step>`.
         """
         self.sim.step(desired)
-        self._apply_faults()
+        self._after_step()
 
     def run(self, duration: float, record_every: float = 0.1) -> Trajectory:
         """Fly ``duration`` seconds on the DNN reference and record it (see ``Simulator.run``)."""
-        return self.sim.run(duration, record_every, after_step=self._apply_faults)
+        return self.sim.run(duration, record_every, after_step=self._after_step)
+
+    def _after_step(self) -> None:
+        self._apply_faults()
+        if self.detector is not None:
+            self._detect()
+
+    # Online detection and re-planning ----------------------------------------------------
+    def _start_detection(self) -> None:
+        chain = np.stack(chain_state(self.sim.state, self.config.sim.params), axis=2)
+        self.detector = ResidualDetector(
+            chain,
+            self.config.sim.gains,
+            self.config.sim.period,
+            held=self.config.sim.reference == "hold",
+        )
+        self._watch = np.stack([self._watched(k) for k in range(self.n_envs)])
+        self._watched_faulty: list[set[int]] = [set() for _ in range(self.n_envs)]
+        self._expected = self.sim.network_desired()
+        self._overridden = self.sim.override_mask()
+
+    def _watched(self, k: int) -> np.ndarray:
+        """``(N,)`` agents of swarm ``k`` under test: followers with a follower mentee."""
+        net = self.networks[k]
+        followers = net.graph.roles == Role.COOPERATIVE
+        followers[self._flagged[k]] = False
+        mentors = net.mentors[followers].ravel()
+        seen = np.bincount(mentors[mentors >= 0], minlength=self.n_agents) > 0
+        return followers & seen
+
+    def _detect(self) -> None:
+        """Test the watched agents over the last period; re-plan swarms with a new flag."""
+        assert self.detector is not None
+        intent = self._expected
+        held = self.sim.last_held
+        if held is not None:
+            # Agents not driven by the world tracked what they were given (a policy's desired
+            # position, after the safety filter); driven ones were expected to track the DNN.
+            given = held.T.reshape(self.n_envs, self.n_agents, 3)
+            intent = np.where(self._overridden[..., None], intent, given)
+        for k, sched in enumerate(self.schedules):
+            if len(sched.agents):
+                started = sched.agents[sched.active]
+                self._watched_faulty[k].update(started[self._watch[k, started]].tolist())
+        upcoming = self.sim.network_desired()
+        flags = self.detector.update(intent, self.sim.broadcast(), self._watch, upcoming)
+        if flags.any():
+            anchor = upcoming
+            for k in np.flatnonzero(flags.any(axis=1)):
+                self._flag(int(k), np.flatnonzero(flags[k]))
+            self.sim.set_networks(self.networks)
+            self._apply_holds()
+            upcoming = self.sim.network_desired()
+            moved = np.any(upcoming != anchor, axis=-1) & flags.any(axis=1)[:, None]
+            if moved.any():
+                self.sim.blend_from(moved, anchor, self.config.replan_blend)
+                upcoming = self.sim.network_desired()
+        self._expected = upcoming
+        self._overridden = self.sim.override_mask()
+
+    def _flag(self, k: int, agents: np.ndarray) -> None:
+        """Record the flags of swarm ``k``, add them to ``V_u`` and rebuild its network."""
+        assert self.detector is not None
+        net = self.networks[k]
+        followers = net.graph.roles == Role.COOPERATIVE
+        followers[self._flagged[k]] = False
+        positions = self.sim.positions[k]
+        sched = self.schedules[k]
+        falling = sched.agents[np.array([m == "crash" for m in sched.modes], dtype=bool)]
+        for agent in agents.tolist():
+            observers = np.flatnonzero(followers & np.any(net.mentors == agent, axis=1))
+            self.detections.append(
+                DetectionEvent(
+                    env=k,
+                    agent=agent,
+                    time=float(self.t),
+                    observers=tuple(int(o) for o in observers),
+                    residual=float(self.detector.residual[k, agent]),
+                    bound=float(self.detector.bound[k, agent]),
+                )
+            )
+            if agent not in falling:
+                # A flagged agent is cut out of the network; a healthy one (a false alarm)
+                # or one with a working controller then holds where it is.
+                self._held[k][agent] = positions[agent].copy()
+        self._flagged[k] = np.union1d(self._flagged[k], agents)
+        self.networks[k] = self._build(k, np.union1d(self._known[k], self._flagged[k]))
+        self._watch[k] = self._watched(k)
+
+    def _apply_holds(self) -> None:
+        """Keep flagged agents that no fault drives at their position at the flag."""
+        if not any(self._held):
+            return
+        mask = self.sim.override_mask()
+        target = self.sim.override_targets()
+        for k, held in enumerate(self._held):
+            for agent, position in held.items():
+                if not mask[k, agent]:
+                    mask[k, agent] = True
+                    target[k, agent] = position
+        self.sim.set_overrides(mask, target)
 
     def inject(
         self,
@@ -335,8 +491,10 @@ class Episode:
             known = sched.known_agents(t)
             if not np.array_equal(known, self._known[k]):
                 self._known[k] = known
-                self.networks[k] = self._build(k, known)
+                self.networks[k] = self._build(k, np.union1d(known, self._flagged[k]))
                 rebuilt = True
+                if self.detector is not None:
+                    self._watch[k] = self._watched(k)
             mask[k] = False
             mask[k, driven] = True
             target[k, driven] = desired
@@ -345,6 +503,10 @@ class Episode:
                 stale[k, silent] = True
                 broadcast[k, silent] = sched.positions_at_onset(silent)
             cut[k, crashes] = True
+            for agent, position in self._held[k].items():
+                if not mask[k, agent]:
+                    mask[k, agent] = True
+                    target[k, agent] = position
         if rebuilt:
             self.sim.set_networks(self.networks)
         self.sim.set_overrides(mask, target)

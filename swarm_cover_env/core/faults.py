@@ -21,7 +21,9 @@ crash          loses thrust at onset, falls and is terminated at the ground; whe
 
 Awareness: ``"known"``: at onset the network is rebuilt as the Actual DNN with the faulty agents
 in ``V_u`` (paper Scenario 2 when onset = 0); ``"unknown"``: the Nominal DNN stays and mentees
-keep following the faulty agent (or its stale broadcast).
+keep following the faulty agent (or its stale broadcast); ``"detected"``: nobody is told, but
+the mentees run the online residual test of :mod:`~swarm_cover_env.core.detection` and the
+Actual DNN is rebuilt, blended in from the current reference, when they flag an agent.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ __all__ = [
 ]
 
 FAULT_MODES = ("static", "freeze", "drift", "random-walk", "adversarial", "silent", "crash")
-AWARENESS = ("known", "unknown")
+AWARENESS = ("known", "unknown", "detected")
 _MOVING_MODES = ("drift", "random-walk", "adversarial")  # desired position changes with time
 
 
@@ -65,7 +67,7 @@ class FaultSpec:
     onset
         Time (s) at which the fault starts, >= 0.
     awareness
-        ``"known"`` or ``"unknown"``.
+        ``"known"``, ``"unknown"`` or ``"detected"``.
     speed
         Speed scale (m/s) of drift, random-walk and adversarial modes, >= 0.
 
@@ -157,10 +159,11 @@ def _agent_tuple(agents: Any) -> tuple[int, ...]:
 
 
 def parse_fault_spec(value: FaultSpec | dict[str, Any] | str) -> FaultSpec:
-    """A FaultSpec from itself, a dict of its fields, or ``"mode:count[@onset][:unknown]"``.
+    """A FaultSpec from itself, a dict of its fields, or ``"mode:count[@onset][:awareness]"``.
 
-    Examples: ``"static:5"``, ``"freeze:3@5"``, ``"silent:0.1@2:unknown"`` (a fraction when
-    the number has a decimal point).
+    Examples: ``"static:5"``, ``"freeze:3@5"``, ``"silent:0.1@2:unknown"``,
+    ``"drift:5@5:detected"`` (a fraction when the number has a decimal point; awareness
+    ``known`` when omitted).
 
     Raises
     ------
@@ -179,7 +182,7 @@ def parse_fault_spec(value: FaultSpec | dict[str, Any] | str) -> FaultSpec:
         )
     parts = value.split(":")
     if len(parts) not in (2, 3):
-        raise ValueError(f"fault spec {value!r} must look like 'mode:count[@onset][:unknown]'")
+        raise ValueError(f"fault spec {value!r} must look like 'mode:count[@onset][:awareness]'")
     mode, amount = parts[0], parts[1]
     onset = 0.0
     if "@" in amount:
@@ -211,6 +214,8 @@ class FaultSchedule:
         Whether motion is planar (drift and walks stay horizontal).
     rng
         The episode's generator (directions and walks).
+    awareness
+        Per agent ``"known"``, ``"unknown"`` or ``"detected"``; None: from ``aware``.
     """
 
     agents: np.ndarray
@@ -222,6 +227,7 @@ class FaultSchedule:
     zone_center: np.ndarray
     planar: bool
     rng: np.random.Generator
+    awareness: list[str] | None = None
     active: np.ndarray = field(init=False)
     onset_positions: np.ndarray = field(init=False)
     desired: np.ndarray = field(init=False)
@@ -229,6 +235,8 @@ class FaultSchedule:
 
     def __post_init__(self) -> None:
         n = len(self.agents)
+        if self.awareness is None:
+            self.awareness = ["known" if k else "unknown" for k in self.aware]
         self.active = np.zeros(n, dtype=bool)
         self.onset_positions = np.zeros((n, 3))
         self.desired = np.zeros((n, 3))
@@ -254,7 +262,7 @@ class FaultSchedule:
         ValueError
             If an agent appears in two specs.
         """
-        agents, modes, onsets, aware, speeds = [], [], [], [], []
+        agents, modes, onsets, aware, speeds, awareness = [], [], [], [], [], []
         for spec, chosen in specs:
             for agent in chosen.tolist():
                 if agent in agents:
@@ -263,6 +271,7 @@ class FaultSchedule:
                 modes.append(spec.mode)
                 onsets.append(spec.onset)
                 aware.append(spec.awareness == "known")
+                awareness.append(spec.awareness)
                 speeds.append(spec.speed)
         return cls(
             np.array(agents, dtype=np.int64),
@@ -274,6 +283,7 @@ class FaultSchedule:
             np.asarray(zone_center, float),
             planar,
             rng,
+            awareness,
         )
 
     def extend(self, other: FaultSchedule) -> None:
@@ -299,6 +309,7 @@ class FaultSchedule:
         ):
             setattr(self, name, np.concatenate([getattr(self, name), getattr(other, name)]))
         self.modes = self.modes + other.modes
+        self.awareness = list(self.awareness or []) + list(other.awareness or [])
 
     def positions_at_onset(self, agents: np.ndarray) -> np.ndarray:
         """``(k, 3)`` positions the faulty ``agents`` had at their onset.
@@ -402,13 +413,17 @@ class FaultSchedule:
                 "agent": int(a),
                 "mode": m,
                 "onset": float(o),
-                "awareness": "known" if k else "unknown",
+                "awareness": k,
                 "active": bool(act),
             }
             for a, m, o, k, act in zip(
-                self.agents, self.modes, self.onsets, self.aware, self.active, strict=True
+                self.agents, self.modes, self.onsets, self.awareness or [], self.active, strict=True
             )
         ]
+
+    def detecting(self) -> bool:
+        """Whether any fault is to be found by online detection (awareness ``"detected"``)."""
+        return "detected" in (self.awareness or [])
 
 
 def eligible_agents(roles: np.ndarray, exclude: Sequence[int] = ()) -> np.ndarray:

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from swarm_cover_env.core import metrics
+from swarm_cover_env.core.detection import DetectionEvent
 from swarm_cover_env.core.episode import Episode, EpisodeConfig
 from swarm_cover_env.core.registry import make_scenario
 from swarm_cover_env.core.scenarios import Scenario
@@ -60,6 +61,10 @@ class MissionResult:
         Agents whose feedback linearization hit the singularity guard.
     build_seconds, sim_seconds
         Wall time of this seed's build, and of the batched flight divided by B.
+    detections
+        Online detection's flags in this swarm (empty when not detecting).
+    faulty
+        The faulty agents of this swarm (scenario's own and injected).
     """
 
     seed: int
@@ -79,11 +84,13 @@ class MissionResult:
     singular_agents: np.ndarray
     build_seconds: float
     sim_seconds: float
+    detections: tuple[DetectionEvent, ...] = ()
+    faulty: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready measures (no trajectories)."""
         empty = set(self.network.empty_target_agents.tolist())
-        coop = self.network.cooperative
+        coop = np.union1d(np.flatnonzero(self.converged), self.not_converged)
         return {
             "seed": self.seed,
             "scenario": self.scenario.name,
@@ -103,6 +110,8 @@ class MissionResult:
             "singular_agents": self.singular_agents.tolist(),
             "build_s": self.build_seconds,
             "sim_s": self.sim_seconds,
+            "faulty": self.faulty.tolist(),
+            "detections": [event.as_dict() for event in self.detections],
         }
 
 
@@ -120,6 +129,7 @@ def run_missions(
     faults: Any = (),
     leaders: str = "static",
     separation: float = 0.0,
+    detect: bool = False,
 ) -> list[MissionResult]:
     """Fly a scenario for each seed (batched in one :class:`Episode`) and measure it.
 
@@ -146,6 +156,9 @@ def run_missions(
         Leader rule and spread ``d_min`` (m) of the network, see
         :class:`~swarm_cover_env.core.episode.EpisodeConfig`; the flight-time safety filter is
         ``config.safety_distance``.
+    detect
+        Run online detection of uncooperative agents (on anyway when a fault's awareness is
+        ``"detected"``); its flags are in :attr:`MissionResult.detections`.
 
     Returns
     -------
@@ -179,6 +192,7 @@ def run_missions(
             empty=empty,
             leaders=leaders,
             separation=separation,
+            detect=detect,
         ),
         faults=faults,
         rngs=[np.random.default_rng(s) for s in seeds],
@@ -192,7 +206,7 @@ def run_missions(
         net = episode.networks[env]
         pos = trajectory.positions[:, env]
         sps = trajectory.setpoints[:, env]
-        coop = np.setdiff1d(net.cooperative, episode.active_faulty(env))
+        coop = episode.scored_agents(env)
         rates = metrics.convergence_rate(pos, scen.zone, coop, margin)
         inside = metrics.converged(pos[-1], scen.zone, margin)
         coop_mask = np.zeros(net.n_agents, dtype=bool)
@@ -216,6 +230,8 @@ def run_missions(
                 singular_agents=np.flatnonzero(episode.sim.singular[env]),
                 build_seconds=build_seconds,
                 sim_seconds=sim_seconds,
+                detections=tuple(e for e in episode.detections if e.env == env),
+                faulty=np.sort(episode.schedules[env].agents),
             )
         )
     return results

@@ -359,6 +359,12 @@ class Simulator:
         self._safety_correction: np.ndarray | None = None
         self._safety_next = -np.inf
         self._any_stale = False
+        # Re-planning blends (see blend_from): anchor, per-column start time, active columns.
+        self._blend_anchor = np.zeros((3, n_total))
+        self._blend_start = np.full(n_total, -np.inf)
+        self._blend_columns = np.zeros(0, dtype=np.int64)
+        self._blend_duration = 0.0
+        self.last_held: np.ndarray | None = None  # (3, B·N) desired held over the last period
 
     # World-side control of individual agents (faults, scripted agents) --------------------
     def set_overrides(self, mask: np.ndarray, desired: np.ndarray | None = None) -> None:
@@ -401,6 +407,45 @@ class Simulator:
             self._broadcast[:, flat] = arr[:, flat]
         self._stale[:] = flat
         self._any_stale = bool(flat.any())
+
+    def blend_from(self, mask: np.ndarray, anchor: np.ndarray, duration: float) -> None:
+        """Blend the reference of the agents in ``mask (B, N)`` in from ``anchor (B, N, 3)``.
+
+        From now (``t_d``) until ``t_d + duration`` those agents track
+        ``(1 − σ) a + σ r(t)``, with ``r`` the (new) network reference, ``a`` the anchor and
+        ``σ`` the quintic ramp 10τ³ − 15τ⁴ + 6τ⁵ of ``τ = (t − t_d)/duration``: the anchor acts
+        as one more virtual mentor whose weight ``1 − σ`` falls smoothly from 1 to 0, so the
+        weights stay non-negative and sum to one and a desired position equal to the anchor at
+        ``t_d`` is continuous in time. Used when the DNN is rebuilt mid-flight.
+
+        Raises
+        ------
+        ValueError
+            On wrong shapes, a non-finite anchor or a non-positive duration.
+        """
+        flat = np.asarray(mask, dtype=bool).reshape(-1)
+        if flat.size != self._x.shape[1]:
+            raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
+        if not (np.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration must be finite and > 0 s, got {duration!r}")
+        arr = np.asarray(anchor, dtype=np.float64).reshape(-1, 3).T
+        if arr.shape != self._blend_anchor.shape or not np.all(np.isfinite(arr[:, flat])):
+            raise ValueError(f"anchor must be a finite {(self.n_envs, self.n_agents, 3)} array")
+        self._blend_anchor[:, flat] = arr[:, flat]
+        self._blend_start[flat] = self.t
+        self._blend_duration = float(duration)
+        self._blend_columns = np.union1d(self._blend_columns, np.flatnonzero(flat))
+
+    def _blend(self, desired: np.ndarray, t: float) -> None:
+        """Apply the active re-planning blends to ``desired (3, B·N)`` in place."""
+        cols = self._blend_columns
+        tau = np.clip((t - self._blend_start[cols]) / self._blend_duration, 0.0, 1.0)
+        if t >= self._blend_start[cols].max() + self._blend_duration:
+            self._blend_columns = np.zeros(0, dtype=np.int64)  # every blend has ended
+            return
+        sigma = tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
+        anchor = self._blend_anchor[:, cols]
+        desired[:, cols] = anchor + sigma * (desired[:, cols] - anchor)
 
     def override_mask(self) -> np.ndarray:
         """``(B, N)`` bool copy: agents currently driven by :meth:`set_overrides`."""
@@ -482,6 +527,21 @@ class Simulator:
         if saturated is not None:
             self.saturated_steps += saturated.reshape(self.n_envs, self.n_agents)
 
+    def _network_reference(self, x: np.ndarray, t: float, out: np.ndarray | None) -> np.ndarray:
+        """Reference ``(3, B·N)`` on the broadcast positions, re-planning blends applied."""
+        seen = x[POS]
+        if self._any_stale:
+            np.copyto(self._seen, seen)
+            seen = self._seen
+            seen[:, self._stale] = self._broadcast[:, self._stale]
+        if self.reference_fn is self.reference:
+            desired = self.reference(seen, t, self._desired if out is None else out)
+        else:
+            desired = np.array(self.reference_fn(seen, t), dtype=np.float64)
+        if len(self._blend_columns):
+            self._blend(desired, t)
+        return desired
+
     def _reference_now(
         self,
         x: np.ndarray,
@@ -492,16 +552,24 @@ class Simulator:
         peek: bool = False,
     ) -> np.ndarray:
         """Reference ``(3, B·N)`` seen by the agents: stale broadcasts in, overrides applied."""
-        seen = x[POS]
-        if self._any_stale:
-            np.copyto(self._seen, seen)
-            seen = self._seen
-            seen[:, self._stale] = self._broadcast[:, self._stale]
-        if self.reference_fn is self.reference:
-            desired = self.reference(seen, t, self._desired if out is None else out)
-        else:
-            desired = np.array(self.reference_fn(seen, t), dtype=np.float64)
+        desired = self._network_reference(x, t, out)
         return self._apply_overrides(desired, x, t, stage=stage, peek=peek)
+
+    def network_desired(self) -> np.ndarray:
+        """``(B, N, 3)`` what the network asks of every agent now, overrides not applied.
+
+        The reference on the broadcast positions (stale ones included) with re-planning blends,
+        before overrides and the safety filter: what the mentees of an agent expect it to track.
+        """
+        out = self._network_reference(self._x, self.t, np.empty((3, self._x.shape[1])))
+        return out.T.reshape(self.n_envs, self.n_agents, 3).copy()
+
+    def broadcast(self) -> np.ndarray:
+        """``(B, N, 3)`` positions as the agents broadcast them (stale where frozen)."""
+        seen = self._x[POS].copy()
+        if self._any_stale:
+            seen[:, self._stale] = self._broadcast[:, self._stale]
+        return seen.T.reshape(self.n_envs, self.n_agents, 3)
 
     def desired_positions(self) -> np.ndarray:
         """``(B, N, 3)`` desired positions the agents would track now, time not advanced.
@@ -601,6 +669,7 @@ class Simulator:
             held = self._apply_overrides(np.ascontiguousarray(arr.reshape(-1, 3).T))
         elif self.config.reference == "hold":
             held = self._reference_now(self._x, self.t, out=np.empty((3, self._x.shape[1])))
+        self.last_held = held
         for _ in range(self.config.substeps):
             self._rk4(dt, held)
             self.t += dt
