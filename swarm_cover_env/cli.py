@@ -12,6 +12,9 @@ Subcommands:
   ``sb3:PATH.zip`` evaluates a trained model.
 * ``train SCENARIO [--timesteps N] [--resume]``: train a shared SB3 policy (checkpoints,
   CSV log, progress bar), then compare it with the DNN on held-out seeds.
+* ``bench faults --grid FILE --out DIR [--workers K] [--engine local|ray] [--resume]
+  [--dry-run]``: the fault-injection benchmark (baselines/faultbench.py): rows as episodes
+  end, then summary table (markdown, CSV), resilience curves and the locality plot.
 """
 
 from __future__ import annotations
@@ -27,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from swarm_cover_env.config import ACTION_MODES
+from swarm_cover_env.config import ACTION_MODES, seed_list
+from swarm_cover_env.core.faults import AWARENESS
 from swarm_cover_env.core.registry import available_scenarios, make_scenario
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.transport import EMPTY_RULES, LEADER_RULES, build_network
@@ -36,32 +40,17 @@ __all__ = ["main", "parse_seeds"]
 
 
 def parse_seeds(text: str) -> list[int]:
-    """Parse ``"0-19"``, ``"3"`` or ``"0,2,5-7"`` into a sorted list of distinct seeds >= 0.
+    """Parse ``"0-19"``, ``"3"`` or ``"0,2,5-7"`` (see :func:`~swarm_cover_env.config.seed_list`).
 
     Raises
     ------
     argparse.ArgumentTypeError
         If a part is not a whole number >= 0 or a range is reversed.
     """
-    seeds: set[int] = set()
-    for part in text.split(","):
-        part = part.strip()
-        try:
-            if "-" in part:
-                low, high = part.split("-", 1)
-                lo, hi = int(low), int(high)
-                if hi < lo:
-                    raise argparse.ArgumentTypeError(f"seed range {part!r} is reversed")
-                seeds.update(range(lo, hi + 1))
-            else:
-                seeds.add(int(part))
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"bad seed list {text!r}: {part!r} (seeds are whole numbers >= 0, ranges a-b)"
-            ) from None
-    if min(seeds) < 0:
-        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {min(seeds)}")
-    return sorted(seeds)
+    try:
+        return seed_list(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 class CLIError(ValueError):
@@ -279,6 +268,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         tf=args.tf,
         leaders=args.leaders,
         separation=_spread_of(args),
+        detect=args.detect,
+        uncooperative_awareness=args.uncooperative,
     )
     wall = time.perf_counter() - started
     first = results[0]
@@ -579,6 +570,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="DNN reference at every RK stage (exact) or per step (hold)",
     )
     _add_dnn_options(run)
+    run.add_argument(
+        "--uncooperative",
+        choices=AWARENESS,
+        default="known",
+        help="awareness of the scenario's own uncooperative agents (known: paper Scenario 2)",
+    )
+    run.add_argument(
+        "--detect",
+        action="store_true",
+        help="run the mentees' online detection (on anyway with --uncooperative detected)",
+    )
     run.add_argument("--json", metavar="FILE", help="write the results as JSON")
     run.add_argument("--plot", metavar="FILE", help="snapshots at t = 10 s and t = T")
     run.add_argument("--gif", metavar="FILE", help="animated GIF of the first seed")
@@ -644,7 +646,98 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.set_defaults(func=_cmd_train)
 
+    bench = sub.add_parser("bench", help="benchmark protocols (fault injection)")
+    bench_sub = bench.add_subparsers(dest="protocol", required=True)
+    fb = bench_sub.add_parser(
+        "faults", help="run a fault-injection grid: rows, summary, resilience curves"
+    )
+    fb.add_argument("--grid", required=True, metavar="FILE", help="grid TOML (benchmarks/)")
+    fb.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    fb.add_argument(
+        "--workers", type=_positive_int, default=None, help="parallel episodes (default: cores)"
+    )
+    fb.add_argument("--engine", choices=("local", "ray"), default="local")
+    fb.add_argument(
+        "--address", default=None, help="Ray cluster address (engine ray; default: local Ray)"
+    )
+    fb.add_argument("--resume", action="store_true", help="run only the missing episodes")
+    fb.add_argument(
+        "--dry-run", action="store_true", help="print the episodes and estimated CPU time only"
+    )
+    fb.set_defaults(func=_cmd_bench_faults)
+
     return parser
+
+
+def _cmd_bench_faults(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from agents.train import load_policy
+    from baselines import faultbench
+
+    grid = faultbench.load_grid(args.grid)
+    console = _console()
+    if args.dry_run:
+        workers = args.workers or os.cpu_count() or 1
+        info = faultbench.estimate(grid, policy_factory=load_policy)
+        hours = info["cpu_seconds"] / 3600.0
+        console.print(
+            f"grid {grid.name}: {info['episodes']} episodes in {info['cells']} cells; "
+            f"estimated {hours:.2f} CPU-hours ({info['cpu_seconds'] / workers / 60:.1f} min "
+            f"wall with {workers} workers)"
+        )
+        for pair, seconds in info["probe_seconds"].items():
+            console.print(f"  probe {pair}: {seconds:.2f} s per episode")
+        return 0
+    if args.engine == "local" and args.address:
+        raise CLIError("--address is for --engine ray")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"--out {out} exists and is not a directory")
+    total = len(faultbench.expand(grid))
+    started = time.perf_counter()
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+    ) as progress:
+        task = progress.add_task("episodes", total=total)
+
+        def advance(row: dict[str, Any]) -> None:
+            label = "skipped" if row.get("skipped") else f"rate {row['rate']:.2f}"
+            progress.update(
+                task,
+                advance=1,
+                description=f"{row['policy']} {row['mode']}:{row['faulty']} {row['awareness']} "
+                f"seed {row['seed']} ({label})",
+            )
+
+        rows = faultbench.run_grid(
+            grid,
+            out,
+            workers=args.workers,
+            engine=args.engine,
+            address=args.address,
+            resume=args.resume,
+            on_row=advance,
+            policy_factory=load_policy,
+        )
+    wall = time.perf_counter() - started
+    written = faultbench.write_summary(rows, out)
+    pictures = [
+        faultbench.plot_resilience(rows, out / f"resilience-{Path(s).stem}.png", s)
+        for s in grid.scenarios
+    ]
+    pictures.append(faultbench.plot_locality(rows, out / "locality.png"))
+    console.print(written["markdown"].read_text(), markup=False, highlight=False)
+    console.print(
+        f"{len(rows)} episodes ({total} in the grid) in {wall:.1f} s; wrote {out / 'rows.csv'}, "
+        f"{written['markdown']}, {written['csv']}, " + ", ".join(str(p) for p in pictures)
+    )
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -177,6 +177,9 @@ class EnvConfig:
         Run the mentees' online detection of uncooperative agents every episode (on anyway
         for a fault of awareness ``"detected"``); flags are in the ``detected`` info and in
         :meth:`~swarm_cover_env.env.SwarmCoverEnv.detections`.
+    uncooperative_awareness
+        Awareness of the scenario's own uncooperative agents: ``"known"`` (the paper's
+        Scenario 2), ``"unknown"`` or ``"detected"``.
     observation, action, reward
         Sub-configurations.
     faults
@@ -198,6 +201,7 @@ class EnvConfig:
     separation: float = 0.0
     safety_distance: float = 0.0
     detect: bool = False
+    uncooperative_awareness: str = "known"
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     action: ActionConfig = field(default_factory=ActionConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -237,6 +241,7 @@ class EnvConfig:
                 leaders=self.leaders,
                 separation=self.separation,
                 detect=self.detect,
+                uncooperative_awareness=self.uncooperative_awareness,
             )
         except (TypeError, ValueError) as exc:
             raise ValueError(f"EnvConfig: {exc}") from None
@@ -313,3 +318,34 @@ def env_config_from_dict(data: dict[str, Any]) -> EnvConfig:
     if "scenario_overrides" in fields:
         fields["scenario_overrides"] = dict(fields["scenario_overrides"])
     return EnvConfig(**fields)
+
+
+def seed_list(text: str) -> list[int]:
+    """Parse ``"0-19"``, ``"3"`` or ``"0,2,5-7"`` into a sorted list of distinct seeds >= 0.
+
+    Raises
+    ------
+    ValueError
+        If a part is not a whole number >= 0 or a range is reversed (the part is named).
+    """
+    seeds: set[int] = set()
+    for part in str(text).split(","):
+        part = part.strip()
+        try:
+            if "-" in part:
+                low, high = part.split("-", 1)
+                lo, hi = int(low), int(high)
+                if hi < lo:
+                    raise ValueError(f"seed range {part!r} is reversed")
+                seeds.update(range(lo, hi + 1))
+            else:
+                seeds.add(int(part))
+        except ValueError as exc:
+            if "reversed" in str(exc):
+                raise
+            raise ValueError(
+                f"bad seed list {text!r}: {part!r} (seeds are whole numbers >= 0, ranges a-b)"
+            ) from None
+    if min(seeds) < 0:
+        raise ValueError(f"seeds must be >= 0, got {min(seeds)}")
+    return sorted(seeds)

@@ -36,6 +36,7 @@ from swarm_cover_env.core.control import chain_state
 from swarm_cover_env.core.detection import DetectionEvent, ResidualDetector
 from swarm_cover_env.core.dynamics import EULER, POS
 from swarm_cover_env.core.faults import (
+    AWARENESS,
     FaultSchedule,
     FaultSpec,
     eligible_agents,
@@ -89,6 +90,10 @@ class EpisodeConfig:
         (awareness ``"detected"`` switches it on): for false-positive measurements.
     replan_blend
         Seconds over which a re-planned DNN is blended in (> 0).
+    uncooperative_awareness
+        Awareness of the scenario's own uncooperative agents (static from t = 0):
+        ``"known"`` is the paper's Scenario 2; ``"unknown"`` or ``"detected"`` make them
+        faults the network is not told of.
 
     Raises
     ------
@@ -105,8 +110,14 @@ class EpisodeConfig:
     separation: float = 0.0
     detect: bool = False
     replan_blend: float = DEFAULT_REPLAN_BLEND
+    uncooperative_awareness: str = "known"
 
     def __post_init__(self) -> None:
+        if self.uncooperative_awareness not in AWARENESS:
+            raise ValueError(
+                f"uncooperative_awareness must be one of {AWARENESS}, "
+                f"got {self.uncooperative_awareness!r}"
+            )
         if not isinstance(self.detect, bool | np.bool_):
             raise TypeError(f"detect must be a bool, got {self.detect!r}")
         check_positive(self.replan_blend, "replan_blend")
@@ -214,7 +225,7 @@ class Episode:
         self.detections: list[DetectionEvent] = []
         self.detector: ResidualDetector | None = None
         self._apply_faults()
-        if self.config.detect or any(s.awareness == "detected" for s in specs):
+        if self.config.detect or any(s.detecting() for s in self.schedules):
             self._start_detection()
 
     # Construction ------------------------------------------------------------------------
@@ -227,7 +238,17 @@ class Episode:
         return out
 
     def _schedule(self, k: int, scen: Scenario, extra: list[FaultSpec]) -> FaultSchedule:
-        own = [FaultSpec(mode="static", agents=scen.uncooperative)] if scen.uncooperative else []
+        own = (
+            [
+                FaultSpec(
+                    mode="static",
+                    agents=scen.uncooperative,
+                    awareness=self.config.uncooperative_awareness,
+                )
+            ]
+            if scen.uncooperative
+            else []
+        )
         eligible = eligible_agents(self.nominal_roles[k])
         resolved, taken = [], np.zeros(0, dtype=np.int64)
         for spec in own + extra:

@@ -130,6 +130,7 @@ def run_missions(
     leaders: str = "static",
     separation: float = 0.0,
     detect: bool = False,
+    uncooperative_awareness: str = "known",
 ) -> list[MissionResult]:
     """Fly a scenario for each seed (batched in one :class:`Episode`) and measure it.
 
@@ -159,6 +160,8 @@ def run_missions(
     detect
         Run online detection of uncooperative agents (on anyway when a fault's awareness is
         ``"detected"``); its flags are in :attr:`MissionResult.detections`.
+    uncooperative_awareness
+        Awareness of the scenario's own uncooperative agents (``"known"``: paper Scenario 2).
 
     Returns
     -------
@@ -193,6 +196,7 @@ def run_missions(
             leaders=leaders,
             separation=separation,
             detect=detect,
+            uncooperative_awareness=uncooperative_awareness,
         ),
         faults=faults,
         rngs=[np.random.default_rng(s) for s in seeds],

@@ -1,0 +1,835 @@
+"""The fault-injection benchmark: a grid protocol, engines, resumable rows, tables and curves.
+
+A *grid* (TOML, see ``benchmarks/faults-quick.toml``) names scenarios, policies, fault modes,
+numbers (or fractions) of faulty agents, onsets, awarenesses (``known``, ``unknown``,
+``detected``) and seeds. :func:`expand` turns it into one :class:`Task` per episode:
+
+* every policy meets the same formation and the same faulty agents for a given
+  (scenario, seed, mode, count, onset): the fault draw depends on the seed only (as in
+  :func:`~baselines.harness.evaluate`), not on the policy or the awareness;
+* the fault-free cell (count 0) is run once per (scenario, policy, seed) and shared by every
+  mode and awareness; a scenario with its own uncooperative agents (paper-s2) runs it once per
+  awareness, which then applies to those agents too.
+
+:func:`run_grid` runs the tasks on an engine (``local``: a process pool; ``ray``: Ray Core
+tasks on ``ray.init(address)``) and appends one row per finished episode to a
+:class:`~swarm_cover_env.results.ResultsFile` keyed by the task: a kill at any moment loses
+at most the episodes in flight, and ``resume`` runs only what is missing. A task's row does
+not depend on the engine, the number of workers or the order (apart from ``policy_ms``).
+:func:`summarize_grid`, :func:`plot_resilience` and :func:`plot_locality` make the tables
+and pictures.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomllib
+from scipy import stats
+
+from swarm_cover_env.config import seed_list
+from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
+from swarm_cover_env.core.registry import available_scenarios
+from swarm_cover_env.results import ResultsFile
+
+__all__ = [
+    "ENGINES",
+    "GRID_KEYS",
+    "LOCALITY_EDGES",
+    "ROW_FIELDS",
+    "Grid",
+    "GridError",
+    "Task",
+    "estimate",
+    "expand",
+    "load_grid",
+    "plot_locality",
+    "plot_resilience",
+    "run_grid",
+    "run_task",
+    "summarize_grid",
+    "write_summary",
+]
+
+PROTOCOL = 1  # bump when a row's meaning changes; part of the results file's experiment
+ENGINES = ("local", "ray")
+# Distance from a scored agent's start to the nearest faulty agent's, in formation spacings
+# (median nearest-neighbour distance): bin edges of the locality plot.
+LOCALITY_EDGES = (0.0, 1.5, 2.5, 3.5, 5.0, 8.0, math.inf)
+GRID_KEYS = {
+    "name": "a short name (str)",
+    "description": "free text (str)",
+    "scenarios": "scenario names or .toml paths (list of str)",
+    "policies": "policy names, sb3:PATH included (list of str)",
+    "modes": f"fault modes, of {FAULT_MODES} (list of str)",
+    "faulty": "numbers of faulty agents (ints) or fractions of the eligible ones (floats < 1)",
+    "onsets": "fault onsets in s (list of numbers >= 0)",
+    "awareness": f"of {AWARENESS} (list of str)",
+    "seeds": "seeds: a list of ints or a range text such as '100-119'",
+    "speed": "speed scale of drift, random-walk and adversarial faults in m/s (number)",
+    "env": "EnvConfig fields for every episode (table)",
+}
+_REQUIRED = ("scenarios", "policies", "modes", "faulty", "onsets", "awareness", "seeds")
+
+
+class GridError(ValueError):
+    """A grid file that cannot be used; the message names the file, the key and the cause."""
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A parsed grid (see the module docstring); build it with :func:`load_grid`."""
+
+    name: str
+    scenarios: tuple[str, ...]
+    policies: tuple[str, ...]
+    modes: tuple[str, ...]
+    faulty: tuple[int | float, ...]
+    onsets: tuple[float, ...]
+    awareness: tuple[str, ...]
+    seeds: tuple[int, ...]
+    speed: float = 1.0
+    env: dict[str, Any] = dataclasses.field(default_factory=dict)
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One episode of the grid: the row key, and everything it needs to run.
+
+    ``mode`` is ``"none"`` (and ``onset`` 0) for the fault-free cell; ``faulty`` is a count
+    (int) or a fraction (float) of the eligible agents.
+    """
+
+    scenario: str
+    policy: str
+    mode: str
+    faulty: int | float
+    onset: float
+    awareness: str
+    seed: int
+    speed: float
+    env: tuple[tuple[str, Any], ...]
+
+    @property
+    def fault(self) -> str | None:
+        """The fault spec text, None for the fault-free cell."""
+        if self.mode == "none":
+            return None
+        amount = repr(float(self.faulty)) if isinstance(self.faulty, float) else str(self.faulty)
+        return f"{self.mode}:{amount}@{self.onset:g}:{self.awareness}"
+
+    def key(self) -> dict[str, Any]:
+        """The row key columns."""
+        return {
+            "scenario": self.scenario,
+            "policy": self.policy,
+            "mode": self.mode,
+            "faulty": self.faulty,
+            "onset": self.onset,
+            "awareness": self.awareness,
+            "seed": self.seed,
+        }
+
+
+KEY_FIELDS = ("scenario", "policy", "mode", "faulty", "onset", "awareness", "seed")
+METRIC_FIELDS = (
+    "rate",
+    "time_to_90",
+    "coverage",
+    "w2",
+    "min_separation",
+    "collisions",
+    "path_length",
+    "policy_ms",
+)
+DETECTION_FIELDS = (
+    "flags",
+    "true_flags",
+    "false_flags",
+    "watched_faulty",
+    "missed_faulty",
+    "detection_delay",
+)
+ROW_FIELDS = [*KEY_FIELDS, "n_faulty", *METRIC_FIELDS, *DETECTION_FIELDS, "locality"]
+
+
+# Grid files ----------------------------------------------------------------------------------
+def _fail(path: Path, key: str, message: str) -> GridError:
+    return GridError(f"grid {path}: key {key!r}: {message}")
+
+
+def _list_of(path: Path, data: dict[str, Any], key: str, kind: type | tuple[type, ...]) -> list:
+    value = data[key]
+    if not isinstance(value, list) or not value:
+        raise _fail(path, key, f"must be a non-empty list ({GRID_KEYS[key]}), got {value!r}")
+    for item in value:
+        if isinstance(item, bool) or not isinstance(item, kind):
+            raise _fail(path, key, f"{item!r} is not valid ({GRID_KEYS[key]})")
+    if len(set(map(repr, value))) != len(value):
+        raise _fail(path, key, f"repeats an entry: {value!r}")
+    return value
+
+
+def load_grid(path: str | Path) -> Grid:
+    """Read and check a grid file.
+
+    Raises
+    ------
+    GridError
+        On a missing file, bad TOML, an unknown or missing key, or a value out of range: one
+        line naming the key and what it allows.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise GridError(f"grid {path}: cannot read it ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise GridError(f"grid {path}: not valid TOML ({exc})") from None
+    unknown = sorted(set(data) - set(GRID_KEYS))
+    if unknown:
+        raise _fail(path, unknown[0], f"unknown key; allowed keys are {sorted(GRID_KEYS)}")
+    missing = [k for k in _REQUIRED if k not in data]
+    if missing:
+        raise _fail(path, missing[0], f"is required ({GRID_KEYS[missing[0]]})")
+    scenarios = _list_of(path, data, "scenarios", str)
+    known = available_scenarios()
+    for name in scenarios:
+        if name not in known and not name.endswith(".toml"):
+            raise _fail(path, "scenarios", f"{name!r} is not one of {known} or a .toml path")
+    policies = _list_of(path, data, "policies", str)
+    modes = _list_of(path, data, "modes", str)
+    for mode in modes:
+        if mode not in FAULT_MODES:
+            raise _fail(path, "modes", f"{mode!r} is not one of {FAULT_MODES}")
+    faulty = _list_of(path, data, "faulty", (int, float))
+    for amount in faulty:
+        if amount < 0 or (isinstance(amount, float) and amount >= 1.0):
+            raise _fail(path, "faulty", f"{amount!r}: counts are ints >= 0, fractions in [0, 1)")
+    onsets = [float(o) for o in _list_of(path, data, "onsets", (int, float))]
+    if any(not math.isfinite(o) or o < 0 for o in onsets):
+        raise _fail(path, "onsets", f"must be finite and >= 0 s, got {onsets}")
+    awareness = _list_of(path, data, "awareness", str)
+    for aware in awareness:
+        if aware not in AWARENESS:
+            raise _fail(path, "awareness", f"{aware!r} is not one of {AWARENESS}")
+    raw_seeds = data["seeds"]
+    try:
+        seeds = (
+            seed_list(raw_seeds)
+            if isinstance(raw_seeds, str)
+            else [int(s) for s in _list_of(path, data, "seeds", int)]
+        )
+    except (TypeError, ValueError) as exc:
+        raise _fail(path, "seeds", f"{exc} ({GRID_KEYS['seeds']})") from None
+    if min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise _fail(path, "seeds", f"must be distinct and >= 0, got {raw_seeds!r}")
+    speed = data.get("speed", 1.0)
+    if isinstance(speed, bool) or not isinstance(speed, int | float) or not speed >= 0:
+        raise _fail(path, "speed", f"must be a number >= 0 m/s, got {speed!r}")
+    env = data.get("env", {})
+    if not isinstance(env, dict):
+        raise _fail(path, "env", f"must be a table of EnvConfig fields, got {env!r}")
+    _check_env(path, env)
+    return Grid(
+        name=str(data.get("name", path.stem)),
+        description=str(data.get("description", "")),
+        scenarios=tuple(scenarios),
+        policies=tuple(policies),
+        modes=tuple(modes),
+        faulty=tuple(faulty),
+        onsets=tuple(onsets),
+        awareness=tuple(awareness),
+        seeds=tuple(seeds),
+        speed=float(speed),
+        env=dict(env),
+    )
+
+
+def _check_env(path: Path, env: dict[str, Any]) -> None:
+    from swarm_cover_env.config import EnvConfig
+
+    names = {f.name for f in dataclasses.fields(EnvConfig)}
+    reserved = {"scenario", "faults", "uncooperative_awareness"}
+    for key in env:
+        if key not in names or key in reserved:
+            allowed = sorted(names - reserved)
+            raise _fail(path, f"env.{key}", f"is not an EnvConfig field a grid may set: {allowed}")
+    try:
+        EnvConfig(**env)
+    except (TypeError, ValueError) as exc:
+        raise _fail(path, "env", str(exc)) from None
+
+
+def _has_own_uncooperative(scenario: str) -> bool:
+    from swarm_cover_env.core.registry import make_scenario
+
+    return bool(make_scenario(scenario, seed=0).uncooperative)
+
+
+def expand(grid: Grid) -> list[Task]:
+    """Every episode of the grid, fault-free cells once per (scenario, policy, seed).
+
+    Order: scenario, fault cell, policy, seed; the rows do not depend on it.
+    """
+    env = tuple(sorted(grid.env.items()))
+    tasks: list[Task] = []
+    for scenario in grid.scenarios:
+        own = _has_own_uncooperative(scenario)
+        cells: list[tuple[str, int | float, float, str]] = []
+        if any(a == 0 for a in grid.faulty):
+            for aware in grid.awareness if own else ("none",):
+                cells.append(("none", 0, 0.0, aware))
+        for mode in grid.modes:
+            for amount in grid.faulty:
+                if amount == 0:
+                    continue
+                for onset in grid.onsets:
+                    for aware in grid.awareness:
+                        cells.append((mode, amount, onset, aware))
+        for mode, amount, onset, aware in cells:
+            for policy in grid.policies:
+                for seed in grid.seeds:
+                    tasks.append(
+                        Task(scenario, policy, mode, amount, onset, aware, seed, grid.speed, env)
+                    )
+    return tasks
+
+
+# Running one task --------------------------------------------------------------------------
+_WORLDS: dict[Any, Any] = {}  # per process: env and policy reused across tasks of one kind
+
+
+PolicyFactory = Callable[[str], Any]
+
+
+def _world(task: Task, factory: PolicyFactory | None) -> tuple[Any, Any]:
+    from baselines.policies import make_policy
+    from swarm_cover_env.env import SwarmCoverEnv
+
+    aware = task.awareness if task.awareness in AWARENESS else "known"
+    key = (task.scenario, task.policy, task.env, aware)
+    if key not in _WORLDS:
+        policy = (factory or make_policy)(task.policy)
+        overrides = dict(getattr(policy, "env_overrides", None) or {})
+        settings = {**dict(task.env), **overrides, "uncooperative_awareness": aware}
+        _WORLDS[key] = (SwarmCoverEnv(scenario=task.scenario, **settings), policy)
+    return _WORLDS[key]
+
+
+def _bin_locality(nearest: Sequence[float], missed_agents: Sequence[int], scored: Any) -> str:
+    """JSON counts of scored agents and misses per :data:`LOCALITY_EDGES` bin."""
+    edges = np.array(LOCALITY_EDGES)
+    where = np.clip(
+        np.searchsorted(edges, np.asarray(nearest), side="right") - 1, 0, len(edges) - 2
+    )
+    agents = np.bincount(where, minlength=len(edges) - 1)
+    miss = np.isin(np.asarray(scored), np.asarray(missed_agents, dtype=np.int64))
+    misses = np.bincount(where[miss], minlength=len(edges) - 1) if miss.any() else agents * 0
+    return json.dumps({"agents": agents.tolist(), "misses": misses.tolist()})
+
+
+def run_task(task: Task, factory: PolicyFactory | None = None) -> dict[str, Any]:
+    """Run one episode of the grid and return its row (every :data:`ROW_FIELDS` column).
+
+    ``factory`` makes a policy from its name (default
+    :func:`~baselines.policies.make_policy`; the CLI passes ``agents.train.load_policy``,
+    which also loads ``sb3:PATH`` models); it must be a module-level function so that worker
+    processes can receive it.
+
+    Raises
+    ------
+    ValueError
+        If the fault cannot be drawn (too many faulty agents asked) or a policy is unknown.
+    """
+    from baselines.harness import run_episode
+    from swarm_cover_env.core.faults import parse_fault_spec
+
+    env, policy = _world(task, factory)
+    faults = []
+    if task.fault is not None:
+        faults = [dataclasses.replace(parse_fault_spec(task.fault), speed=task.speed)]
+    row = run_episode(env, policy, task.seed, faults)
+    return {
+        **task.key(),
+        "n_faulty": len(row["faulty"]),
+        **{k: row[k] for k in METRIC_FIELDS},
+        **{k: row[k] for k in DETECTION_FIELDS},
+        "locality": _bin_locality(row["nearest_faulty"], row["missed_agents"], env.scored_agents()),
+    }
+
+
+# Running the grid --------------------------------------------------------------------------
+def experiment_of(grid: Grid) -> dict[str, Any]:
+    """What every row of a grid's results file shares: protocol, speed and env settings."""
+    return {"protocol": PROTOCOL, "speed": grid.speed, "env": dict(sorted(grid.env.items()))}
+
+
+def _results(grid: Grid, out: Path) -> ResultsFile:
+    return ResultsFile(out / "rows.csv", ROW_FIELDS, KEY_FIELDS, experiment_of(grid))
+
+
+def _key_text(row: dict[str, Any]) -> tuple[str, ...]:
+    return tuple(repr(float(row[k])) if k == "onset" else str(row[k]) for k in KEY_FIELDS)
+
+
+def run_grid(
+    grid: Grid,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    engine: str = "local",
+    address: str | None = None,
+    resume: bool = False,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+    policy_factory: PolicyFactory | None = None,
+) -> list[dict[str, Any]]:
+    """Run every missing episode of ``grid`` and append its row to ``OUT/rows.csv``.
+
+    Parameters
+    ----------
+    grid
+        From :func:`load_grid`.
+    out
+        Output directory (created).
+    workers
+        Parallel episodes (default: the machine's cores); 1 runs in this process.
+    engine
+        ``"local"`` (a process pool) or ``"ray"`` (Ray Core tasks; ``address`` of a running
+        cluster, or a local one started for the run).
+    resume
+        Continue a results file, running only the missing episodes; without it a file that
+        already records one of the grid's episodes is an error.
+    on_row
+        Called with each row as it is written (progress bars); skipped episodes are reported
+        as ``{"skipped": True, ...}``.
+    policy_factory
+        Policy from name, see :func:`run_task`.
+
+    Returns
+    -------
+    list of dict
+        The rows of every task of the grid, read back from the file (parsed numbers).
+
+    Raises
+    ------
+    ValueError
+        On an unknown engine, a bad worker count, or episodes already recorded without
+        ``resume``.
+    ImportError
+        For ``engine="ray"`` when ray is not installed (``pip install 'swarm-cover-env[ray]'``).
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    workers = (os.cpu_count() or 1) if workers is None else workers
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a whole number >= 1, got {workers!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = _results(grid, out)
+    tasks = expand(grid)
+    done = {_key_text(r) for r in results.records()}
+    wanted = {_key_text(t.key()) for t in tasks}
+    if done & wanted and not resume:
+        raise ValueError(
+            f"{results.path} already records {len(done & wanted)} of this grid's episodes: "
+            "pass resume (--resume) to continue it, or choose another --out"
+        )
+    todo = [t for t in tasks if _key_text(t.key()) not in done]
+    for task in tasks:
+        if _key_text(task.key()) in done and on_row:
+            on_row({**task.key(), "skipped": True})
+    runner = {"local": _run_local, "ray": _run_ray}[engine]
+
+    def record(row: dict[str, Any]) -> None:
+        results.append(row)
+        if on_row:
+            on_row(row)
+
+    runner(todo, workers, record, address, policy_factory)
+    rows = {_key_text(r): r for r in _results(grid, out).records()}
+    return [rows[_key_text(t.key())] for t in tasks if _key_text(t.key()) in rows]
+
+
+def _run_local(
+    tasks: Sequence[Task],
+    workers: int,
+    record: Callable[[dict[str, Any]], None],
+    _: Any,
+    factory: PolicyFactory | None,
+) -> None:
+    if workers == 1 or len(tasks) <= 1:
+        for task in tasks:
+            record(run_task(task, factory))
+        return
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    # "spawn": no fork of a process with live threads (progress bars, BLAS pools).
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=_watch_parent, initargs=(os.getpid(),)
+    )
+    try:
+        # Keep a few tasks per worker queued: rows stream back as they finish and an
+        # interrupt leaves little queued work behind.
+        pending: set[Any] = set()
+        queue = iter(tasks)
+        for task in queue:
+            pending.add(pool.submit(run_task, task, factory))
+            if len(pending) >= 2 * workers:
+                break
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                record(future.result())
+                nxt = next(queue, None)
+                if nxt is not None:
+                    pending.add(pool.submit(run_task, nxt, factory))
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _watch_parent(parent: int) -> None:
+    """Pool-worker start: exit when the parent is gone (a SIGKILL leaves no orphans behind)."""
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
+def _run_ray(
+    tasks: Sequence[Task],
+    workers: int,
+    record: Callable[[dict[str, Any]], None],
+    address: str | None,
+    factory: PolicyFactory | None,
+) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ImportError("engine 'ray' needs ray: pip install 'swarm-cover-env[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(run_task)
+    pending: list[Any] = []
+    try:
+        pending = [remote.remote(task, factory) for task in tasks]
+        while pending:
+            finished, pending = ray.wait(pending, num_returns=1)
+            for ref in finished:
+                record(ray.get(ref))
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def estimate(
+    grid: Grid, *, probe: bool = True, policy_factory: PolicyFactory | None = None
+) -> dict[str, Any]:
+    """Episodes of the grid and their estimated CPU time.
+
+    With ``probe`` one fault-free episode per (scenario, policy) is timed here and multiplied
+    by that pair's episodes; without it, only the counts are returned.
+
+    Returns
+    -------
+    dict
+        ``episodes``, ``cells`` (fault cells × policies), and with ``probe``
+        ``cpu_seconds`` and ``probe_seconds`` (per "scenario/policy").
+    """
+    tasks = expand(grid)
+    out: dict[str, Any] = {
+        "episodes": len(tasks),
+        "cells": len(
+            {(t.scenario, t.mode, t.faulty, t.onset, t.awareness, t.policy) for t in tasks}
+        ),
+    }
+    if not probe:
+        return out
+    seconds: dict[str, float] = {}
+    for scenario in grid.scenarios:
+        for policy in grid.policies:
+            task = Task(scenario, policy, "none", 0, 0.0, "known", grid.seeds[0], grid.speed,
+                        tuple(sorted(grid.env.items())))  # fmt: skip
+            _world(task, policy_factory)  # build outside the timing, as a worker does once
+            start = time.perf_counter()
+            run_task(task, policy_factory)
+            seconds[f"{scenario}/{policy}"] = time.perf_counter() - start
+    out["probe_seconds"] = seconds
+    out["cpu_seconds"] = float(sum(seconds[f"{t.scenario}/{t.policy}"] for t in tasks))
+    return out
+
+
+# Tables and pictures -----------------------------------------------------------------------
+CELL_FIELDS = ("scenario", "mode", "faulty", "onset", "awareness", "policy")
+
+
+def _interval(values: Iterable[float]) -> tuple[float, float, int]:
+    arr = np.array([float(v) for v in values], dtype=np.float64)
+    arr = arr[np.isfinite(arr)]
+    if len(arr) == 0:
+        return float("nan"), float("nan"), 0
+    half = (
+        float(stats.t.ppf(0.975, len(arr) - 1) * arr.std(ddof=1) / np.sqrt(len(arr)))
+        if len(arr) > 1
+        else 0.0
+    )
+    return float(arr.mean()), half, len(arr)
+
+
+def summarize_grid(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One summary row per cell (scenario, mode, faulty, onset, awareness, policy).
+
+    Each has ``n`` (seeds), mean and 95 % t-interval half-width (``*_ci``) of rate, coverage,
+    time_to_90, min_separation and collisions, mean ``n_faulty``, and detection ``precision``
+    (true flags / flags), ``recall`` (true flags / watched faulty agents) and mean
+    ``detection_delay`` (s), pooled over seeds (NaN where undefined).
+    """
+    cells: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for row in rows:
+        cells.setdefault(tuple(row[k] for k in CELL_FIELDS), []).append(row)
+    out = []
+    for key, members in cells.items():
+        summary: dict[str, Any] = dict(zip(CELL_FIELDS, key, strict=True))
+        summary["n"] = len(members)
+        summary["n_faulty"] = float(np.mean([float(r["n_faulty"]) for r in members]))
+        for name in ("rate", "coverage", "time_to_90", "min_separation", "collisions"):
+            mean, half, _ = _interval(r[name] for r in members)
+            summary[name], summary[f"{name}_ci"] = mean, half
+        flags = sum(int(r["flags"]) for r in members)
+        true = sum(int(r["true_flags"]) for r in members)
+        watched = sum(int(r["watched_faulty"]) for r in members)
+        summary["precision"] = true / flags if flags else float("nan")
+        summary["recall"] = true / watched if watched else float("nan")
+        summary["detection_delay"] = _interval(r["detection_delay"] for r in members)[0]
+        out.append(summary)
+    return out
+
+
+def recovery(summary: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Share of the known-vs-unknown rate gap that "detected" recovers, per fault cell.
+
+    ``(rate_detected − rate_unknown) / (rate_known − rate_unknown)`` for every (scenario,
+    mode, faulty, onset, policy) with all three awarenesses; ``gap`` is known − unknown
+    (the recovery is NaN when the gap is below 0.005, nothing to recover).
+    """
+    by: dict[tuple[Any, ...], dict[str, float]] = {}
+    for s in summary:
+        if s["mode"] == "none":
+            continue
+        key = (s["scenario"], s["mode"], s["faulty"], s["onset"], s["policy"])
+        by.setdefault(key, {})[s["awareness"]] = s["rate"]
+    out = []
+    for key, rates in by.items():
+        if not {"known", "unknown", "detected"} <= set(rates):
+            continue
+        gap = rates["known"] - rates["unknown"]
+        share = (rates["detected"] - rates["unknown"]) / gap if gap >= 0.005 else float("nan")
+        out.append(
+            {
+                **dict(zip(("scenario", "mode", "faulty", "onset", "policy"), key, strict=True)),
+                "known": rates["known"],
+                "unknown": rates["unknown"],
+                "detected": rates["detected"],
+                "gap": gap,
+                "recovered": share,
+            }
+        )
+    return out
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if isinstance(value, float):
+        return "–" if not math.isfinite(value) else f"{value:.{digits}g}"
+    return str(value)
+
+
+def write_summary(rows: Sequence[dict[str, Any]], out: str | Path) -> dict[str, Path]:
+    """Write ``summary.csv``, ``summary.md`` (cells and gap recovery) into ``out``.
+
+    Returns
+    -------
+    dict
+        Paths written, by kind.
+    """
+    out = Path(out)
+    summary = summarize_grid(rows)
+    fields = list(summary[0]) if summary else list(CELL_FIELDS)
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(summary)
+    csv_path = out / "summary.csv"
+    _atomic_write(csv_path, buffer.getvalue())
+    lines = [
+        "| scenario | mode | faulty | onset | awareness | policy | n | rate | H_T/H_0 | "
+        "t90 [s] | pairs < 1 m | precision | recall | delay [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in summary:
+        lines.append(
+            f"| {s['scenario']} | {s['mode']} | {_fmt(s['faulty'])} | {_fmt(s['onset'])} | "
+            f"{s['awareness']} | {s['policy']} | {s['n']} | "
+            f"{s['rate']:.3f} ± {s['rate_ci']:.3f} | {_fmt(s['coverage'])} | "
+            f"{_fmt(s['time_to_90'])} | {_fmt(s['collisions'])} | {_fmt(s['precision'])} | "
+            f"{_fmt(s['recall'])} | {_fmt(s['detection_delay'], 2)} |"
+        )
+    gaps = recovery(summary)
+    if gaps:
+        lines += [
+            "",
+            "Gap recovered by online detection: (detected − unknown) / (known − unknown).",
+            "",
+            "| scenario | mode | faulty | onset | policy | known | unknown | detected "
+            "| recovered |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for g in gaps:
+            lines.append(
+                f"| {g['scenario']} | {g['mode']} | {_fmt(g['faulty'])} | {_fmt(g['onset'])} | "
+                f"{g['policy']} | {g['known']:.3f} | {g['unknown']:.3f} | {g['detected']:.3f} | "
+                f"{_fmt(g['recovered'], 2)} |"
+            )
+    md_path = out / "summary.md"
+    _atomic_write(md_path, "\n".join(lines) + "\n")
+    return {"csv": csv_path, "markdown": md_path}
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _label(policy: str, awareness: str) -> str:
+    return policy if awareness == "none" else f"{policy} ({awareness})"
+
+
+def plot_resilience(rows: Sequence[dict[str, Any]], path: str | Path, scenario: str) -> Path:
+    """Resilience curves of one scenario, written to ``path``.
+
+    Rate, coverage cost and time-to-90 % (panel rows) against the number of faulty agents, one
+    panel column per mode, one line per policy × awareness, with 95 % intervals over seeds;
+    the fault-free cell is every line's first point.
+    """
+    from swarm_cover_env.render import _pyplot
+
+    plt = _pyplot()
+    summary = [s for s in summarize_grid(rows) if s["scenario"] == scenario]
+    modes = sorted({s["mode"] for s in summary} - {"none"}, key=FAULT_MODES.index)
+    metrics = (("rate", "convergence rate"), ("coverage", "H_T / H_0"), ("time_to_90", "t90 [s]"))
+    fig, axes = plt.subplots(
+        len(metrics), max(1, len(modes)), figsize=(3.6 * max(1, len(modes)), 8.5), squeeze=False
+    )
+    lines = sorted({(s["policy"], s["awareness"]) for s in summary if s["mode"] != "none"})
+    colors = plt.get_cmap("tab20")
+    for col, mode in enumerate(modes):
+        for index, (policy, aware) in enumerate(lines):
+            base = [
+                s
+                for s in summary
+                if s["mode"] == "none"
+                and s["policy"] == policy
+                and s["awareness"] in ("none", aware)
+            ]
+            cell = sorted(
+                [
+                    s
+                    for s in summary
+                    if s["mode"] == mode and s["policy"] == policy and s["awareness"] == aware
+                ],
+                key=lambda s: float(s["n_faulty"]),
+            )
+            points = base[:1] + cell
+            x = [float(s["n_faulty"]) for s in points]  # with a scenario's own faulty agents
+            style = {"known": "-", "unknown": ":", "detected": "--"}.get(aware, "-")
+            for row, (name, _) in enumerate(metrics):
+                y = np.array([s[name] for s in points], dtype=float)
+                ci = np.array([s[f"{name}_ci"] for s in points], dtype=float)
+                ax = axes[row, col]
+                ax.plot(x, y, style, marker="o", ms=3, color=colors(index % 20),
+                        label=_label(policy, aware))  # fmt: skip
+                low, high = y - ci, y + ci
+                if name == "rate":  # an interval of a share stays within [0, 1]
+                    low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+                elif name == "coverage":
+                    low = np.maximum(low, 0.0)
+                ax.fill_between(x, low, high, color=colors(index % 20), alpha=0.15)
+        for row, (_, label) in enumerate(metrics):
+            axes[row, col].set_ylabel(label)
+            axes[row, col].grid(alpha=0.3)
+        axes[0, col].set_title(mode)
+        axes[-1, col].set_xlabel("faulty agents")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(4, max(1, len(labels))), fontsize=8)
+    fig.suptitle(f"{scenario}: resilience (mean, 95 % CI over seeds)")
+    fig.tight_layout(rect=(0, 0.04 + 0.025 * math.ceil(len(labels) / 4), 1, 0.97))
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_locality(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
+    """The locality plot, written to ``path``.
+
+    Miss rate against the start distance to the nearest faulty agent (formation spacings),
+    pooled over the faulty cells, one line per policy × awareness: the paper observes that
+    the agents that miss sit next to uncooperative ones.
+    """
+    from swarm_cover_env.render import _pyplot
+
+    plt = _pyplot()
+    pooled: dict[tuple[str, str], np.ndarray] = {}
+    for row in rows:
+        if row["mode"] == "none":
+            continue
+        counts = json.loads(row["locality"])
+        key = (row["policy"], row["awareness"])
+        add = np.array([counts["agents"], counts["misses"]], dtype=float)
+        pooled[key] = pooled.get(key, np.zeros_like(add)) + add
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    edges = LOCALITY_EDGES
+    names = [f"{edges[i]:g}–{edges[i + 1]:g}" for i in range(len(edges) - 1)]
+    names[-1] = f"> {edges[-2]:g}"
+    for (policy, aware), (agents, misses) in sorted(pooled.items()):
+        rate = np.where(agents > 0, misses / np.maximum(agents, 1), np.nan)
+        style = {"known": "-", "unknown": ":", "detected": "--"}.get(aware, "-")
+        ax.plot(range(len(names)), rate, style, marker="o", label=_label(policy, aware))
+    ax.set_xticks(range(len(names)), names)
+    ax.set_xlabel("start distance to the nearest faulty agent [formation spacings]")
+    ax.set_ylabel("miss rate (outside zone ⊕ 10 %)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

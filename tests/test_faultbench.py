@@ -1,0 +1,201 @@
+"""The fault-injection benchmark (baselines/faultbench.py) and ``swarm-cover bench faults``.
+
+Grid files fail with one line naming the key; the same grid gives the same rows with any
+engine and worker count; a sweep killed by SIGINT or SIGKILL resumes to exactly the rows of
+an uninterrupted one; the CLI writes the summary, the curves and the locality plot.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from baselines import faultbench
+from swarm_cover_env.cli import main
+
+TINY = """
+name = "tiny"
+scenarios = ["small"]
+policies = ["dnn", "hover"]
+modes = ["drift", "crash"]
+faulty = [0, 2]
+onsets = [3.0]
+awareness = ["unknown", "detected"]
+seeds = "900-901"
+[env]
+mission_time = 8.0
+"""
+TIMING = {"policy_ms"}  # the only columns that may differ between runs
+
+
+def _grid(tmp_path: Path, text: str = TINY, name: str = "grid.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _rows(out: Path) -> dict[tuple[str, ...], dict[str, str]]:
+    with (out / "rows.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    keyed = {tuple(r[k] for k in faultbench.KEY_FIELDS): r for r in rows}
+    assert len(keyed) == len(rows), "a row is recorded twice"
+    return {k: {c: v for c, v in r.items() if c not in TIMING} for k, r in keyed.items()}
+
+
+@pytest.mark.parametrize(
+    "patch,key,message",
+    [
+        ('modes = ["drfit"]', "modes", "'drfit' is not one of"),
+        ('awareness = ["maybe"]', "awareness", "is not one of"),
+        ("faulty = [-1]", "faulty", "counts are ints >= 0"),
+        ("faulty = [1.5]", "faulty", "fractions in"),
+        ('seeds = "9-1"', "seeds", "seeds"),
+        ("onsets = []", "onsets", "non-empty list"),
+        ('scenarios = ["nowhere"]', "scenarios", "is not one of"),
+        ('policies = "dnn"', "policies", "non-empty list"),
+        ("colour = 3", "colour", "unknown key"),
+    ],
+)
+def test_bad_grid_files_fail_with_one_line_naming_the_key(tmp_path, patch, key, message):
+    name = patch.split("=")[0].strip()
+    lines = [line for line in TINY.splitlines() if not line.startswith(f"{name} =")]
+    text = "\n".join([patch, *lines])
+    with pytest.raises(faultbench.GridError, match=message) as info:
+        faultbench.load_grid(_grid(tmp_path, text))
+    assert f"key {key!r}" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_bad_env_and_missing_keys_are_named(tmp_path):
+    with pytest.raises(faultbench.GridError, match=r"env\.colour"):
+        faultbench.load_grid(_grid(tmp_path, TINY + "colour = 1\n"))
+    with pytest.raises(faultbench.GridError, match=r"key 'modes': is required"):
+        faultbench.load_grid(_grid(tmp_path, TINY.replace('modes = ["drift", "crash"]', "")))
+    with pytest.raises(faultbench.GridError, match="not valid TOML"):
+        faultbench.load_grid(_grid(tmp_path, "name = "))
+    assert main(["bench", "faults", "--grid", str(tmp_path / "no.toml"), "--out", "x"]) == 2
+
+
+def test_expansion_matches_formations_and_faults_across_policies(tmp_path):
+    grid = faultbench.load_grid(_grid(tmp_path))
+    tasks = faultbench.expand(grid)
+    # fault-free once per policy and seed, then 2 modes x 1 count x 1 onset x 2 awareness
+    assert len(tasks) == 2 * 2 + 2 * 2 * 2 * 2
+    free = [t for t in tasks if t.mode == "none"]
+    assert {t.fault for t in free} == {None} and len(free) == 4
+    assert {t.fault for t in tasks if t.mode == "drift"} == {
+        "drift:2@3:unknown",
+        "drift:2@3:detected",
+    }
+    rows = [faultbench.run_task(t) for t in tasks if t.mode == "crash" and t.seed == 900]
+    faulty = {r["n_faulty"] for r in rows}
+    assert faulty == {2}
+
+
+def test_the_same_grid_gives_the_same_rows_with_1_and_2_workers(tmp_path):
+    grid = faultbench.load_grid(_grid(tmp_path))
+    faultbench.run_grid(grid, tmp_path / "one", workers=1)
+    faultbench.run_grid(grid, tmp_path / "two", workers=2)
+    one, two = _rows(tmp_path / "one"), _rows(tmp_path / "two")
+    assert len(one) == len(faultbench.expand(grid))
+    assert one == two
+    detected = [r for r in one.values() if r["awareness"] == "detected"]
+    assert all(int(r["false_flags"]) == 0 for r in detected)
+    assert sum(int(r["true_flags"]) for r in detected) > 0
+    with pytest.raises(ValueError, match="resume"):
+        faultbench.run_grid(grid, tmp_path / "one", workers=1)
+    again = faultbench.run_grid(grid, tmp_path / "one", workers=1, resume=True)
+    assert len(again) == len(one)  # nothing left to run, every row read back
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed")
+def test_ray_engine_gives_the_rows_of_the_local_engine(tmp_path):
+    grid = faultbench.load_grid(_grid(tmp_path))
+    faultbench.run_grid(grid, tmp_path / "local", workers=1)
+    faultbench.run_grid(grid, tmp_path / "ray", workers=2, engine="ray")
+    assert _rows(tmp_path / "ray") == _rows(tmp_path / "local")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill"])
+def test_a_killed_sweep_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path, how):
+    grid_path = _grid(tmp_path)
+    grid = faultbench.load_grid(grid_path)
+    faultbench.run_grid(grid, tmp_path / "whole", workers=1)
+    out = tmp_path / "killed"
+    command = [
+        sys.executable,
+        "-m",
+        "swarm_cover_env.cli",
+        "bench",
+        "faults",
+        "--grid",
+        str(grid_path),
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+    ]
+    log = tmp_path / "stderr.txt"
+    with log.open("wb") as err_file:
+        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=err_file)
+    rows_file = out / "rows.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if rows_file.exists() and rows_file.read_bytes().count(b"\n") >= 4:  # header + 3 rows
+            break
+        time.sleep(0.05)
+    process.send_signal(how)
+    process.wait(timeout=60)
+    err = log.read_bytes()
+    if how == signal.SIGINT:
+        assert process.returncode == 130, err.decode()
+        assert b"interrupted" in err
+    partial = _rows(out)
+    assert 3 <= len(partial) < len(faultbench.expand(grid))
+    resumed = subprocess.run([*command, "--resume"], capture_output=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr.decode()
+    assert _rows(out) == _rows(tmp_path / "whole")
+
+
+def test_cli_writes_summary_curves_and_locality_and_dry_run_estimates(tmp_path, capsys):
+    grid = _grid(tmp_path)
+    assert main(["bench", "faults", "--grid", str(grid), "--out", "o", "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "20 episodes" in text and "CPU-hours" in text and "probe small/dnn" in text
+    out = tmp_path / "out"
+    assert main(["bench", "faults", "--grid", str(grid), "--out", str(out), "--workers", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "Gap recovered" in printed or "| small |" in printed
+    for name in ("rows.csv", "summary.csv", "summary.md", "resilience-small.png", "locality.png"):
+        assert (out / name).stat().st_size > 0, name
+    with (out / "summary.csv").open() as handle:
+        summary = list(csv.DictReader(handle))
+    cells = {(r["mode"], r["awareness"], r["policy"]) for r in summary}
+    assert ("drift", "detected", "dnn") in cells and ("none", "none", "hover") in cells
+    for row in summary:
+        assert 0.0 <= float(row["rate"]) <= 1.0 and int(row["n"]) == 2
+    locality = [json.loads(r["locality"]) for r in csv.DictReader((out / "rows.csv").open())]
+    for counts in locality:
+        assert len(counts["agents"]) == len(faultbench.LOCALITY_EDGES) - 1
+        assert all(0 <= m <= a for m, a in zip(counts["misses"], counts["agents"], strict=True))
+    assert main(["bench", "faults", "--grid", str(grid), "--out", str(out)]) == 2  # no --resume
+
+
+def test_shipped_grids_parse_and_the_full_grid_is_large():
+    root = Path(__file__).resolve().parents[1] / "benchmarks"
+    quick = faultbench.load_grid(root / "faults-quick.toml")
+    full = faultbench.load_grid(root / "faults-full.toml")
+    assert faultbench.estimate(quick, probe=False)["episodes"] < 300
+    assert faultbench.estimate(full, probe=False)["episodes"] > 20 * len(faultbench.expand(quick))
+    assert max(full.faulty) >= 0.2 and set(full.awareness) == {"known", "unknown", "detected"}
+    assert os.path.basename(quick.name) == "faults-quick"
