@@ -38,6 +38,7 @@ import numpy as np
 import tomllib
 from scipy import stats
 
+from baselines.harness import DETECTION_FIELDS, METRICS
 from swarm_cover_env.config import seed_list
 from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
 from swarm_cover_env.core.registry import available_scenarios
@@ -144,24 +145,7 @@ class Task:
 
 
 KEY_FIELDS = ("scenario", "policy", "mode", "faulty", "onset", "awareness", "seed")
-METRIC_FIELDS = (
-    "rate",
-    "time_to_90",
-    "coverage",
-    "w2",
-    "min_separation",
-    "collisions",
-    "path_length",
-    "policy_ms",
-)
-DETECTION_FIELDS = (
-    "flags",
-    "true_flags",
-    "false_flags",
-    "watched_faulty",
-    "missed_faulty",
-    "detection_delay",
-)
+METRIC_FIELDS = tuple(METRICS)  # the harness's metrics, in its order
 ROW_FIELDS = [*KEY_FIELDS, "n_faulty", *METRIC_FIELDS, *DETECTION_FIELDS, "locality"]
 
 
