@@ -27,6 +27,7 @@ from swarm_cover_env.core.mission import run_missions
 from swarm_cover_env.core.registry import make_scenario
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.sim import SimConfig
+from swarm_cover_env.core.transport import build_network
 
 HOLD = SimConfig(dt=0.05, control_period=0.1, reference="hold")  # the environment's settings
 # Stated detection delay after a mid-flight onset (docs/design.md): the window of 3 periods
@@ -140,7 +141,8 @@ def test_mid_flight_faults_are_found_within_the_stated_delay_and_nothing_else(mo
         faulty = set(episode.schedules[k].agents.tolist())
         flagged = {e.agent for e in events}
         assert flagged <= faulty, f"false alarm in swarm {k}: {flagged - faulty}"
-        assert flagged == set(episode.watched_faulty(k).tolist())  # recall over the watched
+        assert flagged == faulty  # every faulty agent: recall 1
+        assert set(episode.watched_faulty(k).tolist()) == faulty
         for event in events:
             assert onset < event.time <= onset + MID_FLIGHT_DELAY
             assert event.residual > event.bound + DETECTION_FLOOR
@@ -148,7 +150,7 @@ def test_mid_flight_faults_are_found_within_the_stated_delay_and_nothing_else(mo
             roles = episode.networks[k].graph.roles
             assert roles[event.agent] == Role.UNCOOPERATIVE  # re-planned as a clamped source
         found += len(events)
-    assert found >= 5  # the draws leave most faulty agents watched
+    assert found == 5 * len(seeds)
 
 
 def test_static_faults_from_the_start_are_found_before_the_swarm_has_moved_far():
@@ -161,13 +163,16 @@ def test_static_faults_from_the_start_are_found_before_the_swarm_has_moved_far()
         )
 
 
-def test_unwatched_faulty_agents_have_no_follower_mentee():
+def test_a_fifth_of_the_swarm_faulty_is_found_whole_and_last_layer_agents_by_their_mentors():
     episode = _fly("static:0.2:detected", [430])
-    net = episode.networks[0]
-    followers = episode.nominal_roles[0] == Role.COOPERATIVE
-    for agent in np.setdiff1d(episode.schedules[0].agents, episode.watched_faulty(0)):
-        mentees = np.any(net.mentors == agent, axis=1) & followers
-        assert not mentees.any()
+    nominal = build_network(episode.scenarios[0].positions, episode.scenarios[0].targets)
+    followers = nominal.graph.roles == Role.COOPERATIVE
+    faulty = episode.schedules[0].agents
+    assert {e.agent for e in episode.detections} == set(faulty.tolist())
+    for event in episode.detections:
+        mentees = followers & np.any(nominal.mentors == event.agent, axis=1)
+        if not mentees.any():  # nobody follows it: its own mentors raised the flag
+            assert set(event.observers) <= set(nominal.mentors[event.agent].tolist())
 
 
 @pytest.mark.parametrize("config", [HOLD, SimConfig()], ids=["hold", "exact"])
@@ -266,7 +271,7 @@ def test_detected_awareness_parses_and_reaches_the_env():
     while env.agents:
         _, _, _, _, infos = env.step({a: infos[a]["reference_action"] for a in env.agents})
     flagged = {e["agent"] for e in env.detections()}
-    assert flagged == set(env.watched_faulty())
+    assert flagged == set(env.watched_faulty()) == set(env.faults.agents.tolist())
     assert all(bool(infos[env.possible_agents[a]]["detected"]) for a in flagged) or not flagged
     with pytest.raises(ValueError, match="detect"):
         SwarmCoverEnv(scenario="small", detect="yes")

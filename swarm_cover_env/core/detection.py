@@ -1,7 +1,8 @@
-"""Online detection of uncooperative agents by their mentees: a model-based residual test.
+"""Online detection of uncooperative agents by their DNN neighbours: a model-based residual test.
 
 The paper leaves the detection of uncooperative agents to future work (Section VIII) and
-needs them known in advance (Scenario 2). Here every cooperative agent watches its mentors.
+needs them known in advance (Scenario 2). Here every cooperative agent watches its mentors
+(and its mentees).
 
 **What a mentee can predict.** Under the feedback-linearizing tracking law every axis of a
 healthy agent is the linear chain ``x⁗ = −k₁x⃛ − k₂ẍ − k₃ẋ − k₄(x − d)`` with four poles at
@@ -31,10 +32,11 @@ when its residual exceeds ``bound + floor`` for :data:`DETECTION_WINDOW` consecu
 (one isolated sample never flags). A faulty agent whose position departs from its schedule at
 speed ``v`` is flagged ``(bound + floor)/v`` plus the window after its onset.
 
-Only agents with at least one healthy cooperative mentee are watched (nobody else sees them,
-and nobody follows them); leaders are sources of the network, which Algorithm 2 cannot remove,
-and are not watched. What is done with a flag (the Actual DNN rebuilt mid-flight) is the
-episode's business (:class:`~swarm_cover_env.core.episode.Episode`).
+Every follower is watched by its DNN neighbours, its mentees and its own mentors (an observer
+hears the watched agent and the agent's mentors: two hops in the DNN); leaders are sources of
+the network, which Algorithm 2 cannot remove, and are not watched. What is done with a flag
+(the Actual DNN rebuilt mid-flight) is the episode's business
+(:class:`~swarm_cover_env.core.episode.Episode`).
 """
 
 from __future__ import annotations
@@ -60,9 +62,10 @@ DETECTION_WINDOW = 3  # consecutive control periods above the bound before a fla
 
 @dataclass(frozen=True)
 class DetectionEvent:
-    """One flag: ``agent`` of swarm ``env`` flagged at ``time`` (s) by its mentees ``observers``.
+    """One flag: ``agent`` of swarm ``env`` flagged at ``time`` (s).
 
-    ``residual`` and ``bound`` (m) are the values at the flag.
+    ``observers`` are its DNN neighbours that raised it (mentees and mentors); ``residual``
+    and ``bound`` (m) are the values at the flag.
     """
 
     env: int

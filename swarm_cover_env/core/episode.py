@@ -303,9 +303,10 @@ class Episode:
         )
 
     def watched_faulty(self, k: int = 0) -> np.ndarray:
-        """Sorted faulty agents of swarm ``k`` that a healthy mentee watched after onset.
+        """Sorted faulty agents of swarm ``k`` watched after their onset (empty if not detecting).
 
-        These are the ones a decentralized test can find; empty when not detecting.
+        Every follower not yet flagged is watched by its DNN neighbours; a faulty agent is
+        watched unless an earlier flag already took it out of the network.
         """
         if self.detector is None:
             return np.zeros(0, dtype=np.int64)
@@ -363,13 +364,14 @@ class Episode:
         self._overridden = self.sim.override_mask()
 
     def _watched(self, k: int) -> np.ndarray:
-        """``(N,)`` agents of swarm ``k`` under test: followers with a follower mentee."""
-        net = self.networks[k]
-        followers = net.graph.roles == Role.COOPERATIVE
+        """``(N,)`` agents of swarm ``k`` under test: the followers not flagged yet.
+
+        Each is watched by its DNN neighbours: its mentees and its own mentors (a follower
+        always has n + 1 mentors, none of them in ``V_u``).
+        """
+        followers = self.networks[k].graph.roles == Role.COOPERATIVE
         followers[self._flagged[k]] = False
-        mentors = net.mentors[followers].ravel()
-        seen = np.bincount(mentors[mentors >= 0], minlength=self.n_agents) > 0
-        return followers & seen
+        return followers
 
     def _detect(self) -> None:
         """Test the watched agents over the last period; re-plan swarms with a new flag."""
@@ -405,13 +407,17 @@ class Episode:
         """Record the flags of swarm ``k``, add them to ``V_u`` and rebuild its network."""
         assert self.detector is not None
         net = self.networks[k]
-        followers = net.graph.roles == Role.COOPERATIVE
-        followers[self._flagged[k]] = False
+        healthy = np.ones(self.n_agents, dtype=bool)
+        healthy[self._flagged[k]] = False
+        followers = (net.graph.roles == Role.COOPERATIVE) & healthy
         positions = self.sim.positions[k]
         sched = self.schedules[k]
         falling = sched.agents[np.array([m == "crash" for m in sched.modes], dtype=bool)]
         for agent in agents.tolist():
-            observers = np.flatnonzero(followers & np.any(net.mentors == agent, axis=1))
+            mentees = followers & np.any(net.mentors == agent, axis=1)
+            mentors = net.mentors[agent][net.mentors[agent] >= 0]
+            mentees[mentors[healthy[mentors]]] = True
+            observers = np.flatnonzero(mentees)
             self.detections.append(
                 DetectionEvent(
                     env=k,
