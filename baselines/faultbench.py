@@ -63,7 +63,7 @@ __all__ = [
     "write_summary",
 ]
 
-PROTOCOL = 1  # bump when a row's meaning changes; part of the results file's experiment
+PROTOCOL = 2  # bump when a row's meaning changes; part of the results file's experiment
 ENGINES = ("local", "ray")
 # Distance from a scored agent's start to the nearest faulty agent's, in formation spacings
 # (median nearest-neighbour distance): bin edges of the locality plot.
@@ -146,7 +146,15 @@ class Task:
 
 KEY_FIELDS = ("scenario", "policy", "mode", "faulty", "onset", "awareness", "seed")
 METRIC_FIELDS = tuple(METRICS)  # the harness's metrics, in its order
-ROW_FIELDS = [*KEY_FIELDS, "n_faulty", *METRIC_FIELDS, *DETECTION_FIELDS, "locality"]
+# "detections": JSON [[agent, time s, [observers]], ...], who was flagged, when, by whom.
+ROW_FIELDS = [
+    *KEY_FIELDS,
+    "n_faulty",
+    *METRIC_FIELDS,
+    *DETECTION_FIELDS,
+    "locality",
+    "detections",
+]
 
 
 # Grid files ----------------------------------------------------------------------------------
@@ -352,6 +360,9 @@ def run_task(task: Task, factory: PolicyFactory | None = None) -> dict[str, Any]
         **{k: row[k] for k in METRIC_FIELDS},
         **{k: row[k] for k in DETECTION_FIELDS},
         "locality": _bin_locality(row["nearest_faulty"], row["missed_agents"], env.scored_agents()),
+        "detections": json.dumps(
+            [[e["agent"], round(e["time"], 6), list(e["observers"])] for e in row["detections"]]
+        ),
     }
 
 

@@ -93,7 +93,8 @@ def run_episode(
     -------
     dict
         ``policy``, ``seed``, every key of :data:`METRICS` and of :func:`detection_stats`,
-        plus ``times`` and ``rates`` (per step), ``faulty`` (the faulty agents), ``missed_agents``
+        plus ``times`` and ``rates`` (per step), ``faulty`` (the faulty agents), ``detections``
+        (online detection's flags: agent, time, observers, residual, bound), ``missed_agents``
         (scored agents outside the zone at the end) and ``nearest_faulty`` (per scored agent,
         its initial distance to the nearest faulty agent in formation spacings, inf without
         faults).
@@ -139,6 +140,7 @@ def run_episode(
         "times": times,
         "rates": rates,
         "faulty": env.faults.agents.tolist(),
+        "detections": env.detections(),
         **detection_stats(env),
         **_locality(env, final),
     }

@@ -703,6 +703,7 @@ def _cmd_bench_faults(args: argparse.Namespace) -> int:
         TimeRemainingColumn(),
         console=console,
         transient=True,
+        auto_refresh=False,  # redraw per finished episode: the workers keep both cores
     ) as progress:
         task = progress.add_task("episodes", total=total)
 
@@ -714,6 +715,7 @@ def _cmd_bench_faults(args: argparse.Namespace) -> int:
                 description=f"{row['policy']} {row['mode']}:{row['faulty']} {row['awareness']} "
                 f"seed {row['seed']} ({label})",
             )
+            progress.refresh()
 
         rows = faultbench.run_grid(
             grid,

@@ -8,6 +8,8 @@ guarantees (non-negative weights, mentees in their mentors' hull, continuous set
 
 from __future__ import annotations
 
+import csv
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -292,3 +294,29 @@ def test_no_false_alarm_over_fault_free_flights_of_20_formations(scenario, confi
     results = run_missions(scenario, list(range(500, 520)), config=config, detect=True)
     alarms = [(r.seed, e.agent, e.time) for r in results for e in r.detections]
     assert alarms == []
+
+
+def test_eval_cli_takes_detected_faults(tmp_path, capsys):
+    from swarm_cover_env.cli import main
+
+    rows = tmp_path / "rows.csv"
+    code = main(
+        [
+            "eval",
+            "small",
+            "--policies",
+            "dnn",
+            "--seeds",
+            "3",
+            "--faults",
+            "drift:2@3:detected",
+            "--csv",
+            str(rows),
+        ]
+    )
+    assert code == 0
+    (row,) = list(csv.DictReader(rows.open()))
+    assert int(row["true_flags"]) == int(row["watched_faulty"]) == 2
+    assert int(row["false_flags"]) == 0 and float(row["detection_delay"]) <= MID_FLIGHT_DELAY
+    assert main(["eval", "small", "--seeds", "3", "--faults", "drift:2@3:guessed"]) == 2
+    assert "awareness" in capsys.readouterr().err

@@ -110,6 +110,12 @@ def test_the_same_grid_gives_the_same_rows_with_1_and_2_workers(tmp_path):
     detected = [r for r in one.values() if r["awareness"] == "detected"]
     assert all(int(r["false_flags"]) == 0 for r in detected)
     assert sum(int(r["true_flags"]) for r in detected) > 0
+    for row in detected:  # who was flagged, when, by whom
+        events = json.loads(row["detections"])
+        assert len(events) == int(row["flags"])
+        assert all(
+            float(row["onset"]) < time <= 25.0 and observers for _, time, observers in events
+        )
     with pytest.raises(ValueError, match="resume"):
         faultbench.run_grid(grid, tmp_path / "one", workers=1)
     again = faultbench.run_grid(grid, tmp_path / "one", workers=1, resume=True)
