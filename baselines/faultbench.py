@@ -474,8 +474,12 @@ def _run_local(
 
     # "spawn": no fork of a process with live threads (progress bars, BLAS pools).
     context = multiprocessing.get_context("spawn")
+    slots = context.Value("i", 0)
     pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=context, initializer=_watch_parent, initargs=(os.getpid(),)
+        max_workers=workers,
+        mp_context=context,
+        initializer=_start_worker,
+        initargs=(os.getpid(), slots),
     )
     try:
         # Keep a few tasks per worker queued: rows stream back as they finish and an
@@ -499,9 +503,20 @@ def _run_local(
     pool.shutdown(wait=True)
 
 
-def _watch_parent(parent: int) -> None:
-    """Pool-worker start: exit when the parent is gone (a SIGKILL leaves no orphans behind)."""
+def _start_worker(parent: int, slots: Any) -> None:
+    """Pool-worker start: pin to a core, and exit when the parent is gone.
+
+    One core per worker where the OS allows it (no migrations between episodes); the watch
+    thread means a SIGKILL of the parent leaves no orphan worker behind.
+    """
     import threading
+
+    with slots.get_lock():
+        slot = slots.value
+        slots.value += 1
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if len(cores) > 1:
+        os.sched_setaffinity(0, {cores[slot % len(cores)]})
 
     def watch() -> None:
         while os.getppid() == parent:

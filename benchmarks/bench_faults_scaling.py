@@ -4,8 +4,8 @@
         [--rounds 2] [--json results/faults_scaling.json]
 
 Runs :func:`baselines.faultbench.run_grid` into fresh temporary directories, alternating the
-worker counts so that both see the same machine load, and reports the median wall times and
-their ratio (the speed-up). This machine is shared: single runs vary by ±15 %.
+worker counts so that both see the same machine load, and reports the median wall times, their
+ratio, and the median of the per-round speed-ups. This machine is shared: single runs vary by ±15 %.
 """
 
 from __future__ import annotations
@@ -44,11 +44,23 @@ def main() -> None:
                 walls[workers].append(time.perf_counter() - start)
                 print(f"{workers} worker(s): {walls[workers][-1]:.1f} s for {episodes} episodes")
     one, two = float(np.median(walls[1])), float(np.median(walls[2]))
-    print(f"median: 1 worker {one:.1f} s, 2 workers {two:.1f} s, speed-up {one / two:.2f}x")
+    # Rounds alternate the worker counts, so a round's ratio cancels slow drifts of the load.
+    paired = [a / b for a, b in zip(walls[1], walls[2], strict=True)]
+    print(f"median: 1 worker {one:.1f} s, 2 workers {two:.1f} s, ratio {one / two:.2f}x")
+    print(
+        f"speed-up per round: {', '.join(f'{r:.2f}' for r in paired)}; "
+        f"median {float(np.median(paired)):.2f}x"
+    )
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(
         json.dumps(
-            {"grid": grid.name, "episodes": episodes, "walls": walls, "speedup": one / two},
+            {
+                "grid": grid.name,
+                "episodes": episodes,
+                "walls": walls,
+                "ratio_of_medians": one / two,
+                "median_paired_speedup": float(np.median(paired)),
+            },
             indent=2,
         )
     )
