@@ -113,6 +113,11 @@ class RewardConfig:
         0: every agent gets the team mean of the local terms; 1: its own local terms.
     margin
         Convergence margin (0.1 = the paper's 10 %).
+    coverage_credit
+        Weight of the per-agent coverage credit: the step change of the agent's difference
+        credit ``H_{−i} − H`` (what the team's Lloyd cost would lose without it), normalized
+        by ``H_0``. An agent moving alone earns exactly the team's coverage progress; 0 (the
+        default) leaves the team term alone.
     """
 
     coverage: float = 1.0
@@ -122,9 +127,10 @@ class RewardConfig:
     effort: float = 0.05
     local_mix: float = 0.5
     margin: float = 0.1
+    coverage_credit: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("coverage", "in_zone", "collision", "effort", "margin"):
+        for name in ("coverage", "in_zone", "collision", "effort", "margin", "coverage_credit"):
             value = getattr(self, name)
             _check(
                 np.isfinite(value) and value >= 0,

@@ -83,6 +83,8 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     term        value                                                      scope
     ==========  =========================================================  ==========
     coverage    ``(H_{t−1} − H_t) / H_0``, H the Lloyd cost of the samples  team
+    credit      ``(C_{i,t} − C_{i,t−1}) / H_0`` with ``C_i = H_{−i} − H``  local
+                (weight ``coverage_credit``, 0 by default)
     in-zone     ``1[r_i in zone ⊕ margin] / T``                            local
     collision   ``−(#agents within safety_distance) / T``                 local
     effort      ``−‖a_i‖² / T``                                            local
@@ -254,7 +256,10 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         self._actions = ActionMap(self.config.action, scenario.zone.center, scale)
         self._observer.reset(scenario.targets, scenario.zone.center, scale)
         self._new_frame()
-        self._reward.reset(self._frame.coverage_cost)  # type: ignore[arg-type]
+        self._reward.reset(
+            self._frame.coverage_cost,  # type: ignore[arg-type]
+            self._frame.coverage_credit if self.config.reward.coverage_credit > 0 else None,
+        )
         self._last_actions = np.zeros((self.n_agents, self.dim))
         obs = self._observations()
         infos = self._infos()

@@ -76,6 +76,24 @@ class StepFrame:
         return float(np.mean(dist**2))
 
     @cached_property
+    def coverage_credit(self) -> np.ndarray:
+        """``(N,)`` each live agent's difference credit ``H_{−i} − H`` of the Lloyd cost (m²).
+
+        ``H_{−i}`` is the cost without agent i: the samples of its Voronoi cell fall to their
+        second-nearest agent, so ``H_{−i} − H = (1/M) Σ_{d ∈ V_i} (‖d − r_{2(d)}‖² − ‖d − r_i‖²)``,
+        one two-nearest query for all agents. Its gradient in ``r_i`` is the team's (``H_{−i}``
+        does not depend on ``r_i``): when only agent i moves, its credit changes by exactly
+        ``−ΔH``. Zeros for lost agents, and for a lone agent (its cell is everything).
+        """
+        credit = np.zeros(len(self.positions))
+        if self.tree is None or len(self.live) < 2:
+            return credit
+        dist, idx = self.tree.query(self._targets, k=2)
+        gain = dist[:, 1] ** 2 - dist[:, 0] ** 2
+        credit[self.live] = np.bincount(idx[:, 0], weights=gain, minlength=len(self.live))
+        return credit / len(self._targets)
+
+    @cached_property
     def min_separation(self) -> float:
         """Smallest distance between two live agents (m); inf with fewer than two."""
         if len(self.live) < 2:

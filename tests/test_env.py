@@ -7,11 +7,13 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render_test
 
 import swarm_cover_env.config
 from swarm_cover_env import swarm_cover_v0
-from swarm_cover_env.config import EnvConfig
+from swarm_cover_env.config import EnvConfig, RewardConfig
 from swarm_cover_env.core.faults import FaultSpec, parse_fault_spec
 from swarm_cover_env.core.mission import run_missions
 from swarm_cover_env.core.roles import Role
@@ -400,3 +402,76 @@ def test_infos_are_numeric_with_stable_keys_and_shapes():
     assert env.fault_names[-1] != "none"  # -1 is "no fault", not an index the code uses
     team = env.team_metrics()
     assert set(team) == {"time", "convergence_rate", "coverage_cost", "min_separation"}
+
+
+@given(
+    seed=st.integers(0, 10_000),
+    n_agents=st.integers(2, 12),
+    mover=st.integers(0, 11),
+    step=st.tuples(st.floats(-3, 3), st.floats(-3, 3)),
+)
+def test_coverage_credit_is_the_difference_reward_of_the_lloyd_cost(seed, n_agents, mover, step):
+    """C_i = H_{−i} − H by brute force, and an agent moving alone earns exactly −ΔH."""
+    from swarm_cover_env.core.metrics import coverage_cost
+    from swarm_cover_env.core.zones import Disc
+    from swarm_cover_env.observations import StepFrame
+
+    rng = np.random.default_rng(seed)
+    positions = np.zeros((n_agents, 3))
+    positions[:, :2] = rng.uniform(-5, 5, size=(n_agents, 2))
+    targets = rng.uniform(-6, 6, size=(60, 2))
+    zone = Disc(center=np.zeros(2), radius=6.0)
+    alive = np.ones(n_agents, dtype=bool)
+
+    def frame(pos: np.ndarray) -> StepFrame:
+        return StepFrame(pos, alive, 2, zone, 0.1, targets)
+
+    before = frame(positions)
+    for i in range(n_agents):
+        without = coverage_cost(np.delete(positions, i, axis=0), targets)
+        assert before.coverage_credit[i] == pytest.approx(without - before.coverage_cost, abs=1e-9)
+    mover %= n_agents
+    moved = positions.copy()
+    moved[mover, :2] += step
+    after = frame(moved)
+    gain = after.coverage_credit[mover] - before.coverage_credit[mover]
+    assert gain == pytest.approx(before.coverage_cost - after.coverage_cost, abs=1e-9)
+
+
+def test_coverage_credit_reward_is_off_by_default_and_pays_each_agent_its_marginal_gain():
+    from swarm_cover_env.core.metrics import coverage_cost
+
+    weight = 2.0
+    base = SwarmCoverEnv(scenario="small", max_cycles=40)
+    credit = SwarmCoverEnv(
+        scenario="small", max_cycles=40, reward=RewardConfig(coverage_credit=weight)
+    )
+    _, infos = base.reset(seed=7)
+    credit.reset(seed=7)
+    h0 = base.initial_coverage_cost
+    targets = base.scenario.targets
+
+    def marginal(env: SwarmCoverEnv) -> np.ndarray:
+        positions = env.agent_positions()
+        whole = coverage_cost(positions, targets)
+        return np.array(
+            [
+                coverage_cost(np.delete(positions, i, axis=0), targets) - whole
+                for i in range(len(positions))
+            ]
+        )
+
+    before = marginal(credit)
+    while base.agents:
+        actions = {a: infos[a]["reference_action"] for a in base.agents}
+        _, plain, _, _, infos = base.step(actions)
+        _, shaped, _, _, _ = credit.step(actions)
+        now = marginal(credit)
+        ctrl = credit.controlled
+        for name in plain:
+            i = base.agent_index[name]
+            expected = weight * (now[i] - before[i]) / h0 if ctrl[i] else 0.0
+            assert shaped[name] - plain[name] == pytest.approx(expected, abs=1e-9)
+        before = now
+    with pytest.raises(ValueError, match="coverage_credit"):
+        RewardConfig(coverage_credit=-1.0)
