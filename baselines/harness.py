@@ -233,14 +233,21 @@ def evaluate(
     Raises
     ------
     ValueError
-        On an unknown policy, empty or negative seeds, an episode already recorded without
-        ``resume``, or a results file of another experiment.
+        On an unknown policy, two policies of one name, empty or negative seeds, an episode
+        already recorded without ``resume``, or a results file of another experiment.
     """
     if not seeds:
         raise ValueError("seeds must not be empty")
     if min(int(s) for s in seeds) < 0:
         raise ValueError(f"seeds must be >= 0, got {min(int(s) for s in seeds)}")
     chosen = [make_policy(p) if isinstance(p, str) else p for p in policies]
+    names = [p.name for p in chosen]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(
+            f"two policies are named {twice[0]!r} (rows are keyed by policy name): give each "
+            "model file its own name"
+        )
     base_kwargs = dict(env_kwargs or {})
     env = SwarmCoverEnv(scenario=scenario, **base_kwargs)
     worlds: dict[str, SwarmCoverEnv] = {}

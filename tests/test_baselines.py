@@ -222,3 +222,8 @@ def test_evaluation_metrics_do_not_follow_the_reward_settings():
     )[0]
     for key in ("rate", "collisions", "coverage", "min_separation"):
         assert changed[key] == base[key], key
+
+
+def test_two_policies_of_one_name_are_refused_not_merged():
+    with pytest.raises(ValueError, match="two policies are named 'dnn'"):
+        evaluate("small", ["dnn", make_policy("dnn")], [0])
