@@ -52,6 +52,7 @@ __all__ = [
     "Grid",
     "GridError",
     "Task",
+    "check_drawable",
     "estimate",
     "expand",
     "load_grid",
@@ -265,6 +266,34 @@ def _check_env(path: Path, env: dict[str, Any]) -> None:
         raise _fail(path, "env", str(exc)) from None
 
 
+def check_drawable(grid: Grid) -> None:
+    """Check, before any episode runs, that every number of faulty agents can be drawn.
+
+    Builds each scenario's formation of the first seed with each count or fraction (the
+    eligible agents, interior and non-core, depend on the formation only a little).
+
+    Raises
+    ------
+    GridError
+        Naming the scenario and the count that asks for more agents than are eligible.
+    """
+    from swarm_cover_env.core.episode import Episode
+    from swarm_cover_env.core.registry import make_scenario
+
+    for scenario in grid.scenarios:
+        formation = make_scenario(scenario, seed=grid.seeds[0])
+        for amount in grid.faulty:
+            if amount == 0:
+                continue
+            text = repr(float(amount)) if isinstance(amount, float) else str(amount)
+            try:
+                Episode(formation, faults=[f"static:{text}:unknown"])
+            except ValueError as exc:
+                raise GridError(
+                    f"grid {grid.name}: key 'faulty': {amount!r} on {scenario!r}: {exc}"
+                ) from None
+
+
 def _has_own_uncooperative(scenario: str) -> bool:
     from swarm_cover_env.core.registry import make_scenario
 
@@ -421,8 +450,8 @@ def run_grid(
     Raises
     ------
     ValueError
-        On an unknown engine, a bad worker count, or episodes already recorded without
-        ``resume``.
+        On an unknown engine, a bad worker count, episodes already recorded without
+        ``resume``, or (:class:`GridError`) a number of faulty agents that cannot be drawn.
     ImportError
         For ``engine="ray"`` when ray is not installed (``pip install 'swarm-cover-env[ray]'``).
     """
@@ -431,6 +460,7 @@ def run_grid(
     workers = (os.cpu_count() or 1) if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a whole number >= 1, got {workers!r}")
+    check_drawable(grid)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = _results(grid, out)
@@ -574,6 +604,7 @@ def estimate(
         ``episodes``, ``cells`` (fault cells × policies), and with ``probe``
         ``cpu_seconds`` and ``probe_seconds`` (per "scenario/policy").
     """
+    check_drawable(grid)
     tasks = expand(grid)
     out: dict[str, Any] = {
         "episodes": len(tasks),

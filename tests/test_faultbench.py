@@ -84,6 +84,17 @@ def test_bad_env_and_missing_keys_are_named(tmp_path):
     assert main(["bench", "faults", "--grid", str(tmp_path / "no.toml"), "--out", "x"]) == 2
 
 
+def test_a_count_that_cannot_be_drawn_fails_before_any_episode(tmp_path):
+    grid = faultbench.load_grid(_grid(tmp_path, TINY.replace("faulty = [0, 2]", "faulty = [500]")))
+    with pytest.raises(faultbench.GridError, match=r"key 'faulty': 500 on 'small'.*eligible"):
+        faultbench.run_grid(grid, tmp_path / "out", workers=1)
+    assert not (tmp_path / "out" / "rows.csv").exists()
+    code = main(
+        ["bench", "faults", "--grid", str(tmp_path / "grid.toml"), "--out", "o", "--dry-run"]
+    )
+    assert code == 2
+
+
 def test_expansion_matches_formations_and_faults_across_policies(tmp_path):
     grid = faultbench.load_grid(_grid(tmp_path))
     tasks = faultbench.expand(grid)
