@@ -29,16 +29,15 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import tomllib
-from scipy import stats
 
-from baselines.harness import DETECTION_FIELDS, METRICS
+from baselines.harness import DETECTION_FIELDS, METRICS, mean_interval
 from swarm_cover_env.config import seed_list
 from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
 from swarm_cover_env.core.registry import available_scenarios
@@ -129,8 +128,7 @@ class Task:
         """The fault spec text, None for the fault-free cell."""
         if self.mode == "none":
             return None
-        amount = repr(float(self.faulty)) if isinstance(self.faulty, float) else str(self.faulty)
-        return f"{self.mode}:{amount}@{self.onset:g}:{self.awareness}"
+        return f"{self.mode}:{_amount_text(self.faulty)}@{self.onset:g}:{self.awareness}"
 
     def key(self) -> dict[str, Any]:
         """The row key columns."""
@@ -143,6 +141,11 @@ class Task:
             "awareness": self.awareness,
             "seed": self.seed,
         }
+
+
+def _amount_text(amount: int | float) -> str:
+    """A count or fraction as fault-spec text (a fraction keeps its decimal point)."""
+    return repr(float(amount)) if isinstance(amount, float) else str(amount)
 
 
 KEY_FIELDS = ("scenario", "policy", "mode", "faulty", "onset", "awareness", "seed")
@@ -285,9 +288,8 @@ def check_drawable(grid: Grid) -> None:
         for amount in grid.faulty:
             if amount == 0:
                 continue
-            text = repr(float(amount)) if isinstance(amount, float) else str(amount)
             try:
-                Episode(formation, faults=[f"static:{text}:unknown"])
+                Episode(formation, faults=[f"static:{_amount_text(amount)}:unknown"])
             except ValueError as exc:
                 raise GridError(
                     f"grid {grid.name}: key 'faulty': {amount!r} on {scenario!r}: {exc}"
@@ -358,7 +360,7 @@ def _bin_locality(nearest: Sequence[float], missed_agents: Sequence[int], scored
     )
     agents = np.bincount(where, minlength=len(edges) - 1)
     miss = np.isin(np.asarray(scored), np.asarray(missed_agents, dtype=np.int64))
-    misses = np.bincount(where[miss], minlength=len(edges) - 1) if miss.any() else agents * 0
+    misses = np.bincount(where[miss], minlength=len(edges) - 1)
     return json.dumps({"agents": agents.tolist(), "misses": misses.tolist()})
 
 
@@ -632,19 +634,6 @@ def estimate(
 CELL_FIELDS = ("scenario", "mode", "faulty", "onset", "awareness", "policy")
 
 
-def _interval(values: Iterable[float]) -> tuple[float, float, int]:
-    arr = np.array([float(v) for v in values], dtype=np.float64)
-    arr = arr[np.isfinite(arr)]
-    if len(arr) == 0:
-        return float("nan"), float("nan"), 0
-    half = (
-        float(stats.t.ppf(0.975, len(arr) - 1) * arr.std(ddof=1) / np.sqrt(len(arr)))
-        if len(arr) > 1
-        else 0.0
-    )
-    return float(arr.mean()), half, len(arr)
-
-
 def summarize_grid(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """One summary row per cell (scenario, mode, faulty, onset, awareness, policy).
 
@@ -662,14 +651,14 @@ def summarize_grid(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         summary["n"] = len(members)
         summary["n_faulty"] = float(np.mean([float(r["n_faulty"]) for r in members]))
         for name in ("rate", "coverage", "time_to_90", "min_separation", "collisions"):
-            mean, half, _ = _interval(r[name] for r in members)
+            mean, half, _ = mean_interval(r[name] for r in members)
             summary[name], summary[f"{name}_ci"] = mean, half
         flags = sum(int(r["flags"]) for r in members)
         true = sum(int(r["true_flags"]) for r in members)
         watched = sum(int(r["watched_faulty"]) for r in members)
         summary["precision"] = true / flags if flags else float("nan")
         summary["recall"] = true / watched if watched else float("nan")
-        summary["detection_delay"] = _interval(r["detection_delay"] for r in members)[0]
+        summary["detection_delay"] = mean_interval(r["detection_delay"] for r in members)[0]
         out.append(summary)
     return out
 

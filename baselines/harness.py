@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,15 @@ from swarm_cover_env.core.faults import parse_fault_spec
 from swarm_cover_env.env import SwarmCoverEnv
 from swarm_cover_env.results import ResultsFile
 
-__all__ = ["METRICS", "ROW_FIELDS", "evaluate", "experiment_definition", "run_episode", "summarize"]
+__all__ = [
+    "METRICS",
+    "ROW_FIELDS",
+    "evaluate",
+    "experiment_definition",
+    "mean_interval",
+    "run_episode",
+    "summarize",
+]
 
 # name -> (column header, better when higher?)
 METRICS: dict[str, tuple[str, bool]] = {
@@ -56,8 +64,12 @@ def _rate(env: SwarmCoverEnv) -> float:
     )
 
 
-def detection_stats(env: SwarmCoverEnv) -> dict[str, Any]:
+def detection_stats(
+    env: SwarmCoverEnv, events: Sequence[dict[str, Any]] | None = None
+) -> dict[str, Any]:
     """Online detection of the finished episode against the truth.
+
+    ``events`` are ``env.detections()`` when the caller already has them.
 
     Returns
     -------
@@ -69,7 +81,7 @@ def detection_stats(env: SwarmCoverEnv) -> dict[str, Any]:
     """
     sched = env.faults
     onset = {int(a): float(o) for a, o in zip(sched.agents, sched.onsets, strict=True)}
-    events = env.detections()
+    events = env.detections() if events is None else events
     flagged = {int(e["agent"]): float(e["time"]) for e in events}
     true = [a for a in flagged if a in onset]
     observed = env.watched_faulty()
@@ -140,8 +152,8 @@ def run_episode(
         "times": times,
         "rates": rates,
         "faulty": env.faults.agents.tolist(),
-        "detections": env.detections(),
-        **detection_stats(env),
+        "detections": (events := env.detections()),
+        **detection_stats(env, events),
         **_locality(env, final),
     }
 
@@ -309,28 +321,23 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, f
         sub = [r for r in rows if r["policy"] == policy]
         out[policy] = {}
         for name in METRICS:
-            values = np.array([float(r[name]) for r in sub], dtype=np.float64)
-            values = values[np.isfinite(values)]
-            if len(values) == 0:
-                out[policy][name] = {
-                    "mean": float("nan"),
-                    "low": float("nan"),
-                    "high": float("nan"),
-                    "n": 0,
-                }
-                continue
-            mean = float(values.mean())
-            half = (
-                float(
-                    stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
-                )
-                if len(values) > 1
-                else 0.0
-            )
-            out[policy][name] = {
-                "mean": mean,
-                "low": mean - half,
-                "high": mean + half,
-                "n": len(values),
-            }
+            mean, half, n = mean_interval(r[name] for r in sub)
+            out[policy][name] = {"mean": mean, "low": mean - half, "high": mean + half, "n": n}
     return out
+
+
+def mean_interval(values: Iterable[Any]) -> tuple[float, float, int]:
+    """Mean, half-width of the 95 % t-interval, and count of the finite ``values``.
+
+    NaN mean and half-width when none is finite; half-width 0 for a single value.
+    """
+    arr = np.array([float(v) for v in values], dtype=np.float64)
+    arr = arr[np.isfinite(arr)]
+    if len(arr) == 0:
+        return float("nan"), float("nan"), 0
+    half = (
+        float(stats.t.ppf(0.975, len(arr) - 1) * arr.std(ddof=1) / np.sqrt(len(arr)))
+        if len(arr) > 1
+        else 0.0
+    )
+    return float(arr.mean()), half, len(arr)

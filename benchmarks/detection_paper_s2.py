@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
+from baselines.harness import mean_interval
 from swarm_cover_env.cli import parse_seeds
 from swarm_cover_env.core.mission import run_missions
 
@@ -39,7 +39,7 @@ def main() -> None:
         results = run_missions("paper-s2", args.seeds, uncooperative_awareness=aware)
         wall = time.perf_counter() - start
         rates = np.array([r.rate for r in results])
-        half = stats.t.ppf(0.975, len(rates) - 1) * rates.std(ddof=1) / np.sqrt(len(rates))
+        _, half, _ = mean_interval(rates)
         true = sum(e.agent in set(r.faulty.tolist()) for r in results for e in r.detections)
         false = sum(len(r.detections) for r in results) - true
         delays = [e.time for r in results for e in r.detections]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from typing import Any
 
 import numpy as np
 from hypothesis import HealthCheck, settings
@@ -69,3 +70,12 @@ def irregular_problem(seed: int, dim: int, n_agents: int, n_uncooperative: int, 
     k = min(n_uncooperative, len(interior) - 1)
     unc = tuple(sorted(rng.choice(interior, size=k, replace=False).tolist())) if k else ()
     return positions, targets, zone, unc
+
+
+def small_train_args(out: Any, **fields: Any) -> Any:
+    """``TrainArgs`` of a tiny run on ``small``: one env, held-out seed 100, under ``out``."""
+    from agents.train import TrainArgs
+
+    return TrainArgs(
+        **{"scenario": "small", "n_envs": 1, "out": str(out), "eval_seeds": (100,), **fields}
+    )

@@ -5,21 +5,14 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import run_cli
+from conftest import run_cli, small_train_args
 
 from agents.train import TrainArgs, train
 from agents.train import load_policy as make_policy
 
 
 def test_train_checkpoints_and_resume(tmp_path):
-    args = TrainArgs(
-        scenario="small",
-        timesteps=1500,
-        n_envs=1,
-        checkpoint_every=500,
-        out=str(tmp_path),
-        eval_seeds=(100,),
-    )
+    args = small_train_args(tmp_path, timesteps=1500, checkpoint_every=500)
     summary = train(args)
     run = args.run_dir
     assert (run / "progress.csv").exists() and (run / "args.json").exists()
@@ -27,15 +20,7 @@ def test_train_checkpoints_and_resume(tmp_path):
     assert 0.0 <= summary["learned_rate"] <= 1.0 and summary["dnn_rate"] == 1.0
     first = summary["timesteps"]
     resumed = train(
-        TrainArgs(
-            scenario="small",
-            timesteps=first + 1000,
-            n_envs=1,
-            checkpoint_every=500,
-            out=str(tmp_path),
-            resume=True,
-            eval_seeds=(100,),
-        )
+        small_train_args(tmp_path, timesteps=first + 1000, checkpoint_every=500, resume=True)
     )
     assert resumed["timesteps"] > first
     saved = json.loads((run / "summary.json").read_text())
@@ -92,13 +77,10 @@ def test_residual_model_round_trip_and_dnn_preserving_start(tmp_path):
     from baselines.harness import run_episode
     from swarm_cover_env.env import SwarmCoverEnv
 
-    args = TrainArgs(
-        scenario="small",
+    args = small_train_args(
+        tmp_path,
         timesteps=256,
-        n_envs=1,
         checkpoint_every=128,
-        out=str(tmp_path),
-        eval_seeds=(100,),
         env={"reward": {"coverage": 3.0}, "observation": {"k_neighbors": 2}},
     )
     summary = train(args)
@@ -112,14 +94,7 @@ def test_residual_model_round_trip_and_dnn_preserving_start(tmp_path):
     for checkpoint in args.run_dir.glob("model_*_steps.zip"):
         assert make_policy(f"sb3:{checkpoint}").env_config == config
     # A DNN-preserving start: with zero mean actions the policy flies the DNN exactly.
-    fresh = TrainArgs(
-        scenario="small",
-        timesteps=1,
-        n_envs=1,
-        checkpoint_every=1,
-        out=str(tmp_path / "fresh"),
-        eval_seeds=(100,),
-    )
+    fresh = small_train_args(tmp_path / "fresh", timesteps=1, checkpoint_every=1)
     from stable_baselines3 import PPO
 
     from agents.common import dnn_preserving_start
@@ -160,15 +135,7 @@ def test_vecenv_reports_episode_statistics_and_training_logs_them(tmp_path):
     assert len(episodes) == vec.num_envs
     assert all(e["l"] == 10 and 0 <= e["rate"] <= 1 and e["coverage"] > 0 for e in episodes)
     summary = train(
-        TrainArgs(
-            scenario="small",
-            timesteps=1200,
-            n_envs=1,
-            checkpoint_every=600,
-            out=str(tmp_path),
-            eval_seeds=(100,),
-            env={"mission_time": 5.0},
-        )
+        small_train_args(tmp_path, timesteps=1200, checkpoint_every=600, env={"mission_time": 5.0})
     )
     import csv
 

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import small_train_args
 
 from agents.dagger import DaggerArgs, dagger, teacher_dataset
 from agents.train import SB3Policy, TrainArgs, embed_env_config, train
@@ -75,13 +76,10 @@ def test_teacher_dataset_labels_every_controlled_agent():
 
 
 def test_train_with_a_teacher_distils_then_fine_tunes(tmp_path):
-    args = TrainArgs(
-        scenario="small",
+    args = small_train_args(
+        tmp_path,
         timesteps=256,
-        n_envs=1,
         checkpoint_every=128,
-        out=str(tmp_path),
-        eval_seeds=(100,),
         teacher="dnn-lloyd",
         dagger_rounds=1,
         dagger_episodes=1,

@@ -527,13 +527,18 @@ class Simulator:
         if saturated is not None:
             self.saturated_steps += saturated.reshape(self.n_envs, self.n_agents)
 
-    def _network_reference(self, x: np.ndarray, t: float, out: np.ndarray | None) -> np.ndarray:
-        """Reference ``(3, B·N)`` on the broadcast positions, re-planning blends applied."""
+    def _seen_positions(self, x: np.ndarray) -> np.ndarray:
+        """``(3, B·N)`` positions as broadcast: stale ones substituted (a shared buffer)."""
         seen = x[POS]
         if self._any_stale:
             np.copyto(self._seen, seen)
             seen = self._seen
             seen[:, self._stale] = self._broadcast[:, self._stale]
+        return seen
+
+    def _network_reference(self, x: np.ndarray, t: float, out: np.ndarray | None) -> np.ndarray:
+        """Reference ``(3, B·N)`` on the broadcast positions, re-planning blends applied."""
+        seen = self._seen_positions(x)
         if self.reference_fn is self.reference:
             desired = self.reference(seen, t, self._desired if out is None else out)
         else:
@@ -566,10 +571,8 @@ class Simulator:
 
     def broadcast(self) -> np.ndarray:
         """``(B, N, 3)`` positions as the agents broadcast them (stale where frozen)."""
-        seen = self._x[POS].copy()
-        if self._any_stale:
-            seen[:, self._stale] = self._broadcast[:, self._stale]
-        return seen.T.reshape(self.n_envs, self.n_agents, 3)
+        seen = self._seen_positions(self._x)
+        return seen.T.reshape(self.n_envs, self.n_agents, 3).copy()
 
     def desired_positions(self) -> np.ndarray:
         """``(B, N, 3)`` desired positions the agents would track now, time not advanced.
