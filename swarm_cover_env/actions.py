@@ -28,47 +28,50 @@ __all__ = ["ActionMap"]
 
 @dataclass(frozen=True)
 class ActionMap:
-    """The affine map between actions and desired positions of one episode.
+    """The affine map between actions and desired positions of one episode of B swarms.
+
+    Arrays are ``(B, N, n)``.
 
     Attributes
     ----------
     config
         Mode and offset scale.
     zone_center
-        ``(n,)`` centre of the target zone (m).
+        ``(B, n)`` centres of the target zones (m).
     workspace_scale
-        L: the largest initial distance to the zone centre (m), the scale of absolute actions.
+        ``(B,)`` L: the largest initial distance to the zone centre (m), the scale of absolute
+        actions.
     """
 
     config: ActionConfig
     zone_center: np.ndarray
-    workspace_scale: float
+    workspace_scale: np.ndarray
 
     @property
-    def scale(self) -> float:
-        """Metres per unit of action."""
+    def scale(self) -> np.ndarray | float:
+        """Metres per unit of action (``(B, 1, 1)`` in absolute mode)."""
         if self.config.mode == "absolute":
-            return self.workspace_scale
+            return np.asarray(self.workspace_scale, dtype=np.float64)[:, None, None]
         return self.config.max_offset
 
     def base(self, positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """``(N, n)`` point that the zero action commands, from positions and reference."""
+        """``(B, N, n)`` point that the zero action commands, from positions and reference."""
         if self.config.mode == "offset":
             return positions
         if self.config.mode == "residual":
             return reference
-        return np.broadcast_to(self.zone_center, positions.shape)
+        return np.broadcast_to(np.asarray(self.zone_center)[:, None, :], positions.shape)
 
     def desired(
         self, actions: np.ndarray, positions: np.ndarray, reference: np.ndarray
     ) -> np.ndarray:
-        """``(N, n)`` desired positions ``base + a · scale`` for ``(N, n)`` actions in [-1, 1]."""
+        """``(B, N, n)`` desired positions ``base + a · scale`` for actions in [-1, 1]."""
         return self.base(positions, reference) + actions * self.scale
 
     def actions(
         self, desired: np.ndarray, positions: np.ndarray, reference: np.ndarray
     ) -> np.ndarray:
-        """``(N, n)`` float32 actions commanding ``desired``, clipped to [-1, 1].
+        """``(B, N, n)`` float32 actions commanding ``desired``, clipped to [-1, 1].
 
         A desired position farther than the mode allows is approached along its direction
         component-wise (the clip).

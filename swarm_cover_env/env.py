@@ -15,18 +15,13 @@ import numpy as np
 from gymnasium.utils import EzPickle
 from pettingzoo import ParallelEnv
 
-from swarm_cover_env.actions import ActionMap
+from swarm_cover_env.batch import SwarmBatch
 from swarm_cover_env.config import EnvConfig, config_from_kwargs
 from swarm_cover_env.core.episode import Episode
 from swarm_cover_env.core.faults import FAULT_MODES, FaultSpec
-from swarm_cover_env.core.registry import make_scenario
 from swarm_cover_env.core.roles import ROLE_NAMES, Role
-from swarm_cover_env.core.scenarios import Scenario
-from swarm_cover_env.core.transport import TransportNetwork, quintic
-from swarm_cover_env.observations import OBS_BOUND, Observer, StepFrame
-from swarm_cover_env.rewards import RewardModel
-
-NO_FAULT = -1  # ``infos[agent]["fault"]`` of a healthy agent
+from swarm_cover_env.core.transport import TransportNetwork
+from swarm_cover_env.observations import OBS_BOUND
 
 __all__ = ["SwarmCoverEnv"]
 
@@ -160,31 +155,22 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         ):
             raise ValueError(f"max_cycles must be a whole number >= 1, got {max_cycles!r}")
         self.max_cycles = int(max_cycles) if max_cycles is not None else self.config.max_steps
-        probe = self._make_scenario(0)
-        self.dim = probe.dim
-        self.n_agents = probe.n_agents
+        self._batch = SwarmBatch(self.config, 1, self.max_cycles)
+        self.dim = self._batch.dim
+        self.n_agents = self._batch.n_agents
         self.possible_agents = [f"uas_{i}" for i in range(self.n_agents)]
         self.agent_index = {name: i for i, name in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self.role_names = ROLE_NAMES
         self.fault_names = FAULT_MODES
-        self._observer = Observer(
-            self.config.observation,
-            self.dim,
-            self.n_agents,
-            self.config.lam,
-            self.config.mission_time,
-        )
-        self._reward = RewardModel(self.config.reward, self.config.max_steps)
-        self.obs_dim = self._observer.size
+        self.obs_dim = self._batch.obs_dim
         self._obs_space = gymnasium.spaces.Box(-OBS_BOUND, OBS_BOUND, (self.obs_dim,), np.float32)
         self._act_space = gymnasium.spaces.Box(-1.0, 1.0, (self.dim,), np.float32)
         self.state_space = gymnasium.spaces.Box(
-            -OBS_BOUND, OBS_BOUND, (self._observer.state_size,), np.float32
+            -OBS_BOUND, OBS_BOUND, (self._batch.state_size,), np.float32
         )
-        self._rng = np.random.default_rng()
         self._figure: Any = None
-        self.episode: Episode | None = None
+        self._seeded = False
 
     # Spaces (the same object every call, as PettingZoo expects) ---------------------------
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -196,12 +182,6 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         return self._act_space
 
     # Episode -----------------------------------------------------------------------------
-    def _make_scenario(self, seed: int) -> Scenario:
-        scen = self.config.scenario
-        if isinstance(scen, Scenario):
-            return scen
-        return make_scenario(scen, seed=seed, **self.config.scenario_overrides)
-
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
@@ -221,66 +201,36 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         ValueError
             On bad fault specs, a negative formation seed, or a formation of another size.
         """
-        options = dict(options or {})
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        rng = self._rng
-        if "formation_seed" in options:
-            formation_seed = options["formation_seed"]
-            if isinstance(formation_seed, bool) or not isinstance(formation_seed, int | np.integer):
-                raise ValueError(f"formation_seed must be an integer, got {formation_seed!r}")
-            if formation_seed < 0:
-                raise ValueError(f"formation_seed must be >= 0, got {formation_seed}")
-        elif self.config.randomize_formation and not isinstance(self.config.scenario, Scenario):
-            formation_seed = int(rng.integers(2**31 - 1))
-        else:
-            formation_seed = 0
-        scenario = self._make_scenario(int(formation_seed))
-        if scenario.n_agents != self.n_agents:
-            raise ValueError(
-                f"formation seed {formation_seed} gave {scenario.n_agents} agents,"
-                f" the env has {self.n_agents}"
-            )
-        self.scenario = scenario
-        self.episode = Episode(
-            scenario,
-            self.config.episode_config(),
-            faults=options.get("faults", self.config.faults),
-            rngs=[rng],
-        )
-        self.step_count = 0
-        self.alive = np.ones(self.n_agents, dtype=bool)
+        obs = self._batch.reset([seed], [options])[0]
+        self.scenario = self._batch.scenarios[0]
         self.agents = list(self.possible_agents)
-        scale = float(np.max(np.linalg.norm(scenario.positions - scenario.zone.center, axis=1)))
-        self._scale = scale
-        self._actions = ActionMap(self.config.action, scenario.zone.center, scale)
-        self._observer.reset(scenario.targets, scenario.zone.center, scale)
-        self._new_frame()
-        self._reward.reset(
-            self._frame.coverage_cost,  # type: ignore[arg-type]
-            self._frame.coverage_credit if self.config.reward.coverage_credit > 0 else None,
-        )
-        self._last_actions = np.zeros((self.n_agents, self.dim))
-        obs = self._observations()
+        out = {name: obs[i] for i, name in enumerate(self.possible_agents)}
         infos = self._infos()
         if self.render_mode == "human":
             self.render()
-        return obs, infos
+        return out, infos
+
+    @property
+    def episode(self) -> Episode | None:
+        """The running :class:`~swarm_cover_env.core.episode.Episode` (B = 1), None before reset."""
+        return self._batch.episode
+
+    @property
+    def step_count(self) -> int:
+        """Steps since reset."""
+        return self._batch.step_count
+
+    @property
+    def alive(self) -> np.ndarray:
+        """``(N,)`` bool, agents not terminated."""
+        return self._batch.alive[0]
+
+    @property
+    def _last_actions(self) -> np.ndarray:
+        return self._batch.last_actions[0]
 
     def _running(self) -> Episode:
-        if self.episode is None:
-            raise ValueError("no episode is running: call reset() first")
-        return self.episode
-
-    def _new_frame(self) -> None:
-        self._frame = StepFrame(
-            self._running().sim.positions[0],
-            self.alive,
-            self.dim,
-            self.scenario.zone,
-            self.config.reward.margin,
-            self.scenario.targets,
-        )
+        return self._batch.running()
 
     @property
     def network(self) -> TransportNetwork:
@@ -305,7 +255,7 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     @property
     def roles(self) -> np.ndarray:
         """``(N,)`` current role codes (active faulty agents count as uncooperative)."""
-        return self._running().roles()[0]
+        return self._batch.roles[0]
 
     @property
     def controlled(self) -> np.ndarray:
@@ -394,7 +344,7 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
 
     def _reference(self) -> np.ndarray:
         """``(N, 3)`` DNN reference from the positions mentees see (with stale broadcasts)."""
-        return self._running().sim.desired_positions()[0]
+        return self._batch.reference()[0]
 
     def reference_positions(self) -> np.ndarray:
         """``(N, n)`` the DNN transport's desired positions now (what ``reference_action`` asks)."""
@@ -402,7 +352,7 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
 
     def agent_positions(self) -> np.ndarray:
         """``(N, n)`` copy of the agents' actual positions (m), planar missions x-y only."""
-        return self._running().sim.positions[0][:, : self.dim].copy()
+        return self._batch.positions()[0]
 
     def action_for_desired(self, desired: np.ndarray) -> np.ndarray:
         """``(N, n)`` float32 actions that command ``desired (N, n)`` positions in this mode.
@@ -421,12 +371,11 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
                 f"desired must be a finite ({self.n_agents}, {self.dim}) array, "
                 f"got shape {want.shape}"
             )
-        return self._actions.actions(want, self.agent_positions(), self._reference()[:, : self.dim])
+        return self._batch.action_for_desired(want[None])[0]
 
     def reference_actions(self) -> np.ndarray:
         """``(N, n)`` float32 actions reproducing the DNN reference (clipped to [-1, 1])."""
-        ref = self._reference()[:, : self.dim]
-        return self._actions.actions(ref, self.agent_positions(), ref)
+        return self._batch.reference_actions()[0]
 
     def step(
         self, actions: dict[str, Any]
@@ -447,92 +396,46 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         """
         if not self.agents:
             raise ValueError("step() called on a finished episode: call reset()")
-        episode = self._running()
         parsed = self._parse_actions(actions)
-        self._last_actions = parsed
-        reference = self._reference()
-        desired = reference.copy()
-        ctrl = self.controlled
-        commanded = self._actions.desired(parsed, self.agent_positions(), reference[:, : self.dim])
-        desired[ctrl, : self.dim] = commanded[ctrl]
-        episode.step(desired[None])
-        self.step_count += 1
-        crashed = episode.crashed()[0]
-        newly = crashed & self.alive
-        self._new_frame()
-        rewards = self._reward(self._frame, parsed, self.controlled)
-        truncate = self.step_count >= self.max_cycles
+        obs, rewards, newly, truncate = self._batch.step(parsed[None])
+        obs, rewards, newly = obs[0], rewards[0], newly[0]
         terminations = {a: bool(newly[self.agent_index[a]]) for a in self.agents}
         truncations = {a: truncate and not terminations[a] for a in self.agents}
-        obs = self._observations()
         infos = self._infos()
         rewards_out = {a: float(rewards[self.agent_index[a]]) for a in self.agents}
-        obs_out = {a: obs[a] for a in self.agents}
+        obs_out = {a: obs[self.agent_index[a]] for a in self.agents}
         infos_out = {a: infos[a] for a in self.agents}
-        self.alive &= ~crashed
-        self._new_frame()
         self.agents = [a for a in self.agents if not (terminations[a] or truncations[a])]
         if self.render_mode == "human":
             self.render()
         return obs_out, rewards_out, terminations, truncations, infos_out
 
     # Observations, state, metrics, infos --------------------------------------------------
-    def _beta(self) -> float:
-        return float(quintic(self.time, self.network.t0, self.network.tf))
-
-    def _observations(self) -> dict[str, np.ndarray]:
-        sim = self._running().sim
-        obs = self._observer.observe(
-            self._frame,
-            sim.state[0],
-            sim.config.params,
-            self.network.mentors,
-            self.roles,
-            self.alive,
-            self.time,
-            self._beta(),
-        )
-        return {name: obs[i] for i, name in enumerate(self.possible_agents)}
-
     def state(self) -> np.ndarray:
         """Global state: all agents' normalized position, velocity and role, then τ and β."""
-        sim = self._running().sim
-        return self._observer.global_state(
-            sim.positions[0], sim.velocities[0], self.roles, self.time, self._beta()
-        )
+        return self._batch.state()[0]
 
     def team_metrics(self) -> dict[str, float]:
         """Convergence rate (cooperative agents of the current DNN), coverage cost, min sep."""
-        frame = self._frame
-        coop = np.setdiff1d(self.network.cooperative, self._running().active_faulty())
-        rate = float(frame.inside[coop].mean()) if len(coop) else 1.0
-        cost = frame.coverage_cost
+        batch = self._batch
         return {
             "time": self.time,
-            "convergence_rate": rate,
-            "coverage_cost": self._reward.initial_cost if cost is None else cost,
-            "min_separation": frame.min_separation,
+            "convergence_rate": float(batch.convergence_rates()[0]),
+            "coverage_cost": float(batch.coverage_costs()[0]),
+            "min_separation": float(batch.frame.min_separation[0]),
         }
 
     @property
     def initial_coverage_cost(self) -> float:
         """Coverage cost H_0 at reset (m²): divide ``team_metrics()["coverage_cost"]`` by it."""
-        return float(self._reward.initial_cost)
+        return float(self._batch.initial_coverage_costs[0])
 
     def _infos(self) -> dict[str, dict[str, Any]]:
+        batch = self._batch
         roles, ctrl = self.roles, self.controlled
-        ref = self.reference_actions()
-        sched = self.faults
-        faulty = {
-            int(a): m
-            for a, m, act in zip(sched.agents, sched.modes, sched.active, strict=True)
-            if act
-        }
-        fault_code = np.full(self.n_agents, NO_FAULT, dtype=np.int64)
-        for agent, mode in faulty.items():
-            fault_code[agent] = FAULT_MODES.index(mode)
-        detected = np.zeros(self.n_agents, dtype=bool)
-        detected[self._running().flagged(0)] = True
+        ref = batch.reference_actions()[0]
+        fault_code = batch.fault_codes()[0]
+        detected = batch.detected()[0]
         return {
             name: {
                 "role": np.int64(roles[i]),

@@ -1,46 +1,318 @@
-"""Per-agent observations and the global state of the environment.
+"""Per-agent observations, the global state, and the per-step geometry of B swarms at once.
 
 Every feature is normalized and clipped to ``[-OBS_BOUND, OBS_BOUND]``; the table is in the
-:class:`~swarm_cover_env.env.SwarmCoverEnv` docstring. :class:`StepFrame` is the per-step
-geometry (one k-d tree of live agents, zone membership, coverage cost) that observations,
-rewards and metrics share, computed lazily once per step.
+:class:`~swarm_cover_env.env.SwarmCoverEnv` docstring. Everything here works on a batch of B
+swarms of N agents with arrays ``(B, N, ...)`` and no Python loop over swarms or agents, so that
+the PettingZoo env (B = 1) and the batched vector envs run the same code and give the same
+numbers, bit for bit:
+
+* :class:`SwarmIndex` is one k-d tree over the live agents of all B swarms. Each swarm sits on
+  its own level of an extra coordinate, ``swarm × gap`` with ``gap`` a power of two larger than
+  any distance within a swarm: distances within a swarm are computed exactly as without it (the
+  extra coordinate differs by exactly 0), and no query can reach across swarms.
+* :class:`CoverageTracker` keeps each target sample's nearest agent between steps and re-queries
+  only the samples whose nearest agent may have changed (a bound from the agents' displacement);
+  the Lloyd cost it returns is exact at every step.
+* :class:`SensingField` is the density of target samples around a point, precomputed on a grid at
+  reset and interpolated (bilinear, trilinear in 3D): O(1) per agent.
+* :class:`StepFrame` is the geometry of one step that observations, rewards and metrics share,
+  each piece computed on first use.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
+from collections.abc import Sequence
 from functools import cached_property
+from typing import ClassVar
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from swarm_cover_env.config import ObservationConfig
-from swarm_cover_env.core import metrics
 from swarm_cover_env.core.control import chain_state
 from swarm_cover_env.core.dynamics import QuadParams
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.zones import TargetZone
 
-__all__ = ["OBS_BOUND", "Observer", "StepFrame"]
+__all__ = [
+    "OBS_BOUND",
+    "CoverageTracker",
+    "Observer",
+    "SensingField",
+    "StepFrame",
+    "SwarmIndex",
+    "TargetSet",
+]
 
 OBS_BOUND = 10.0  # every normalized feature is clipped to [-10, 10]
 N_ROLES = len(Role)
+# Grid spacing of the sensing field, in sensing radii: the count in a disc of radius r changes
+# over a length r, so r/4 keeps the interpolation error near the zone's rim to a few samples.
+SENSING_GRID = 0.25
+# A swarm whose every sample must be re-queried anyway is re-anchored when more than this share
+# of its samples failed the nearest-agent bound (a fresh anchor makes the bound tight again).
+REANCHOR_SHARE = 0.25
 
 
-class StepFrame:
-    """Geometry of one step, each piece computed on first use.
+def _swarm_gap(*extents: float) -> float:
+    """A power of two above twice every extent: the spacing of the swarms' levels."""
+    largest = max(1.0, *(float(e) for e in extents))
+    return float(2.0 ** np.ceil(np.log2(4.0 * largest + 1.0)))
+
+
+class TargetSet:
+    """The target samples of B swarms, concatenated.
+
+    Parameters
+    ----------
+    targets
+        B arrays ``(M_b, n)`` of samples (m).
+
+    Attributes
+    ----------
+    points
+        ``(M, n)`` all samples, swarm after swarm.
+    swarm
+        ``(M,)`` the swarm of each sample.
+    starts, counts
+        ``(B,)`` first index and number of each swarm's samples.
+    """
+
+    def __init__(self, targets: Sequence[np.ndarray]) -> None:
+        self.per_swarm = [np.asarray(t, dtype=np.float64) for t in targets]
+        self.counts = np.array([len(t) for t in self.per_swarm], dtype=np.int64)
+        if np.any(self.counts == 0):
+            raise ValueError(f"every swarm needs target samples, got counts {self.counts}")
+        self.points = np.concatenate(self.per_swarm)
+        self.swarm = np.repeat(np.arange(len(self.per_swarm)), self.counts)
+        self.starts = np.concatenate([[0], np.cumsum(self.counts)[:-1]])
+        self.extent = float(np.abs(self.points).max())
+
+    def swarm_mean(self, values: np.ndarray) -> np.ndarray:
+        """``(B,)`` mean of per-sample ``values (M,)`` over each swarm's samples."""
+        return np.add.reduceat(values, self.starts) / self.counts
+
+
+class SwarmIndex:
+    """One k-d tree over the live agents of B swarms, with swarms kept apart.
 
     Parameters
     ----------
     positions
-        ``(N, 3)`` actual positions (m).
+        ``(B, N, n)`` positions (m).
     alive
-        ``(N,)`` bool, agents still flying.
+        ``(B, N)`` bool.
+    gap
+        Spacing of the swarms' levels on the extra coordinate (see :func:`_swarm_gap`).
+
+    Attributes
+    ----------
+    live
+        ``(L,)`` flat indices ``b·N + i`` of the live agents, in order.
+    tree
+        The k-d tree over ``(L, n + 1)`` lifted points, or None when no agent is alive.
+    """
+
+    def __init__(self, positions: np.ndarray, alive: np.ndarray, gap: float) -> None:
+        self.n_swarms, self.n_agents, self.dim = positions.shape
+        self.gap = gap
+        self.live = np.flatnonzero(alive.ravel())
+        self.swarm_of_live = self.live // self.n_agents
+        flat = positions.reshape(-1, self.dim)
+        self.tree = (
+            cKDTree(self.lift(flat[self.live], self.swarm_of_live)) if len(self.live) else None
+        )
+
+    def lift(self, points: np.ndarray, swarm: np.ndarray) -> np.ndarray:
+        """``(K, n + 1)`` points with their swarm's level appended."""
+        return np.concatenate([points, (swarm * self.gap)[:, None]], axis=1)
+
+    def query(self, points: np.ndarray, swarm: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The k nearest live agents of each point's own swarm.
+
+        Returns ``(dist, flat)``, each ``(K, k)``: distances (inf where the swarm has fewer
+        live agents) and flat agent indices (-1 there).
+        """
+        if self.tree is None:
+            return np.full((len(points), k), np.inf), np.full((len(points), k), -1)
+        dist, idx = self.tree.query(self.lift(points, swarm), k=k)
+        dist, idx = dist.reshape(len(points), k), idx.reshape(len(points), k)
+        found = idx < len(self.live)
+        flat = np.where(found, self.live[np.minimum(idx, len(self.live) - 1)], -1)
+        other = found & (flat // self.n_agents != swarm[:, None])
+        missing = ~found | other | (dist >= self.gap)
+        return np.where(missing, np.inf, dist), np.where(missing, -1, flat)
+
+
+class CoverageTracker:
+    """The Lloyd cost of B swarms step after step, exact, re-querying only what may change.
+
+    Each sample keeps its nearest agent and a lower bound on its distance to every other agent
+    of its swarm, both relative to an anchor (the positions when the swarm was last re-anchored).
+    If every agent of the swarm moved at most δ since the anchor, a sample whose distance to its
+    kept agent is at most ``bound − δ`` still has it as nearest; the others are re-queried.
+
+    Parameters
+    ----------
+    targets
+        The samples.
+    n_agents
+        N.
+    """
+
+    def __init__(self, targets: TargetSet, n_agents: int) -> None:
+        self.targets = targets
+        self.n_agents = n_agents
+        self.nearest = np.full(len(targets.points), -1, dtype=np.int64)
+        self.bound = np.full(len(targets.points), -np.inf)
+        self.anchor: np.ndarray | None = None
+
+    def squared_distances(
+        self, positions: np.ndarray, alive: np.ndarray, index: SwarmIndex
+    ) -> np.ndarray:
+        """``(M,)`` squared distance of each sample to its nearest live agent (inf if none)."""
+        pts, swarm = self.targets.points, self.targets.swarm
+        n = positions.shape[-1]
+        flat = positions.reshape(-1, n)
+        if self.anchor is None:
+            self.anchor = positions.copy()
+        moved = np.linalg.norm(positions - self.anchor, axis=-1)
+        drift = np.where(alive, moved, 0.0).max(axis=1)
+        kept_alive = (self.nearest >= 0) & alive.ravel()[np.maximum(self.nearest, 0)]
+        diff = pts - flat[np.maximum(self.nearest, 0)]
+        d2 = np.einsum("md,md->m", diff, diff)
+        stale = ~kept_alive | (np.sqrt(d2) > self.bound - drift[swarm])
+        if stale.any():
+            share = np.bincount(swarm[stale], minlength=len(drift)) / self.targets.counts
+            fresh = share > REANCHOR_SHARE
+            if fresh.any():
+                self.anchor[fresh] = positions[fresh]
+                drift[fresh] = 0.0
+                stale |= fresh[swarm]
+            rows = np.flatnonzero(stale)
+            dist, who = index.query(pts[rows], swarm[rows], 2)
+            self.nearest[rows] = who[:, 0]
+            self.bound[rows] = dist[:, 1] - drift[swarm[rows]]
+            ok = who[:, 0] >= 0
+            diff = pts[rows] - flat[np.maximum(who[:, 0], 0)]
+            d2[rows] = np.where(ok, np.einsum("md,md->m", diff, diff), np.inf)
+        return d2
+
+    def cost(self, positions: np.ndarray, alive: np.ndarray, index: SwarmIndex) -> np.ndarray:
+        """``(B,)`` Lloyd cost (m²): mean squared distance of a swarm's samples to its agents.
+
+        NaN for a swarm with no live agent.
+        """
+        d2 = self.squared_distances(positions, alive, index)
+        cost = self.targets.swarm_mean(np.where(np.isfinite(d2), d2, 0.0))
+        return np.where(alive.any(axis=1), cost, np.nan)
+
+
+class SensingField:
+    """Count and first moment of the target samples within the sensing radius, on a grid.
+
+    At reset the exact count and coordinate sum of the samples within ``radius`` of every grid
+    node (spacing ``SENSING_GRID · radius``, covering the samples plus one radius and one cell)
+    are computed once per distinct sample set; at a step each agent reads them by multilinear
+    interpolation. The field is zero beyond the grid, which is farther than ``radius`` from
+    every sample.
+
+    Parameters
+    ----------
+    targets
+        The samples.
+    radius
+        Sensing radius (m).
+    """
+
+    # fields of recent sample sets: every reset of a fixed zone reuses the same grid
+    _cache: ClassVar[OrderedDict[tuple[bytes, float], tuple[np.ndarray, ...]]] = OrderedDict()
+
+    def __init__(self, targets: TargetSet, radius: float) -> None:
+        self.radius = radius
+        self.spacing = SENSING_GRID * radius
+        self.dim = targets.points.shape[1]
+        grids = [self._grid(t) for t in targets.per_swarm]
+        self.origin = np.stack([g[0] for g in grids])
+        self.shape = np.stack([g[1] for g in grids])
+        sizes = np.array([len(g[2]) for g in grids])
+        self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        self.count = np.concatenate([g[2] for g in grids])
+        self.moment = np.concatenate([g[3] for g in grids])
+        self.max_count = np.array([max(1.0, g[2].max()) for g in grids])
+        strides = np.ones_like(self.shape)
+        for d in range(self.dim - 2, -1, -1):
+            strides[:, d] = strides[:, d + 1] * self.shape[:, d + 1]
+        self.strides = strides
+        corners = np.array(np.meshgrid(*[[0, 1]] * self.dim, indexing="ij")).reshape(self.dim, -1)
+        self.corners = corners.T  # (2^n, n)
+
+    def _grid(self, targets: np.ndarray) -> tuple[np.ndarray, ...]:
+        key = (np.ascontiguousarray(targets).tobytes(), self.radius)
+        cached = self._cache.get(key)
+        if cached is not None:
+            self._cache.move_to_end(key)
+            return cached
+        pad = self.radius + self.spacing
+        low = targets.min(axis=0) - pad
+        shape = np.ceil((targets.max(axis=0) + pad - low) / self.spacing).astype(np.int64) + 1
+        axes = [low[d] + self.spacing * np.arange(shape[d]) for d in range(self.dim)]
+        nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, self.dim)
+        pairs = cKDTree(nodes).sparse_distance_matrix(
+            cKDTree(targets), self.radius, output_type="ndarray"
+        )
+        count = np.bincount(pairs["i"], minlength=len(nodes)).astype(np.float64)
+        moment = np.stack(
+            [
+                np.bincount(pairs["i"], weights=targets[pairs["j"], d], minlength=len(nodes))
+                for d in range(self.dim)
+            ],
+            axis=1,
+        )
+        entry = (low, shape, count, moment)
+        self._cache[key] = entry
+        while len(self._cache) > 8:
+            self._cache.popitem(last=False)
+        return entry
+
+    def read(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Interpolated ``(count (B, N), moment (B, N, n))`` at ``(B, N, n)`` positions."""
+        n = self.dim
+        u = (positions - self.origin[:, None, :]) / self.spacing
+        top = (self.shape - 1)[:, None, :]
+        u = np.clip(u, 0.0, top)
+        cell = np.minimum(np.floor(u), top - 1).astype(np.int64)
+        frac = u - cell
+        count = np.zeros(positions.shape[:2])
+        moment = np.zeros(positions.shape)
+        for corner in self.corners:  # 2^n corners, not agents
+            weight = np.prod(np.where(corner, frac, 1.0 - frac), axis=-1)
+            node = self.offset[:, None] + np.einsum("bkd,bd->bk", cell + corner, self.strides)
+            count += weight * self.count[node]
+            moment += weight[..., None] * self.moment[node]
+        return count, moment.reshape(positions.shape[0], positions.shape[1], n)
+
+
+class StepFrame:
+    """Geometry of one step of B swarms, each piece computed on first use.
+
+    Parameters
+    ----------
+    positions
+        ``(B, N, 3)`` actual positions (m).
+    alive
+        ``(B, N)`` bool, agents still flying.
     dim
         Dimension n of the mission (planar missions use x-y).
-    zone, margin
-        Target zone and convergence margin (0.1 = 10 %).
+    zones
+        B target zones.
+    margin
+        Convergence margin (0.1 = 10 %).
     targets
-        ``(M, n)`` target samples.
+        The swarms' target samples.
+    coverage
+        The episode's :class:`CoverageTracker` (it keeps state between steps).
     """
 
     def __init__(
@@ -48,36 +320,44 @@ class StepFrame:
         positions: np.ndarray,
         alive: np.ndarray,
         dim: int,
-        zone: TargetZone,
+        zones: Sequence[TargetZone],
         margin: float,
-        targets: np.ndarray,
+        targets: TargetSet,
+        coverage: CoverageTracker,
     ) -> None:
         self.positions = positions
-        self.live = np.flatnonzero(alive)
+        self.planar = np.ascontiguousarray(positions[..., :dim])
+        self.alive = alive
         self.dim = dim
-        self._zone, self._margin, self._targets = zone, margin, targets
+        self.n_swarms, self.n_agents = alive.shape
+        self._zones, self._margin, self._targets = zones, margin, targets
+        self._coverage = coverage
 
     @cached_property
-    def tree(self) -> cKDTree | None:
-        """k-d tree of the live agents' positions (None when none is alive)."""
-        return cKDTree(self.positions[self.live, : self.dim]) if len(self.live) else None
+    def index(self) -> SwarmIndex:
+        """The k-d tree of the live agents of all swarms."""
+        extent = float(np.abs(self.planar[self.alive]).max()) if self.alive.any() else 1.0
+        return SwarmIndex(self.planar, self.alive, _swarm_gap(extent, self._targets.extent))
 
     @cached_property
     def inside(self) -> np.ndarray:
-        """``(N,)`` bool: inside the zone scaled by ``1 + margin`` (paper Section VII)."""
-        return metrics.converged(self.positions, self._zone, self._margin)
+        """``(B, N)`` bool: inside the zone scaled by ``1 + margin`` (paper Section VII)."""
+        out = np.zeros(self.alive.shape, dtype=bool)
+        for zone, swarms in _zone_groups(self._zones):  # distinct zones, usually one
+            out[swarms] = zone.contains(self.planar[swarms][..., : zone.dim], margin=self._margin)
+        return out
 
     @cached_property
-    def coverage_cost(self) -> float | None:
-        """Lloyd cost: mean squared distance of each sample to its nearest live agent (m²)."""
-        if self.tree is None:
-            return None
-        dist, _ = self.tree.query(self._targets)
-        return float(np.mean(dist**2))
+    def coverage_cost(self) -> np.ndarray:
+        """``(B,)`` Lloyd cost (m²), mean squared distance of a sample to its nearest agent.
+
+        NaN for a swarm with no live agent.
+        """
+        return self._coverage.cost(self.planar, self.alive, self.index)
 
     @cached_property
     def coverage_credit(self) -> np.ndarray:
-        """``(N,)`` each live agent's difference credit ``H_{−i} − H`` of the Lloyd cost (m²).
+        """``(B, N)`` each live agent's difference credit ``H_{−i} − H`` of the Lloyd cost (m²).
 
         ``H_{−i}`` is the cost without agent i: the samples of its Voronoi cell fall to their
         second-nearest agent, so ``H_{−i} − H = (1/M) Σ_{d ∈ V_i} (‖d − r_{2(d)}‖² − ‖d − r_i‖²)``,
@@ -85,34 +365,100 @@ class StepFrame:
         does not depend on ``r_i``): when only agent i moves, its credit changes by exactly
         ``−ΔH``. Zeros for lost agents, and for a lone agent (its cell is everything).
         """
-        credit = np.zeros(len(self.positions))
-        if self.tree is None or len(self.live) < 2:
-            return credit
-        dist, idx = self.tree.query(self._targets, k=2)
-        gain = dist[:, 1] ** 2 - dist[:, 0] ** 2
-        credit[self.live] = np.bincount(idx[:, 0], weights=gain, minlength=len(self.live))
-        return credit / len(self._targets)
+        targets = self._targets
+        dist, who = self.index.query(targets.points, targets.swarm, 2)
+        pair = np.isfinite(dist[:, 1])
+        gain = np.where(pair, dist[:, 1] ** 2 - dist[:, 0] ** 2, 0.0)
+        credit = np.bincount(
+            np.maximum(who[:, 0], 0), weights=gain, minlength=self.n_swarms * self.n_agents
+        ).reshape(self.n_swarms, self.n_agents)
+        return credit / targets.counts[:, None]
+
+    def neighbours_k(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each agent's k nearest other live agents of its swarm, ties broken by index.
+
+        Returns ``(dist, flat)``, each ``(B, N, k)``: distances (m; inf where fewer exist) and
+        flat indices ``b·N + j`` (-1 there). Equal distances are ordered by agent index, and a
+        row whose k-th distance ties with the next is resolved exhaustively, so that the set
+        does not depend on the tree's layout (B = 1 and B swarms give the same neighbours).
+        """
+        B, N = self.n_swarms, self.n_agents
+        flat_pos = self.planar.reshape(B * N, -1)
+        swarm = np.repeat(np.arange(B), N)
+        dist, who = self.index.query(flat_pos, swarm, k + 2)
+        own = np.arange(B * N)[:, None]
+        dist = np.where(who == own, np.inf, dist)
+        who = np.where(who == own, -1, who)
+        order = np.lexsort((np.where(who < 0, B * N, who), dist), axis=-1)
+        dist = np.take_along_axis(dist, order, axis=1)
+        who = np.take_along_axis(who, order, axis=1)
+        # After dropping self there are k + 1 candidates; the k-th kept is unambiguous unless it
+        # ties with the (k+1)-th, and then more agents may tie beyond what was fetched.
+        tie = (
+            np.isfinite(dist[:, k]) & (dist[:, k - 1] == dist[:, k]) if k else np.zeros(B * N, bool)
+        )
+        for row in np.flatnonzero(tie & self.alive.ravel()):  # exact ties only: rare
+            b = row // N
+            mates = b * N + np.flatnonzero(self.alive[b])
+            mates = mates[mates != row]
+            diff = flat_pos[mates] - flat_pos[row]
+            d = np.sqrt(np.einsum("kd,kd->k", diff, diff))
+            pick = np.lexsort((mates, d))[:k]
+            dist[row, :k] = np.pad(d[pick], (0, k - len(pick)), constant_values=np.inf)
+            who[row, :k] = np.pad(mates[pick], (0, k - len(pick)), constant_values=-1)
+        dist, who = dist[:, :k], who[:, :k]
+        dead = ~self.alive.ravel()
+        dist[dead], who[dead] = np.inf, -1
+        return dist.reshape(B, N, k), who.reshape(B, N, k)
 
     @cached_property
-    def min_separation(self) -> float:
-        """Smallest distance between two live agents (m); inf with fewer than two."""
-        if len(self.live) < 2:
-            return float("inf")
-        dist, _ = self.tree.query(self.tree.data, k=2)  # type: ignore[union-attr]
-        return float(dist[:, 1].min())
+    def min_separation(self) -> np.ndarray:
+        """``(B,)`` smallest distance between two live agents (m); inf with fewer than two."""
+        dist, _ = self.nearest_one
+        return dist[..., 0].min(axis=1)
+
+    @cached_property
+    def nearest_one(self) -> tuple[np.ndarray, np.ndarray]:
+        """``neighbours_k(1)``, shared by the minimum separation."""
+        return self.neighbours_k(1)
 
     def close_counts(self, distance: float) -> np.ndarray:
-        """``(N,)`` number of live agents within ``distance`` of each live agent."""
-        close = np.zeros(len(self.positions))
-        if self.tree is not None:
-            pairs = self.tree.query_pairs(distance, output_type="ndarray")
+        """``(B, N)`` number of live agents of its swarm within ``distance`` of each agent."""
+        close = np.zeros(self.n_swarms * self.n_agents)
+        index = self.index
+        if index.tree is not None and distance < index.gap:
+            pairs = index.tree.query_pairs(distance, output_type="ndarray")
             if len(pairs):
-                close = np.bincount(self.live[pairs.ravel()], minlength=len(self.positions))
-        return close
+                close = np.bincount(
+                    index.live[pairs.ravel()], minlength=self.n_swarms * self.n_agents
+                ).astype(np.float64)
+        return close.reshape(self.n_swarms, self.n_agents)
+
+
+def _zone_groups(zones: Sequence[TargetZone]) -> list[tuple[TargetZone, np.ndarray]]:
+    """Swarms grouped by identical zone (same object, or equal type and fields)."""
+    groups: list[tuple[TargetZone, list[int]]] = []
+    for b, zone in enumerate(zones):
+        for first, members in groups:
+            if first is zone or _same_zone(first, zone):
+                members.append(b)
+                break
+        else:
+            groups.append((zone, [b]))
+    return [(zone, np.array(members)) for zone, members in groups]
+
+
+def _same_zone(a: TargetZone, b: TargetZone) -> bool:
+    if type(a) is not type(b):
+        return False
+    va, vb = vars(a), vars(b)
+    return va.keys() == vb.keys() and all(
+        np.array_equal(np.asarray(va[k]), np.asarray(vb[k])) for k in va
+    )
 
 
 class Observer:
-    """Builds the per-agent observation ``(N, D)`` and the global state of one environment.
+    """Builds the per-agent observations ``(B, N, D)`` and global states of B swarms.
 
     Parameters
     ----------
@@ -137,19 +483,16 @@ class Observer:
         self.size = 4 * n + (n + 1) * n + 1 + 2 * k * n + n + 1 + 2 + N_ROLES
         self.state_size = n_agents * (2 * n + N_ROLES) + 2
 
-    def reset(self, targets: np.ndarray, zone_center: np.ndarray, workspace_scale: float) -> None:
-        """Prepare for an episode: the sample tree and the densest sensing disc."""
-        self.targets = targets
-        self.center = zone_center
-        self.scale = workspace_scale
-        self.sample_tree = cKDTree(targets)
-        counts = self.sample_tree.query_ball_point(
-            targets, self.config.sensing_radius, return_length=True
-        )
-        self.max_density = float(max(1, counts.max()))
+    def reset(
+        self, targets: TargetSet, zone_centers: np.ndarray, workspace_scales: np.ndarray
+    ) -> None:
+        """Prepare for an episode of B swarms: ``(B, n)`` zone centres, ``(B,)`` scales L."""
+        self.center = zone_centers[:, None, :]
+        self.scale = workspace_scales[:, None, None]
+        self.field = SensingField(targets, self.config.sensing_radius)
 
-    def _phase(self, t: float, beta: float) -> np.ndarray:
-        return np.array([min(1.0, t / self.mission_time), beta])
+    def _phase(self, t: float, beta: np.ndarray) -> np.ndarray:
+        return np.stack([np.full(len(beta), min(1.0, t / self.mission_time)), beta], axis=1)
 
     def observe(
         self,
@@ -158,32 +501,30 @@ class Observer:
         params: QuadParams,
         mentors: np.ndarray,
         roles: np.ndarray,
-        alive: np.ndarray,
         t: float,
-        beta: float,
+        beta: np.ndarray,
     ) -> np.ndarray:
-        """``(N, D)`` float32 observations; rows of lost agents are zeros.
+        """``(B, N, D)`` float32 observations; rows of lost agents are zeros.
 
         Parameters
         ----------
         frame
-            This step's geometry.
+            This step's geometry (its ``alive`` marks the agents observed).
         state
-            ``(N, 14)`` quadcopter states.
+            ``(B, N, 14)`` quadcopter states.
         params
             Quadcopter parameters (for the chain state r, ṙ, r̈, r⃛).
         mentors
-            ``(N, n+1)`` mentor indices of the current DNN, -1 where none.
+            ``(B, N, n+1)`` mentor indices of the current DNNs, -1 where none.
         roles
-            ``(N,)`` current role codes.
-        alive
-            ``(N,)`` bool.
+            ``(B, N)`` current role codes.
         t, beta
-            Mission time (s) and schedule value β(t).
+            Mission time (s) and ``(B,)`` schedule values β(t).
         """
-        cfg, n, k, N = self.config, self.dim, self.config.k_neighbors, self.n_agents
+        cfg, n, k = self.config, self.dim, self.config.k_neighbors
+        B, N = roles.shape
         lam, scale = self.lam, self.scale
-        r, v, a, j = (x[:, :n] for x in chain_state(state, params))
+        r, v, a, j = (x[..., :n] for x in chain_state(state, params))
         vel_scale = 0.25 * lam * scale  # peak speed of a move of size L (docs/model.md)
         parts = [
             (r - self.center) / scale,
@@ -191,41 +532,32 @@ class Observer:
             a / (0.15 * lam**2 * scale),
             j / (0.2 * lam**3 * scale),
         ]
-        has = mentors[:, 0] >= 0
-        safe = np.where(mentors >= 0, mentors, np.arange(N)[:, None])
-        rel = (r[safe] - r[:, None, :]) / scale
+        has = mentors[..., 0] >= 0
+        safe = np.where(mentors >= 0, mentors, np.arange(N)[None, :, None])
+        gathered = r[np.arange(B)[:, None, None], safe]  # (B, N, n+1, n)
+        rel = (gathered - r[:, :, None, :]) / scale[..., None]
         rel[~has] = 0.0
-        parts += [rel.reshape(N, -1), has[:, None].astype(float)]
-        neigh = np.zeros((N, 2 * k * n))
-        live = frame.live
-        if k and len(live) > 1:
-            kk = min(k, len(live) - 1)
-            _, idx = frame.tree.query(r, k=kk + 1)  # type: ignore[union-attr]
-            idx = live[np.atleast_2d(idx)[:, 1:]]
-            dpos = (r[idx] - r[:, None, :]) / scale
-            dvel = (v[idx] - v[:, None, :]) / vel_scale
-            block = np.concatenate([dpos, dvel], axis=2).reshape(N, -1)
-            neigh[:, : block.shape[1]] = block
-        parts.append(neigh)
-        # Targets sensed by each agent: one sparse distance query between the two trees.
-        counts = np.zeros(N)
-        sums = np.zeros((N, n))
-        if frame.tree is not None:
-            pairs = self.sample_tree.sparse_distance_matrix(
-                frame.tree, cfg.sensing_radius, output_type="ndarray"
-            )
-            owner = live[pairs["j"]]
-            counts = np.bincount(owner, minlength=N).astype(float)
-            sensed = self.targets[pairs["i"]]
-            sums = np.stack(
-                [np.bincount(owner, weights=sensed[:, d], minlength=N) for d in range(n)], axis=1
-            )
-        centroid = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], r)
-        parts += [(centroid - r) / cfg.sensing_radius, (counts / self.max_density)[:, None]]
-        parts.append(np.tile(self._phase(t, beta), (N, 1)))
+        parts += [rel.reshape(B, N, -1), has[..., None].astype(float)]
+        if k:
+            _, who = frame.neighbours_k(k)
+            found = who >= 0
+            flat_r, flat_v = r.reshape(B * N, n), v.reshape(B * N, n)
+            safe_who = np.maximum(who, 0)
+            dpos = (flat_r[safe_who] - r[:, :, None, :]) / scale[..., None]
+            dvel = (flat_v[safe_who] - v[:, :, None, :]) / vel_scale[..., None]
+            block = np.concatenate([dpos, dvel], axis=3) * found[..., None]
+            parts.append(block.reshape(B, N, -1))
+        count, moment = self.field.read(r)
+        sensed = count > 1e-9
+        centroid = np.where(sensed[..., None], moment / np.maximum(count, 1e-9)[..., None], r)
+        parts += [
+            (centroid - r) / cfg.sensing_radius,
+            (count / self.field.max_count[:, None])[..., None],
+        ]
+        parts.append(np.broadcast_to(self._phase(t, beta)[:, None, :], (B, N, 2)))
         parts.append(np.eye(N_ROLES)[roles])
-        obs = np.clip(np.concatenate(parts, axis=1), -OBS_BOUND, OBS_BOUND).astype(np.float32)
-        obs[~alive] = 0.0
+        obs = np.clip(np.concatenate(parts, axis=2), -OBS_BOUND, OBS_BOUND).astype(np.float32)
+        obs[~frame.alive] = 0.0
         return obs
 
     def global_state(
@@ -234,18 +566,19 @@ class Observer:
         velocities: np.ndarray,
         roles: np.ndarray,
         t: float,
-        beta: float,
+        beta: np.ndarray,
     ) -> np.ndarray:
-        """``(state_size,)`` float32: every agent's normalized position, velocity, role; τ, β."""
+        """``(B, state_size)`` float32: every agent's normalized position, velocity, role; τ, β."""
         n = self.dim
+        B = roles.shape[0]
         vel_scale = 0.25 * self.lam * self.scale
         feats = np.concatenate(
             [
-                (positions[:, :n] - self.center) / self.scale,
-                velocities[:, :n] / vel_scale,
+                (positions[..., :n] - self.center) / self.scale,
+                velocities[..., :n] / vel_scale,
                 np.eye(N_ROLES)[roles],
             ],
-            axis=1,
-        ).ravel()
-        out = np.concatenate([feats, self._phase(t, beta)])
+            axis=2,
+        ).reshape(B, -1)
+        out = np.concatenate([feats, self._phase(t, beta)], axis=1)
         return np.clip(out, -OBS_BOUND, OBS_BOUND).astype(np.float32)

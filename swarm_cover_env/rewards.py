@@ -15,7 +15,7 @@ __all__ = ["RewardModel"]
 
 
 class RewardModel:
-    """Computes ``(N,)`` rewards step by step from the shared :class:`StepFrame`.
+    """Computes ``(B, N)`` rewards of B swarms step by step from the shared :class:`StepFrame`.
 
     Parameters
     ----------
@@ -30,39 +30,46 @@ class RewardModel:
         self.config = config
         self.max_steps = max_steps
 
-    def reset(self, initial_cost: float, initial_credit: np.ndarray | None = None) -> None:
-        """Start an episode whose coverage cost is ``initial_cost`` (H_0, m²).
+    def reset(self, initial_cost: np.ndarray, initial_credit: np.ndarray | None = None) -> None:
+        """Start an episode whose swarms have coverage costs ``initial_cost`` (H_0, ``(B,)`` m²).
 
-        ``initial_credit`` is the ``(N,)`` difference credit at reset (needed when
+        ``initial_credit`` is the ``(B, N)`` difference credit at reset (needed when
         ``coverage_credit > 0``).
         """
-        self.initial_cost = initial_cost
-        self.previous_cost = initial_cost
+        self.initial_cost = np.array(initial_cost, dtype=np.float64)
+        self.previous_cost = self.initial_cost.copy()
         self.previous_credit = None if initial_credit is None else initial_credit.copy()
 
     def __call__(self, frame: StepFrame, actions: np.ndarray, controlled: np.ndarray) -> np.ndarray:
-        """``(N,)`` rewards of this step for ``(N, n)`` clipped actions.
+        """``(B, N)`` rewards of this step for ``(B, N, n)`` clipped actions.
 
         ``reward_i = coverage + credit_i + (1 − mix) · mean_{j controlled} local_j
-        + mix · local_i``, ``credit_i`` the step gain of agent i's difference credit.
+        + mix · local_i``, ``credit_i`` the step gain of agent i's difference credit; a swarm
+        with no live agent keeps its last cost.
         """
         cfg = self.config
         cost = frame.coverage_cost
-        cost = self.initial_cost if cost is None else cost
-        coverage = cfg.coverage * (self.previous_cost - cost) / max(self.initial_cost, 1e-12)
+        cost = np.where(np.isnan(cost), self.previous_cost, cost)
+        norm = np.maximum(self.initial_cost, 1e-12)
+        coverage = cfg.coverage * (self.previous_cost - cost) / norm
         self.previous_cost = cost
         close = frame.close_counts(cfg.safety_distance)
         local = (
             cfg.in_zone * frame.inside
             - cfg.collision * close
-            - cfg.effort * np.sum(actions**2, axis=1)
+            - cfg.effort * np.sum(actions**2, axis=2)
         ) / self.max_steps
-        team_local = float(local[controlled].mean()) if controlled.any() else 0.0
-        reward = coverage + (1 - cfg.local_mix) * team_local + cfg.local_mix * local
+        n_ctrl = controlled.sum(axis=1)
+        team_local = np.where(
+            n_ctrl > 0, np.sum(local * controlled, axis=1) / np.maximum(n_ctrl, 1), 0.0
+        )
+        reward = (
+            coverage[:, None] + (1 - cfg.local_mix) * team_local[:, None] + cfg.local_mix * local
+        )
         if cfg.coverage_credit > 0:
             credit = frame.coverage_credit
             previous = credit if self.previous_credit is None else self.previous_credit
             gain = np.where(controlled, credit - previous, 0.0)
-            reward = reward + cfg.coverage_credit * gain / max(self.initial_cost, 1e-12)
+            reward = reward + cfg.coverage_credit * gain / norm[:, None]
             self.previous_credit = credit.copy()
         return reward

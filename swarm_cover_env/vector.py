@@ -1,25 +1,20 @@
-"""A stable-baselines3 VecEnv with one slot per (environment, controlled agent).
+"""Batched vector environments: B swarms in one simulator, as arrays or as an SB3 VecEnv.
 
-Parameter sharing across agents is the standard way to train one decentralized policy for a
-swarm: every controlled agent of every environment is one slot of the VecEnv, with the
-per-agent observation and action spaces of :class:`~swarm_cover_env.env.SwarmCoverEnv`.
-World-driven agents (leaders, uncooperative agents) never get a slot, so they cannot pollute
-learning.
+Both classes drive one :class:`~swarm_cover_env.batch.SwarmBatch` (the array class lives in
+:mod:`swarm_cover_env.batch`, which needs no SB3; it is re-exported here). Observations,
+rewards, terminations and resets are arrays over ``(B, N)``, computed with no Python loop over
+swarms or agents, and they equal B :class:`~swarm_cover_env.env.SwarmCoverEnv` on the same
+seeds bit for bit (the same code runs with B = 1 there).
 
-Episode bookkeeping follows SB3's conventions (as in ``DummyVecEnv``): when an environment's
-episode ends, each of its slots reports ``done``, ``infos[i]["terminal_observation"]`` and
-``infos[i]["TimeLimit.truncated"]``, and the environment is reset automatically. A slot whose
-agent leaves control mid-episode (crash, or a fault that makes it world-driven) reports
-``done`` once with its terminal observation; until its environment resets it is a dead slot:
-observation zeros, reward 0, ``done`` False and ``infos[i]["dead"]`` True (mask those
-transitions if your algorithm can). Returned arrays are copies.
+* :class:`SwarmCoverBatchEnv`: a Gymnasium-style array API, ``reset() -> (B, N, D)`` and
+  ``step(actions (B, N, n))``, with per-agent masks (``infos["controlled"]``,
+  ``infos["alive"]``) for world-driven and lost agents and same-step auto-reset.
+* :class:`SwarmCoverVecEnv`: a stable-baselines3 VecEnv with one slot per controlled agent
+  (parameter sharing), the standard way to train one decentralized policy for a swarm.
 
-Episode statistics, as SB3's ``Monitor``/``VecMonitor`` would give them: when a slot's episode
-ends (its environment's, or its agent's when lost), its info carries ``info["episode"]`` with
-the slot's return ``r``, length ``l``, wall time ``t`` (s since the VecEnv was built) and the
-team's final convergence ``rate`` and coverage cost ``coverage`` (H_T/H_0). SB3 logs
-``rollout/ep_rew_mean`` and ``rollout/ep_len_mean`` from it; ``agents.train`` adds the rate and
-coverage.
+All B swarms share the clock: episodes have a fixed horizon, so every swarm ends and resets at
+the same step. A swarm whose agents are all lost before the horizon waits for it (its slots are
+dead).
 """
 
 from __future__ import annotations
@@ -28,102 +23,142 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+import gymnasium
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from swarm_cover_env.env import SwarmCoverEnv
+from swarm_cover_env.batch import SwarmBatch, SwarmCoverBatchEnv, batch_infos, check_actions
+from swarm_cover_env.config import config_from_kwargs
+from swarm_cover_env.observations import OBS_BOUND
 
-__all__ = ["SwarmCoverVecEnv"]
+__all__ = ["SwarmCoverBatchEnv", "SwarmCoverVecEnv"]
 
 
 class SwarmCoverVecEnv(VecEnv):
-    """SB3 VecEnv over ``n_envs`` :class:`SwarmCoverEnv` copies, one slot per controlled agent.
+    """SB3 VecEnv over B swarms, one slot per controlled agent.
+
+    World-driven agents (leaders, uncooperative agents) never get a slot, so they cannot pollute
+    learning. Episode bookkeeping follows SB3's conventions (as in ``DummyVecEnv``): when the
+    episodes end, each slot reports ``done``, ``infos[i]["terminal_observation"]`` and
+    ``infos[i]["TimeLimit.truncated"]``, and the swarms are reset. A slot whose agent leaves
+    control mid-episode (crash, or a fault that makes it world-driven) reports ``done`` once
+    with its terminal observation; until the reset it is a dead slot: observation zeros,
+    reward 0, ``done`` False and ``infos[i]["dead"]`` True (mask those transitions if your
+    algorithm can). Returned arrays are copies.
+
+    Episode statistics, as SB3's ``Monitor``/``VecMonitor`` would give them: when a slot's
+    episode ends (its swarm's, or its agent's when lost), its info carries ``info["episode"]``
+    with the slot's return ``r``, length ``l``, wall time ``t`` (s since the VecEnv was built)
+    and the team's final convergence ``rate`` and coverage cost ``coverage`` (H_T/H_0). SB3 logs
+    ``rollout/ep_rew_mean`` and ``rollout/ep_len_mean`` from it; ``agents.train`` adds the rate
+    and coverage. Per-slot infos of every step (reference actions, roles, faults) are arrays in
+    :meth:`slot_infos`, so the step makes no per-agent dictionaries.
 
     Parameters
     ----------
     n_envs
-        Number of environments (>= 1).
+        Number of swarms B (>= 1).
     seed
-        Base seed: environment k is reset with ``seed + k`` first, then with fresh seeds drawn
-        from a generator seeded by ``seed``.
+        Base seed: swarm k is reset with ``seed + k`` first, then with fresh seeds drawn from a
+        generator seeded by ``seed`` (fresh entropy when None).
     **env_kwargs
-        :class:`~swarm_cover_env.config.EnvConfig` fields for every environment.
+        :class:`~swarm_cover_env.config.EnvConfig` fields (or ``config=``).
 
     Raises
     ------
     ValueError
-        If ``n_envs`` < 1 or a scenario has no controlled agent.
+        If ``n_envs`` < 1, a scenario has no controlled agent, or a reset changes a swarm's
+        number of controlled agents.
     """
 
     def __init__(self, n_envs: int = 1, seed: int | None = 0, **env_kwargs: Any) -> None:
-        if int(n_envs) != n_envs or n_envs < 1:
-            raise ValueError(f"n_envs must be a whole number >= 1, got {n_envs}")
-        self.envs = [SwarmCoverEnv(**env_kwargs) for _ in range(int(n_envs))]
+        self.config = config_from_kwargs(env_kwargs.pop("config", None), env_kwargs)
+        self.batch = SwarmBatch(self.config, n_envs)
         self._seed_rng = np.random.default_rng(seed)
         # seed=None: fresh entropy, so unseeded VecEnvs do not all replay seed 0's episodes
         base = int(self._seed_rng.integers(2**31 - 1)) if seed is None else int(seed)
-        self._slots: list[list[str]] = []
-        for k, env in enumerate(self.envs):
-            env.reset(seed=base + k)
-            names = [env.possible_agents[i] for i in np.flatnonzero(env.controlled)]
-            if not names:
-                raise ValueError("the scenario has no controlled agent: nothing to learn")
-            self._slots.append(names)
-        self._offsets = np.cumsum([0] + [len(s) for s in self._slots])
-        first = self.envs[0]
+        self.batch.reset([base + k for k in range(self.batch.n_envs)])
+        ctrl = self.batch.controlled
+        self._per_swarm = ctrl.sum(axis=1)
+        if np.any(self._per_swarm == 0):
+            raise ValueError("the scenario has no controlled agent: nothing to learn")
+        self._slot_flat = np.flatnonzero(ctrl.ravel())
+        self.render_mode = None
+        d, n = self.batch.obs_dim, self.batch.dim
         super().__init__(
-            int(self._offsets[-1]),
-            first.observation_space(first.possible_agents[0]),
-            first.action_space(first.possible_agents[0]),
+            len(self._slot_flat),
+            gymnasium.spaces.Box(-OBS_BOUND, OBS_BOUND, (d,), np.float32),
+            gymnasium.spaces.Box(-1.0, 1.0, (n,), np.float32),
         )
-        self._obs = np.zeros((self.num_envs, first.obs_dim), dtype=np.float32)
+        self._obs = np.zeros((self.num_envs, self.batch.obs_dim), dtype=np.float32)
         self._dead = np.zeros(self.num_envs, dtype=bool)
-        self._returns = np.zeros(self.num_envs, dtype=np.float64)
-        self._lengths = np.zeros(self.num_envs, dtype=np.int64)
-        self._started = time.perf_counter()
+        self._slot_returns = np.zeros(self.num_envs)
+        self._wall = time.perf_counter()
         self._actions: np.ndarray | None = None
-        self._pending_seed = [base + k for k in range(len(self.envs))]
+        self._fresh = True  # the constructor's reset stands for the first reset()
 
-    # Episode control -------------------------------------------------------------------
-    def _reset_env(self, k: int, options: dict[str, Any] | None = None) -> list[dict[str, Any]]:
-        env = self.envs[k]
-        seed = self._pending_seed[k]
-        if seed is None:
-            seed = int(self._seed_rng.integers(2**31 - 1))
-        self._pending_seed[k] = None
-        obs, infos = env.reset(seed=seed, options=options)
-        names = [env.possible_agents[i] for i in np.flatnonzero(env.controlled)]
-        if len(names) != len(self._slots[k]):
+    @property
+    def n_swarms(self) -> int:
+        """B, the number of swarms behind the slots."""
+        return self.batch.n_envs
+
+    def _reset_swarms(self) -> None:
+        b = self.batch.n_envs
+        seeds: list[int | None] = []
+        opts: list[dict[str, Any] | None] = []
+        firsts = np.concatenate([[0], np.cumsum(self._per_swarm)[:-1]])
+        for k in range(b):
+            slot = int(firsts[k])
+            given = self._seeds[slot] if self._seeds else None
+            seeds.append(given if given is not None else int(self._seed_rng.integers(2**31 - 1)))
+            opts.append(dict(self._options[slot]) if self._options else None)
+        self.batch.reset(seeds, opts)
+        self._after_reset()
+
+    def _after_reset(self) -> None:
+        ctrl = self.batch.controlled
+        counts = ctrl.sum(axis=1)
+        if not np.array_equal(counts, self._per_swarm):
+            k = int(np.flatnonzero(counts != self._per_swarm)[0])
             raise ValueError(
-                f"env {k}: {len(names)} controlled agents after reset, the VecEnv "
-                f"has {len(self._slots[k])} slots for it"
+                f"env {k}: {int(counts[k])} controlled agents after reset, the VecEnv "
+                f"has {int(self._per_swarm[k])} slots for it"
             )
-        self._slots[k] = names
-        lo = self._offsets[k]
-        for j, name in enumerate(names):
-            self._obs[lo + j] = obs[name]
-        self._dead[lo : lo + len(names)] = False
-        self._returns[lo : lo + len(names)] = 0.0
-        self._lengths[lo : lo + len(names)] = 0
-        slot_infos = [dict(infos[name]) for name in names]
-        self.reset_infos[lo : lo + len(names)] = slot_infos
-        return slot_infos
+        self._slot_flat = np.flatnonzero(ctrl.ravel())
+        obs = self.batch.observe()
+        self._obs[:] = obs.reshape(-1, self.batch.obs_dim)[self._slot_flat]
+        self._dead[:] = False
+        self._slot_returns[:] = 0.0
+        self._slot_lengths = 0
 
-    def reset(self) -> np.ndarray:
-        """Reset every environment; ``(num_slots, obs_dim)`` float32 observations.
+    def reset(self) -> np.ndarray:  # type: ignore[override]
+        """Reset every swarm; ``(num_slots, obs_dim)`` float32 observations.
 
         Seeds from :meth:`seed` and options from :meth:`set_options` apply to this reset only
-        (an environment takes those of its first slot), as in SB3's ``DummyVecEnv``;
-        ``reset_infos`` holds each slot's info.
+        (a swarm takes those of its first slot), as in SB3's ``DummyVecEnv``; ``reset_infos``
+        holds each slot's info.
         """
-        for k in range(len(self.envs)):
-            first = self._offsets[k]
-            if self._seeds[first] is not None:
-                self._pending_seed[k] = self._seeds[first]
-            self._reset_env(k, dict(self._options[first]) or None)
+        if self._fresh and all(s is None for s in self._seeds) and not any(self._options):
+            self._after_reset()
+        else:
+            self._reset_swarms()
+        self._fresh = False
         self._reset_seeds()
         self._reset_options()
+        self.reset_infos = self._slot_info_dicts()
         return self._obs.copy()
+
+    def slot_infos(self) -> dict[str, np.ndarray]:
+        """Per-slot info arrays now: the batch infos (see :class:`SwarmCoverBatchEnv`) per slot."""
+        infos = batch_infos(self.batch)
+        return {
+            key: value.reshape(-1, *value.shape[2:])[self._slot_flat]
+            for key, value in infos.items()
+        }
+
+    def _slot_info_dicts(self) -> list[dict[str, Any]]:
+        arrays = self.slot_infos()
+        return [{k: v[i] for k, v in arrays.items()} for i in range(self.num_envs)]
 
     def step_async(self, actions: np.ndarray) -> None:
         """Store ``(num_slots, n)`` actions for :meth:`step_wait`.
@@ -131,16 +166,12 @@ class SwarmCoverVecEnv(VecEnv):
         Raises
         ------
         ValueError
-            On a wrong shape.
+            On a wrong shape, dtype or non-finite values.
         """
-        arr = np.asarray(actions, dtype=np.float64)
-        expected = (self.num_envs, *self.action_space.shape)
-        if arr.shape != expected:
-            raise ValueError(f"actions must have shape {expected}, got {arr.shape}")
-        self._actions = arr
+        self._actions = check_actions(actions, (self.num_envs, *self.action_space.shape))
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
-        """Step every environment with the stored actions; auto-reset finished ones.
+        """Step every swarm with the stored actions; reset them at the horizon.
 
         Raises
         ------
@@ -149,101 +180,79 @@ class SwarmCoverVecEnv(VecEnv):
         """
         if self._actions is None:
             raise ValueError("step_wait() without step_async(): call step(actions)")
-        rewards = np.zeros(self.num_envs, dtype=np.float32)
-        dones = np.zeros(self.num_envs, dtype=bool)
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for k, env in enumerate(self.envs):
-            lo = self._offsets[k]
-            names = self._slots[k]
-            live = set(env.agents)
-            controlled = env.controlled
-            actions = {}
-            for j, name in enumerate(names):
-                if name in live and controlled[env.agent_index[name]]:
-                    actions[name] = self._actions[lo + j].astype(np.float32)
-            obs, rew, terms, truncs, env_infos = env.step(actions)
-            episode_over = not env.agents
-            still = env.controlled
-            for j, name in enumerate(names):
-                slot = lo + j
-                if self._dead[slot]:
-                    self._obs[slot] = 0.0
-                    infos[slot] = {"dead": True}
-                    continue
-                rewards[slot] = rew.get(name, 0.0)
-                self._returns[slot] += rewards[slot]
-                self._lengths[slot] += 1
-                info = dict(env_infos.get(name, {}))
-                lost = terms.get(name, False) or not still[env.agent_index[name]]
-                if episode_over or lost:
-                    dones[slot] = True
-                    info["episode"] = self._episode_stats(env, slot)
-                    info["terminal_observation"] = obs.get(name, np.zeros_like(self._obs[slot]))
-                    info["TimeLimit.truncated"] = bool(truncs.get(name, False)) and not bool(
-                        terms.get(name, False)
-                    )
-                    if not episode_over:
-                        self._dead[slot] = True
-                        self._obs[slot] = 0.0
-                else:
-                    self._obs[slot] = obs[name]
-                infos[slot] = info
-            if episode_over:
-                self._reset_env(k)
+        batch = self.batch
+        full = np.zeros((batch.n_envs * batch.n_agents, batch.dim))
+        full[self._slot_flat] = self._actions
         self._actions = None
-        return self._obs.copy(), rewards, dones, infos
-
-    def _episode_stats(self, env: SwarmCoverEnv, slot: int) -> dict[str, float]:
-        team = env.team_metrics()
-        initial = env.initial_coverage_cost
-        return {
-            "r": float(self._returns[slot]),
-            "l": int(self._lengths[slot]),
-            "t": round(time.perf_counter() - self._started, 6),
-            "rate": float(team["convergence_rate"]),
-            "coverage": float(team["coverage_cost"] / initial) if initial else float("nan"),
-        }
+        obs, rewards, terminated, over = batch.step(full.reshape(batch.n_envs, batch.n_agents, -1))
+        slot_obs = obs.reshape(-1, batch.obs_dim)[self._slot_flat]
+        live = ~self._dead
+        slot_rewards = np.where(live, rewards.ravel()[self._slot_flat], 0.0)
+        self._slot_returns += slot_rewards
+        self._slot_lengths += 1
+        still = batch.controlled.ravel()[self._slot_flat]
+        lost = live & (terminated.ravel()[self._slot_flat] | ~still)
+        dones = lost | (live & over)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for slot in np.flatnonzero(self._dead):
+            infos[slot] = {"dead": True}
+        if dones.any():
+            rates = batch.convergence_rates()
+            coverage = batch.coverage_costs() / batch.initial_coverage_costs
+            swarm = self._slot_flat // batch.n_agents
+            wall = round(time.perf_counter() - self._wall, 6)
+            term = terminated.ravel()[self._slot_flat]
+            for slot in np.flatnonzero(dones):
+                infos[slot] = {
+                    "episode": {
+                        "r": float(self._slot_returns[slot]),
+                        "l": int(self._slot_lengths),
+                        "t": wall,
+                        "rate": float(rates[swarm[slot]]),
+                        "coverage": float(coverage[swarm[slot]]),
+                    },
+                    "terminal_observation": slot_obs[slot].copy(),
+                    "TimeLimit.truncated": bool(over) and not bool(term[slot]),
+                }
+        if not over:
+            self._dead |= lost
+        slot_obs[self._dead] = 0.0
+        self._obs[:] = slot_obs
+        if over:
+            self._reset_swarms()
+        return self._obs.copy(), slot_rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:
-        """Close every environment."""
-        for env in self.envs:
-            env.close()
+        """Nothing to release."""
 
     # VecEnv plumbing -------------------------------------------------------------------
-    def _env_of(self, indices: VecEnvIndices) -> list[SwarmCoverEnv]:
-        slots = (
-            range(self.num_envs)
-            if indices is None
-            else ([indices] if isinstance(indices, int) else list(indices))
-        )
-        return [self.envs[int(np.searchsorted(self._offsets, s, side="right") - 1)] for s in slots]
+    def _indices(self, indices: Any) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
 
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """Attribute of the environment behind each slot."""
-        return [getattr(env, attr_name) for env in self._env_of(indices)]
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        """The attribute of the batch (or of this VecEnv) for each slot."""
+        holder = self.batch if hasattr(self.batch, attr_name) else self
+        value = getattr(holder, attr_name)
+        return [value for _ in self._indices(indices)]
 
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """Set an attribute on the environments behind the slots."""
-        for env in {id(e): e for e in self._env_of(indices)}.values():
-            setattr(env, attr_name, value)
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        """Set an attribute on the batch."""
+        setattr(self.batch, attr_name, value)
 
     def env_method(
-        self,
-        method_name: str,
-        *method_args: Any,
-        indices: VecEnvIndices = None,
-        **method_kwargs: Any,
+        self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any
     ) -> list[Any]:
-        """Call a method of the environment behind each slot."""
-        return [
-            getattr(env, method_name)(*method_args, **method_kwargs)
-            for env in self._env_of(indices)
-        ]
+        """Call a method of the batch once; its result is repeated for each slot."""
+        result = getattr(self.batch, method_name)(*method_args, **method_kwargs)
+        return [result for _ in self._indices(indices)]
 
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
         """No gymnasium wrappers are used inside: False for every slot."""
-        return [False for _ in self._env_of(indices)]
+        return [False for _ in self._indices(indices)]
 
     def slot_agents(self) -> Sequence[tuple[int, str]]:
-        """``(env index, agent name)`` of every slot, in slot order."""
-        return [(k, name) for k, names in enumerate(self._slots) for name in names]
+        """``(swarm index, agent name)`` of every slot, in slot order."""
+        n = self.batch.n_agents
+        return [(int(f // n), f"uas_{int(f % n)}") for f in self._slot_flat]

@@ -414,7 +414,7 @@ def test_coverage_credit_is_the_difference_reward_of_the_lloyd_cost(seed, n_agen
     """C_i = H_{−i} − H by brute force, and an agent moving alone earns exactly −ΔH."""
     from swarm_cover_env.core.metrics import coverage_cost
     from swarm_cover_env.core.zones import Disc
-    from swarm_cover_env.observations import StepFrame
+    from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
 
     rng = np.random.default_rng(seed)
     positions = np.zeros((n_agents, 3))
@@ -423,19 +423,23 @@ def test_coverage_credit_is_the_difference_reward_of_the_lloyd_cost(seed, n_agen
     zone = Disc(center=np.zeros(2), radius=6.0)
     alive = np.ones(n_agents, dtype=bool)
 
+    target_set = TargetSet([targets])
+
     def frame(pos: np.ndarray) -> StepFrame:
-        return StepFrame(pos, alive, 2, zone, 0.1, targets)
+        coverage = CoverageTracker(target_set, n_agents)
+        return StepFrame(pos[None], alive[None], 2, [zone], 0.1, target_set, coverage)
 
     before = frame(positions)
+    credit, cost = before.coverage_credit[0], before.coverage_cost[0]
     for i in range(n_agents):
         without = coverage_cost(np.delete(positions, i, axis=0), targets)
-        assert before.coverage_credit[i] == pytest.approx(without - before.coverage_cost, abs=1e-9)
+        assert credit[i] == pytest.approx(without - cost, abs=1e-9)
     mover %= n_agents
     moved = positions.copy()
     moved[mover, :2] += step
     after = frame(moved)
-    gain = after.coverage_credit[mover] - before.coverage_credit[mover]
-    assert gain == pytest.approx(before.coverage_cost - after.coverage_cost, abs=1e-9)
+    gain = after.coverage_credit[0, mover] - credit[mover]
+    assert gain == pytest.approx(cost - after.coverage_cost[0], abs=1e-9)
 
 
 def test_coverage_credit_reward_is_off_by_default_and_pays_each_agent_its_marginal_gain():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from swarm_cover_env.env import SwarmCoverEnv
 from swarm_cover_env.vector import SwarmCoverVecEnv
 
 
@@ -46,7 +47,6 @@ def test_same_seed_same_transitions():
 def test_lost_agent_becomes_a_dead_slot():
     vec = SwarmCoverVecEnv(n_envs=1, seed=0, scenario="small", faults=("freeze:1@0.5",))
     vec.reset()
-    env = vec.envs[0]
     seen_done = False
     for _ in range(10):
         _, _, dones, infos = vec.step(np.zeros((vec.num_envs, 2)))
@@ -59,7 +59,8 @@ def test_lost_agent_becomes_a_dead_slot():
     obs, rewards, dones, infos = vec.step(np.zeros((vec.num_envs, 2)))
     assert infos[slot] == {"dead": True} and rewards[slot] == 0 and not dones[slot]
     assert np.all(obs[slot] == 0)
-    assert vec.slot_agents()[slot][1] == f"uas_{int(env.faults.agents[0])}"
+    faulty = vec.batch.running().schedules[0].agents
+    assert vec.slot_agents()[slot][1] == f"uas_{int(faulty[0])}"
 
 
 def test_ppo_runs_on_the_vecenv():
@@ -80,13 +81,13 @@ def test_reset_uses_set_options_and_seeds_and_fills_reset_infos():
     vec.reset()
     assert len(vec.reset_infos) == vec.num_envs
     assert all(info["controlled"] and info["fault"] == -1 for info in vec.reset_infos)
-    envs = vec.envs
-    assert all(len(env.faults.agents) == 2 for env in envs)
-    expected = SwarmCoverVecEnv(n_envs=1, seed=0, scenario="small").envs[0]
+    schedules = vec.batch.running().schedules
+    assert all(len(s.agents) == 2 for s in schedules)
+    expected = SwarmCoverEnv(scenario="small")
     expected.reset(seed=11, options={"formation_seed": 5})
-    np.testing.assert_array_equal(envs[0].scenario.positions, expected.scenario.positions)
+    np.testing.assert_array_equal(vec.batch.scenarios[0].positions, expected.scenario.positions)
     vec.reset()  # options apply to one reset only, as in DummyVecEnv
-    assert all(len(env.faults.agents) == 0 for env in envs)
+    assert all(len(s.agents) == 0 for s in vec.batch.running().schedules)
 
 
 def test_unseeded_vecenvs_do_not_replay_seed_zero():

@@ -152,6 +152,8 @@ class Episode:
     faults
         Extra fault specs (FaultSpec, dict or text), applied to every swarm after the scenario's
         own static uncooperative agents. Drawn agents come from each swarm's generator.
+    swarm_faults
+        Instead of ``faults``: one such list per swarm.
     rngs
         One generator per swarm (fault draws, drift directions, random walks); default
         ``np.random.default_rng(0)`` for each.
@@ -173,7 +175,8 @@ class Episode:
     Raises
     ------
     ValueError
-        If the scenarios differ in size, dimension or altitude, ``rngs`` has the wrong length,
+        If the scenarios differ in size, dimension or altitude, ``rngs`` or ``swarm_faults``
+        has the wrong length,
         a fault names an agent that cannot be faulty, or a network cannot be built.
     """
 
@@ -183,6 +186,7 @@ class Episode:
         config: EpisodeConfig | None = None,
         *,
         faults: Any = (),
+        swarm_faults: Sequence[Any] | None = None,
         rngs: Sequence[np.random.Generator] | None = None,
     ) -> None:
         scens = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
@@ -209,14 +213,20 @@ class Episode:
         self.rngs = list(rngs)
         self.n_envs, self.n_agents, self.dim = len(scens), first.n_agents, first.dim
         self.altitude = first.altitude
-        specs = _as_specs(faults)
+        if swarm_faults is not None and len(swarm_faults) != len(scens):
+            raise ValueError(f"swarm_faults must hold {len(scens)} lists, got {len(swarm_faults)}")
+        specs = (
+            [_as_specs(f) for f in swarm_faults]
+            if swarm_faults is not None
+            else [_as_specs(faults)] * len(scens)
+        )
         self.nominal_roles = np.stack(
             [
                 build_dnn(s.positions, s.target_center, (), mode=self.config.mode).roles
                 for s in scens
             ]
         )
-        self.schedules = [self._schedule(k, scen, specs) for k, scen in enumerate(scens)]
+        self.schedules = [self._schedule(k, scen, specs[k]) for k, scen in enumerate(scens)]
         self._known = [sched.known_agents(0.0) for sched in self.schedules]
         self._flagged = [np.zeros(0, dtype=np.int64) for _ in scens]
         self._held: list[dict[int, np.ndarray]] = [{} for _ in scens]  # flagged, holding still

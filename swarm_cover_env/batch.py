@@ -1,0 +1,513 @@
+"""The array engine behind every environment front: B swarms of one EnvConfig, stepped together.
+
+:class:`SwarmBatch` adapts one :class:`~swarm_cover_env.core.episode.Episode` of B swarms to
+the environment's semantics (actions, observations, rewards, terminations, infos) as arrays over
+``(B, N)``, with no Python loop over agents and none over swarms on the step path (faults and
+re-planning touch only the swarms they concern). Three fronts use it:
+
+* :class:`~swarm_cover_env.env.SwarmCoverEnv`, the PettingZoo env, with B = 1;
+* :class:`~swarm_cover_env.vector.SwarmCoverBatchEnv`, the array API ``(B, N, ...)``;
+* :class:`~swarm_cover_env.vector.SwarmCoverVecEnv`, the SB3 VecEnv (one slot per controlled
+  agent).
+
+Because they run this one code, B swarms stepped together equal B single envs on the same
+seeds, bit for bit. All B swarms share the clock, so they start and end their episodes together
+(the horizon is fixed); a swarm whose agents are all lost waits for the others.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from swarm_cover_env.actions import ActionMap
+from swarm_cover_env.config import EnvConfig, config_from_kwargs
+from swarm_cover_env.core.episode import Episode
+from swarm_cover_env.core.faults import FAULT_MODES
+from swarm_cover_env.core.registry import make_scenario
+from swarm_cover_env.core.roles import Role
+from swarm_cover_env.core.scenarios import Scenario
+from swarm_cover_env.core.transport import TransportNetwork, quintic
+from swarm_cover_env.observations import (
+    OBS_BOUND,
+    CoverageTracker,
+    Observer,
+    StepFrame,
+    TargetSet,
+)
+from swarm_cover_env.rewards import RewardModel
+
+__all__ = ["NO_FAULT", "SwarmBatch", "SwarmCoverBatchEnv"]
+
+NO_FAULT = -1  # fault code of a healthy agent
+
+
+class SwarmBatch:
+    """B swarms of one :class:`~swarm_cover_env.config.EnvConfig` as arrays.
+
+    Parameters
+    ----------
+    config
+        The environment's configuration (every swarm uses it).
+    n_envs
+        B >= 1.
+    max_cycles
+        Steps before truncation (default ``config.max_steps``).
+
+    Attributes
+    ----------
+    dim, n_agents, obs_dim, state_size
+        n, N, D and the size of the global state.
+    episode
+        The running :class:`~swarm_cover_env.core.episode.Episode` (None before reset).
+    scenarios
+        The B scenarios of the episode.
+    alive
+        ``(B, N)`` bool, agents not terminated.
+    step_count
+        Steps since reset.
+
+    Raises
+    ------
+    ValueError
+        If ``n_envs`` < 1.
+    """
+
+    def __init__(self, config: EnvConfig, n_envs: int = 1, max_cycles: int | None = None) -> None:
+        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
+            raise ValueError(f"n_envs must be a whole number >= 1, got {n_envs!r}")
+        self.config = config
+        self.n_envs = int(n_envs)
+        self.max_cycles = config.max_steps if max_cycles is None else int(max_cycles)
+        probe = self.make_scenario(0)
+        self.dim, self.n_agents = probe.dim, probe.n_agents
+        self.observer = Observer(
+            config.observation, self.dim, self.n_agents, config.lam, config.mission_time
+        )
+        self.reward_model = RewardModel(config.reward, config.max_steps)
+        self.obs_dim = self.observer.size
+        self.state_size = self.observer.state_size
+        self.episode: Episode | None = None
+        self.rngs = [np.random.default_rng() for _ in range(self.n_envs)]
+
+    def make_scenario(self, seed: int) -> Scenario:
+        """The configured scenario for formation seed ``seed``."""
+        scen = self.config.scenario
+        if isinstance(scen, Scenario):
+            return scen
+        return make_scenario(scen, seed=seed, **self.config.scenario_overrides)
+
+    # Episode -----------------------------------------------------------------------------
+    def reset(
+        self,
+        seeds: Sequence[int | None] | None = None,
+        options: Sequence[dict[str, Any] | None] | None = None,
+    ) -> np.ndarray:
+        """Start an episode in every swarm; ``(B, N, D)`` float32 observations.
+
+        Parameters
+        ----------
+        seeds
+            Per swarm: seeds its generator (formation, fault draws, random walks); None keeps
+            drawing from the current one.
+        options
+            Per swarm: ``{"faults": [spec, ...]}`` replaces the configured faults for this
+            episode; ``{"formation_seed": s}`` fixes the formation. Other keys are ignored.
+
+        Raises
+        ------
+        ValueError
+            On bad fault specs, a negative or non-integer formation seed, a formation of
+            another size, or sequences of the wrong length.
+        """
+        B = self.n_envs
+        seeds = [None] * B if seeds is None else list(seeds)
+        opts = [dict(o or {}) for o in ([None] * B if options is None else options)]
+        if len(seeds) != B or len(opts) != B:
+            raise ValueError(
+                f"seeds and options must have {B} entries, got {len(seeds)}, {len(opts)}"
+            )
+        for b, seed in enumerate(seeds):
+            if seed is not None:
+                self.rngs[b] = np.random.default_rng(seed)
+        scenarios = [self._scenario(b, opts[b]) for b in range(B)]
+        faults = [opts[b].get("faults", self.config.faults) for b in range(B)]
+        self.scenarios = scenarios
+        self.episode = Episode(
+            scenarios, self.config.episode_config(), swarm_faults=faults, rngs=self.rngs
+        )
+        self.step_count = 0
+        self.alive = np.ones((B, self.n_agents), dtype=bool)
+        centers = np.stack([s.zone.center for s in scenarios])
+        self.scale = np.array(
+            [float(np.max(np.linalg.norm(s.positions - s.zone.center, axis=1))) for s in scenarios]
+        )
+        self.action_map = ActionMap(self.config.action, centers, self.scale)
+        self.targets = TargetSet([s.targets for s in scenarios])
+        self.coverage = CoverageTracker(self.targets, self.n_agents)
+        self.observer.reset(self.targets, centers, self.scale)
+        self._networks_seen: list[TransportNetwork] = []
+        self.frame = self._new_frame()
+        credit = self.frame.coverage_credit if self.config.reward.coverage_credit > 0 else None
+        self.reward_model.reset(self.frame.coverage_cost, credit)
+        self.last_actions = np.zeros((B, self.n_agents, self.dim))
+        return self.observe()
+
+    def _scenario(self, b: int, options: dict[str, Any]) -> Scenario:
+        if "formation_seed" in options:
+            formation_seed = options["formation_seed"]
+            if isinstance(formation_seed, bool) or not isinstance(formation_seed, int | np.integer):
+                raise ValueError(f"formation_seed must be an integer, got {formation_seed!r}")
+            if formation_seed < 0:
+                raise ValueError(f"formation_seed must be >= 0, got {formation_seed}")
+        elif self.config.randomize_formation and not isinstance(self.config.scenario, Scenario):
+            formation_seed = int(self.rngs[b].integers(2**31 - 1))
+        else:
+            formation_seed = 0
+        scenario = self.make_scenario(int(formation_seed))
+        if scenario.n_agents != self.n_agents:
+            raise ValueError(
+                f"formation seed {formation_seed} gave {scenario.n_agents} agents,"
+                f" the env has {self.n_agents}"
+            )
+        return scenario
+
+    def running(self) -> Episode:
+        """The episode; raises ValueError before the first reset."""
+        if self.episode is None:
+            raise ValueError("no episode is running: call reset() first")
+        return self.episode
+
+    def _new_frame(self) -> StepFrame:
+        return StepFrame(
+            self.running().sim.positions,
+            self.alive,
+            self.dim,
+            [s.zone for s in self.scenarios],
+            self.config.reward.margin,
+            self.targets,
+            self.coverage,
+        )
+
+    # State -------------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Mission time (s)."""
+        return self.running().t
+
+    @property
+    def roles(self) -> np.ndarray:
+        """``(B, N)`` current role codes (active faulty agents count as uncooperative)."""
+        return self.running().roles()
+
+    @property
+    def controlled(self) -> np.ndarray:
+        """``(B, N)`` bool, agents whose actions drive them (cooperative, healthy, alive)."""
+        return (self.roles == Role.COOPERATIVE) & self.alive
+
+    def beta(self) -> np.ndarray:
+        """``(B,)`` the weight schedule β(t) of each swarm's current network."""
+        nets = self.running().networks
+        t0 = np.array([net.t0 for net in nets])
+        tf = np.array([net.tf for net in nets])
+        return quintic(self.time, t0, tf)
+
+    def mentors(self) -> np.ndarray:
+        """``(B, N, n+1)`` mentor indices of the current networks (-1 where none)."""
+        nets = self.running().networks
+        if len(self._networks_seen) != len(nets) or any(
+            a is not b for a, b in zip(self._networks_seen, nets, strict=True)
+        ):
+            self._mentors = np.stack([net.mentors for net in nets])
+            self._networks_seen = list(nets)
+        return self._mentors
+
+    def reference(self) -> np.ndarray:
+        """``(B, N, 3)`` DNN reference from the positions mentees see (stale broadcasts too)."""
+        return self.running().sim.desired_positions()
+
+    def positions(self) -> np.ndarray:
+        """``(B, N, n)`` copy of the actual positions (m), planar missions x-y only."""
+        return self.running().sim.positions[..., : self.dim].copy()
+
+    def reference_actions(self) -> np.ndarray:
+        """``(B, N, n)`` float32 actions reproducing the DNN reference (clipped to [-1, 1])."""
+        ref = self.reference()[..., : self.dim]
+        return self.action_map.actions(ref, self.positions(), ref)
+
+    def action_for_desired(self, desired: np.ndarray) -> np.ndarray:
+        """``(B, N, n)`` float32 actions that command ``desired (B, N, n)`` positions.
+
+        Raises
+        ------
+        ValueError
+            If ``desired`` has the wrong shape or is not finite.
+        """
+        want = np.asarray(desired, dtype=np.float64)
+        shape = (self.n_envs, self.n_agents, self.dim)
+        if want.shape != shape or not np.all(np.isfinite(want)):
+            raise ValueError(f"desired must be a finite {shape} array, got shape {want.shape}")
+        ref = self.reference()[..., : self.dim]
+        return self.action_map.actions(want, self.positions(), ref)
+
+    def fault_codes(self) -> np.ndarray:
+        """``(B, N)`` int64 active fault mode (index in ``FAULT_MODES``), NO_FAULT for none."""
+        codes = np.full((self.n_envs, self.n_agents), NO_FAULT, dtype=np.int64)
+        for b, sched in enumerate(self.running().schedules):
+            if len(sched.agents):  # only swarms with faults
+                modes = np.array([FAULT_MODES.index(m) for m in sched.modes], dtype=np.int64)
+                codes[b, sched.agents[sched.active]] = modes[sched.active]
+        return codes
+
+    def detected(self) -> np.ndarray:
+        """``(B, N)`` bool, flagged by online detection."""
+        out = np.zeros((self.n_envs, self.n_agents), dtype=bool)
+        episode = self.running()
+        if episode.detector is not None:
+            for b in range(self.n_envs):
+                out[b, episode.flagged(b)] = True
+        return out
+
+    # Step --------------------------------------------------------------------------------
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Advance one control period with ``(B, N, n)`` actions (already clipped, finite).
+
+        Actions of agents not controlled are ignored. Returns ``(observations (B, N, D),
+        rewards (B, N), terminated (B, N), truncated)``: ``terminated`` marks agents that crashed
+        in this step (their observation is their last), ``truncated`` that the horizon is
+        reached. Rows of agents lost earlier are zeros.
+        """
+        episode = self.running()
+        ctrl = self.controlled
+        actions = np.where(ctrl[..., None], actions, 0.0)  # ignored, and costing no effort
+        self.last_actions = actions
+        reference = self.reference()
+        desired = reference.copy()
+        commanded = self.action_map.desired(actions, self.positions(), reference[..., : self.dim])
+        desired[..., : self.dim] = np.where(ctrl[..., None], commanded, reference[..., : self.dim])
+        episode.step(desired)
+        self.step_count += 1
+        crashed = episode.crashed()
+        newly = crashed & self.alive
+        self.frame = self._new_frame()
+        rewards = self.reward_model(self.frame, actions, self.controlled)
+        obs = self.observe()
+        self.alive = self.alive & ~crashed
+        if newly.any():
+            self.frame = self._new_frame()
+        return obs, rewards, newly, self.step_count >= self.max_cycles
+
+    def observe(self) -> np.ndarray:
+        """``(B, N, D)`` float32 observations of the current frame."""
+        sim = self.running().sim
+        return self.observer.observe(
+            self.frame,
+            sim.state,
+            sim.config.params,
+            self.mentors(),
+            self.roles,
+            self.time,
+            self.beta(),
+        )
+
+    def state(self) -> np.ndarray:
+        """``(B, state_size)`` global states: agents' position, velocity and role; τ, β."""
+        sim = self.running().sim
+        return self.observer.global_state(
+            sim.positions, sim.velocities, self.roles, self.time, self.beta()
+        )
+
+    def convergence_rates(self) -> np.ndarray:
+        """``(B,)`` share of cooperative agents (current DNN, not faulty) in the zone."""
+        episode = self.running()
+        inside = self.frame.inside
+        rates = np.ones(self.n_envs)
+        for b, net in enumerate(episode.networks):
+            coop = np.setdiff1d(net.cooperative, episode.active_faulty(b))
+            if len(coop):
+                rates[b] = float(inside[b, coop].mean())
+        return rates
+
+    def coverage_costs(self) -> np.ndarray:
+        """``(B,)`` current Lloyd costs (m²); H_0 for a swarm with no live agent."""
+        cost = self.frame.coverage_cost
+        return np.where(np.isnan(cost), self.reward_model.initial_cost, cost)
+
+    @property
+    def initial_coverage_costs(self) -> np.ndarray:
+        """``(B,)`` Lloyd costs H_0 at reset (m²)."""
+        return self.reward_model.initial_cost.copy()
+
+
+def batch_infos(batch: SwarmBatch) -> dict[str, np.ndarray]:
+    """Per-agent info arrays ``(B, N, ...)`` now: masks, roles, faults, flags, DNN actions."""
+    roles = batch.roles
+    return {
+        "controlled": (roles == Role.COOPERATIVE) & batch.alive,
+        "alive": batch.alive.copy(),
+        "role": roles.astype(np.int64),
+        "fault": batch.fault_codes(),
+        "detected": batch.detected(),
+        "reference_action": batch.reference_actions(),
+    }
+
+
+def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
+    arr = np.asarray(actions)
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"actions must be numeric, got dtype {arr.dtype}")
+    arr = arr.astype(np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"actions must have shape {shape}, got {arr.shape}")
+    finite = np.isfinite(arr).reshape(len(arr), -1).all(axis=1)
+    if not finite.all():
+        raise ValueError(f"actions are not finite at index {int(np.argmin(finite))}")
+    return np.clip(arr, -1.0, 1.0)
+
+
+def _seed_list(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
+    if seed is None:
+        return [None] * n
+    if isinstance(seed, int | np.integer):
+        return [int(seed) + b for b in range(n)]
+    seeds = list(seed)
+    if len(seeds) != n:
+        raise ValueError(f"seed must be an int or {n} seeds, got {len(seeds)}")
+    return seeds
+
+
+class SwarmCoverBatchEnv:
+    """B swarms as arrays: ``reset() -> (B, N, D)``, ``step((B, N, n)) -> (B, N, ...)``.
+
+    Parameters
+    ----------
+    n_envs
+        B >= 1.
+    config
+        :class:`~swarm_cover_env.config.EnvConfig` (and/or its fields as keywords).
+    max_cycles
+        Steps per episode (default ``config.max_steps``).
+
+    Attributes
+    ----------
+    single_observation_space, single_action_space
+        One agent's spaces (those of :class:`~swarm_cover_env.env.SwarmCoverEnv`).
+    observation_space, action_space
+        ``(B, N, D)`` and ``(B, N, n)`` boxes.
+    batch
+        The :class:`~swarm_cover_env.batch.SwarmBatch` (scenarios, episode, metrics).
+
+    Notes
+    -----
+    ``step`` returns ``obs (B, N, D) float32, rewards (B, N) float64, terminated (B, N) bool,
+    truncated (B, N) bool, infos``. ``infos`` is a dict of arrays: ``controlled`` and
+    ``alive`` ``(B, N)`` (the masks for the next action: only controlled agents' actions are
+    used), ``role``, ``fault`` ``(B, N)`` int64, ``detected`` ``(B, N)`` bool,
+    ``reference_action`` ``(B, N, n)`` float32 (the DNN transport). Auto-reset is same-step
+    (Gymnasium's ``AutoresetMode.SAME_STEP``): at the horizon the returned observations are
+    the new episode's, and ``infos["final_obs"]``, ``infos["final_info"]`` and
+    ``infos["episode"]`` (``r`` ``(B, N)`` returns, ``l`` length, ``rate`` and ``coverage``
+    ``(B,)``) describe the one that ended. A terminated agent's row is zeros afterwards.
+
+    Raises
+    ------
+    ValueError
+        If ``n_envs`` < 1, or as :class:`~swarm_cover_env.config.EnvConfig`.
+    """
+
+    metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.SAME_STEP}  # noqa: RUF012 - Gymnasium's convention
+
+    def __init__(
+        self,
+        n_envs: int = 1,
+        config: EnvConfig | None = None,
+        max_cycles: int | None = None,
+        **fields: Any,
+    ) -> None:
+        self.config = config_from_kwargs(config, fields)
+        self.batch = SwarmBatch(self.config, n_envs, max_cycles)
+        self.num_envs = self.batch.n_envs
+        b, n_agents, d, n = self.num_envs, self.batch.n_agents, self.batch.obs_dim, self.batch.dim
+        self.single_observation_space = gymnasium.spaces.Box(
+            -OBS_BOUND, OBS_BOUND, (d,), np.float32
+        )
+        self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (n,), np.float32)
+        self.observation_space = gymnasium.spaces.Box(
+            -OBS_BOUND, OBS_BOUND, (b, n_agents, d), np.float32
+        )
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (b, n_agents, n), np.float32)
+        self._returns = np.zeros((b, n_agents))
+        self._next_seeds: list[int | None] = [None] * b
+        self._started = False
+
+    def reset(
+        self,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | Sequence[dict[str, Any] | None] | None = None,
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Start an episode in every swarm.
+
+        Parameters
+        ----------
+        seed
+            An int seeds swarm b with ``seed + b``; or one seed per swarm; None continues each
+            swarm's generator.
+        options
+            One dict for every swarm or one per swarm (``faults``, ``formation_seed``, as in
+            :meth:`SwarmCoverEnv.reset <swarm_cover_env.env.SwarmCoverEnv.reset>`).
+
+        Raises
+        ------
+        ValueError
+            On sequences of the wrong length, or as the single env's reset.
+        """
+        b = self.num_envs
+        opts = [options] * b if options is None or isinstance(options, dict) else list(options)
+        obs = self.batch.reset(_seed_list(seed, b), opts)
+        self._returns[:] = 0.0
+        self._started = True
+        return obs, self.infos()
+
+    def infos(self) -> dict[str, np.ndarray]:
+        """The per-agent info arrays of the current step (see the class notes)."""
+        return batch_infos(self.batch)
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Advance every swarm one control period; auto-reset at the horizon.
+
+        Raises
+        ------
+        ValueError
+            Before :meth:`reset`, or on actions of the wrong shape, dtype or non-finite values.
+        """
+        if not self._started:
+            raise ValueError("step() before reset(): call reset() first")
+        batch = self.batch
+        acts = check_actions(actions, self.action_space.shape)
+        was_alive = batch.alive.copy()
+        obs, rewards, terminated, done = batch.step(acts)
+        rewards = np.where(was_alive, rewards, 0.0)
+        self._returns += rewards
+        truncated = np.broadcast_to(done, terminated.shape) & was_alive & ~terminated
+        infos: dict[str, Any] = self.infos()
+        if done:
+            infos["final_obs"] = obs
+            infos["final_info"] = dict(infos)
+            infos["episode"] = {
+                "r": self._returns.copy(),
+                "l": np.full(self.num_envs, batch.step_count),
+                "rate": batch.convergence_rates(),
+                "coverage": batch.coverage_costs() / batch.initial_coverage_costs,
+            }
+            obs, fresh = self.reset(self._next_seeds)
+            self._next_seeds = [None] * self.num_envs
+            infos.update(fresh)
+        return obs, rewards, terminated, truncated.copy(), infos
+
+    def close(self) -> None:
+        """Nothing to release (no figures, no processes)."""

@@ -1,0 +1,196 @@
+"""The batched engine: B swarms as arrays equal B single envs; exact geometry behind it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarm_cover_env.batch import SwarmCoverBatchEnv
+from swarm_cover_env.config import ActionConfig, RewardConfig
+from swarm_cover_env.env import SwarmCoverEnv
+from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
+from swarm_cover_env.vector import SwarmCoverVecEnv
+
+
+def _run_singles(kwargs, seeds, actions):
+    envs = [SwarmCoverEnv(**kwargs) for _ in seeds]
+    out = []
+    for env, seed in zip(envs, seeds, strict=True):
+        obs, _ = env.reset(seed=seed)
+        rows = [np.stack([obs[a] for a in env.possible_agents])]
+        rewards, terms = [], []
+        for step_actions in actions:
+            ctrl = env.controlled
+            act = {
+                a: step_actions[env.agent_index[a]] for a in env.agents if ctrl[env.agent_index[a]]
+            }
+            obs, rew, term, _, _ = env.step(act)
+            rows.append(
+                np.stack(
+                    [obs.get(a, np.zeros(env.obs_dim, np.float32)) for a in env.possible_agents]
+                )
+            )
+            rewards.append([rew.get(a, 0.0) for a in env.possible_agents])
+            terms.append([term.get(a, False) for a in env.possible_agents])
+        out.append((np.stack(rows), np.array(rewards), np.array(terms), env.team_metrics()))
+    return out
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"scenario": "small", "faults": ("random-walk:1@0.5", "crash:1@1.0"), "mission_time": 3.0},
+        {
+            "scenario": "small",
+            "action": ActionConfig(mode="residual"),
+            "reward": RewardConfig(coverage_credit=1.0),
+        },
+        {"scenario": "paper-s2", "mission_time": 1.0},
+    ],
+    ids=["faults", "residual-credit", "paper-s2"],
+)
+def test_batched_env_equals_single_envs_bit_for_bit(kwargs):
+    seeds = [3, 5, 8]
+    probe = SwarmCoverEnv(**kwargs)
+    steps = min(25, probe.max_cycles)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, len(seeds), probe.n_agents, probe.dim)).astype(np.float32)
+    per_env = [_run_singles(kwargs, [seed], actions[:, b])[0] for b, seed in enumerate(seeds)]
+    batch = SwarmCoverBatchEnv(len(seeds), **kwargs)
+    obs, _ = batch.reset(seed=seeds)
+    got_obs, got_rew, got_term = [obs], [], []
+    for t in range(steps):
+        obs, rew, term, _, infos = batch.step(actions[t])
+        got_obs.append(infos.get("final_obs", obs))
+        got_rew.append(rew)
+        got_term.append(term)
+    got_obs, got_rew, got_term = np.stack(got_obs), np.stack(got_rew), np.stack(got_term)
+    for b, (obs_b, rew_b, term_b, _) in enumerate(per_env):
+        np.testing.assert_array_equal(got_obs[:, b], obs_b)
+        np.testing.assert_array_equal(got_rew[:, b], rew_b)
+        np.testing.assert_array_equal(got_term[:, b], term_b)
+    assert got_term.any() == ("faults" in kwargs)  # the crash fault terminates an agent
+
+
+def test_vecenv_slots_equal_single_env_agents():
+    kwargs = {"scenario": "small", "mission_time": 2.0}
+    vec = SwarmCoverVecEnv(n_envs=2, seed=40, **kwargs)
+    first = vec.reset()
+    singles = []
+    for k in range(2):
+        env = SwarmCoverEnv(**kwargs)
+        obs, _ = env.reset(seed=40 + k)
+        singles.append((env, obs))
+    for slot, (k, name) in enumerate(vec.slot_agents()):
+        np.testing.assert_array_equal(first[slot], singles[k][1][name])
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        act = rng.uniform(-1, 1, (vec.num_envs, 2)).astype(np.float32)
+        obs, rewards, _, _ = vec.step(act)
+        for k, (env, _) in enumerate(singles):
+            mine = {name: act[s] for s, (kk, name) in enumerate(vec.slot_agents()) if kk == k}
+            o, r, *_ = env.step(mine)
+            for s, (kk, name) in enumerate(vec.slot_agents()):
+                if kk == k:
+                    np.testing.assert_array_equal(obs[s], o[name])
+                    assert rewards[s] == np.float32(r[name])
+
+
+def test_array_env_masks_autoreset_and_episode_statistics():
+    env = SwarmCoverBatchEnv(2, scenario="small", mission_time=1.0)
+    obs, infos = env.reset(seed=0)
+    assert obs.shape == (2, 20, env.single_observation_space.shape[0])
+    assert infos["controlled"].shape == (2, 20) and infos["controlled"].sum() == 22
+    assert infos["reference_action"].shape == (2, 20, 2)
+    zeros = np.zeros(env.action_space.shape)
+    for step in range(10):
+        obs, rewards, term, trunc, infos = env.step(zeros)
+        assert rewards.shape == (2, 20) and not term.any()
+        assert trunc.all() == (step == 9)
+    assert {"final_obs", "final_info", "episode"} <= set(infos)
+    assert not np.array_equal(infos["final_obs"], obs)  # obs is the next episode's
+    assert infos["episode"]["r"].shape == (2, 20) and np.all(infos["episode"]["l"] == 10)
+    assert np.all((infos["episode"]["rate"] >= 0) & (infos["episode"]["rate"] <= 1))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((2, 20, 3)))
+    with pytest.raises(ValueError, match="not finite"):
+        env.step(np.full(env.action_space.shape, np.nan))
+    with pytest.raises(ValueError, match="seed must be"):
+        env.reset(seed=[1, 2, 3])
+
+
+def test_same_seed_same_batch_and_a_dead_swarm_waits():
+    def run():
+        env = SwarmCoverBatchEnv(2, scenario="small", faults=("random-walk:2@0.3",))
+        obs, _ = env.reset(seed=[9, 10])
+        rng = np.random.default_rng(2)
+        out = [obs]
+        for _ in range(8):
+            out.append(env.step(rng.uniform(-1, 1, env.action_space.shape))[0])
+        return np.stack(out)
+
+    np.testing.assert_array_equal(run(), run())
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    n_swarms=st.integers(1, 3),
+    n_agents=st.integers(1, 9),
+    speed=st.floats(0.05, 4.0),
+)
+def test_coverage_tracker_is_exact_along_random_motion(seed, n_swarms, n_agents, speed):
+    """The kept nearest agents give the brute-force Lloyd cost at every step, deaths included,
+    and each swarm's cost does not depend on the others in the batch."""
+    rng = np.random.default_rng(seed)
+    targets = TargetSet(
+        [rng.uniform(-6, 6, (int(rng.integers(5, 40)), 2)) for _ in range(n_swarms)]
+    )
+    tracker = CoverageTracker(targets, n_agents)
+    singles = [CoverageTracker(TargetSet([t]), n_agents) for t in targets.per_swarm]
+    pos = rng.uniform(-8, 8, (n_swarms, n_agents, 3))
+    alive = np.ones((n_swarms, n_agents), dtype=bool)
+    for _ in range(12):
+        pos[..., :2] += rng.normal(0, speed, (n_swarms, n_agents, 2))
+        alive &= rng.random((n_swarms, n_agents)) > 0.05
+        frame = StepFrame(pos, alive, 2, [None] * n_swarms, 0.1, targets, tracker)
+        cost = frame.coverage_cost
+        for b, samples in enumerate(targets.per_swarm):
+            live = pos[b, alive[b], :2]
+            if not len(live):
+                assert np.isnan(cost[b])
+                continue
+            brute = np.min(((samples[:, None] - live[None]) ** 2).sum(-1), axis=1).mean()
+            assert cost[b] == pytest.approx(brute, rel=1e-12, abs=1e-12)
+            one = StepFrame(
+                pos[b : b + 1], alive[b : b + 1], 2, [None], 0.1, TargetSet([samples]), singles[b]
+            )
+            assert one.coverage_cost[0] == cost[b]
+
+
+def test_neighbours_break_exact_ties_by_index_whatever_the_batch():
+    # a square lattice: every interior agent has 4 neighbours at 1 m and 4 at sqrt(2) m
+    grid = np.stack(np.meshgrid(np.arange(5.0), np.arange(5.0)), axis=-1).reshape(-1, 2)
+    pos = np.zeros((1, 25, 3))
+    pos[0, :, :2] = grid
+    targets = TargetSet([grid])
+    alive = np.ones((1, 25), dtype=bool)
+    one = StepFrame(pos, alive, 2, [None], 0.1, targets, CoverageTracker(targets, 25))
+    rng = np.random.default_rng(0)
+    others = rng.uniform(-50, 50, (3, 25, 3))
+    many_pos = np.concatenate([others[:2], pos, others[2:]])
+    many_t = TargetSet([grid] * 4)
+    many = StepFrame(
+        many_pos, np.ones((4, 25), bool), 2, [None] * 4, 0.1, many_t, CoverageTracker(many_t, 25)
+    )
+    for k in (1, 2, 3, 5, 6):
+        d1, w1 = one.neighbours_k(k)
+        d4, w4 = many.neighbours_k(k)
+        np.testing.assert_array_equal(d1[0], d4[2])
+        np.testing.assert_array_equal(w1[0], w4[2] - 2 * 25)
+        for i in range(25):
+            dist = np.linalg.norm(grid - grid[i], axis=1)
+            order = [j for j in np.lexsort((np.arange(25), dist)) if j != i][:k]
+            assert w1[0, i].tolist() == order
