@@ -37,6 +37,7 @@ from swarm_cover_env.observations import (
     Observer,
     StepFrame,
     TargetSet,
+    zone_groups,
 )
 from swarm_cover_env.rewards import RewardModel
 
@@ -150,6 +151,8 @@ class SwarmBatch:
         self.coverage = CoverageTracker(self.targets, self.n_agents)
         self.observer.reset(self.targets, centers, self.scale)
         self._networks_seen: list[TransportNetwork] = []
+        self._roles_key: tuple[Any, ...] | None = None
+        self._zone_groups = zone_groups([s.zone for s in scenarios])
         self.frame = self._new_frame()
         credit = self.frame.coverage_credit if self.config.reward.coverage_credit > 0 else None
         self.reward_model.reset(self.frame.coverage_cost, credit)
@@ -186,7 +189,7 @@ class SwarmBatch:
             self.running().sim.positions,
             self.alive,
             self.dim,
-            [s.zone for s in self.scenarios],
+            self._zone_groups,
             self.config.reward.margin,
             self.targets,
             self.coverage,
@@ -201,7 +204,15 @@ class SwarmBatch:
     @property
     def roles(self) -> np.ndarray:
         """``(B, N)`` current role codes (active faulty agents count as uncooperative)."""
-        return self.running().roles()
+        episode = self.running()
+        key = (episode.t, tuple(map(id, episode.networks)), self._fault_count())
+        if key != self._roles_key:
+            self._roles, self._roles_key = episode.roles(), key
+        return self._roles
+
+    def _fault_count(self) -> tuple[int, ...]:
+        # roles change with the networks, fault onsets (time) and injections (schedule length)
+        return tuple(len(s.agents) for s in self.running().schedules)
 
     @property
     def controlled(self) -> np.ndarray:

@@ -1,9 +1,9 @@
 """PettingZoo parallel environment over the episode engine: DNN transport with faults.
 
-The env maps one :class:`~swarm_cover_env.core.episode.Episode` (B = 1) to PettingZoo's API:
-spaces, actions (:mod:`~swarm_cover_env.actions`), observations
-(:mod:`~swarm_cover_env.observations`), rewards (:mod:`~swarm_cover_env.rewards`) and infos.
-It implements no physics, no network and no fault behaviour of its own.
+The env maps the batched engine :class:`~swarm_cover_env.batch.SwarmBatch` with B = 1 (one
+:class:`~swarm_cover_env.core.episode.Episode`, actions, observations, rewards) to PettingZoo's
+dicts: the vector envs run the same code with B swarms, so they give the same numbers. It
+implements no physics, no network and no fault behaviour of its own.
 """
 
 from __future__ import annotations
@@ -66,6 +66,12 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     mission phase τ, schedule β(t)      2      in [0, 1]
     role one-hot                        4      boundary, core, cooperative, uncooperative
     ==================================  =====  ==============================================
+
+    The sensed targets are the samples within the sensing radius. Their count and coordinate
+    sum are computed exactly at reset on a grid of spacing radius/4 and interpolated
+    multilinearly at the agent (O(1) per agent; see
+    :class:`~swarm_cover_env.observations.SensingField`). Neighbours at exactly equal distances
+    are ordered by agent index.
 
     ``state()`` is the global state: every agent's normalized position and velocity and role,
     then τ and β.

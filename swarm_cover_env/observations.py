@@ -43,9 +43,13 @@ __all__ = [
     "StepFrame",
     "SwarmIndex",
     "TargetSet",
+    "zone_groups",
 ]
 
 OBS_BOUND = 10.0  # every normalized feature is clipped to [-10, 10]
+# threads of a k-d tree query (results do not depend on it; on 2 cores, thread start-up
+# costs more than it saves at these sizes)
+QUERY_WORKERS = 1
 N_ROLES = len(Role)
 # Grid spacing of the sensing field, in sensing radii: the count in a disc of radius r changes
 # over a length r, so r/4 keeps the interpolation error near the zone's rim to a few samples.
@@ -136,7 +140,7 @@ class SwarmIndex:
         """
         if self.tree is None:
             return np.full((len(points), k), np.inf), np.full((len(points), k), -1)
-        dist, idx = self.tree.query(self.lift(points, swarm), k=k)
+        dist, idx = self.tree.query(self.lift(points, swarm), k=k, workers=QUERY_WORKERS)
         dist, idx = dist.reshape(len(points), k), idx.reshape(len(points), k)
         found = idx < len(self.live)
         flat = np.where(found, self.live[np.minimum(idx, len(self.live) - 1)], -1)
@@ -306,7 +310,7 @@ class StepFrame:
     dim
         Dimension n of the mission (planar missions use x-y).
     zones
-        B target zones.
+        The swarms grouped by zone, from :func:`zone_groups` (usually one group).
     margin
         Convergence margin (0.1 = 10 %).
     targets
@@ -320,7 +324,7 @@ class StepFrame:
         positions: np.ndarray,
         alive: np.ndarray,
         dim: int,
-        zones: Sequence[TargetZone],
+        zones: Sequence[tuple[TargetZone, np.ndarray]],
         margin: float,
         targets: TargetSet,
         coverage: CoverageTracker,
@@ -343,7 +347,7 @@ class StepFrame:
     def inside(self) -> np.ndarray:
         """``(B, N)`` bool: inside the zone scaled by ``1 + margin`` (paper Section VII)."""
         out = np.zeros(self.alive.shape, dtype=bool)
-        for zone, swarms in _zone_groups(self._zones):  # distinct zones, usually one
+        for zone, swarms in self._zones:  # distinct zones, usually one
             out[swarms] = zone.contains(self.planar[swarms][..., : zone.dim], margin=self._margin)
         return out
 
@@ -397,15 +401,17 @@ class StepFrame:
         tie = (
             np.isfinite(dist[:, k]) & (dist[:, k - 1] == dist[:, k]) if k else np.zeros(B * N, bool)
         )
-        for row in np.flatnonzero(tie & self.alive.ravel()):  # exact ties only: rare
-            b = row // N
-            mates = b * N + np.flatnonzero(self.alive[b])
-            mates = mates[mates != row]
-            diff = flat_pos[mates] - flat_pos[row]
-            d = np.sqrt(np.einsum("kd,kd->k", diff, diff))
-            pick = np.lexsort((mates, d))[:k]
-            dist[row, :k] = np.pad(d[pick], (0, k - len(pick)), constant_values=np.inf)
-            who[row, :k] = np.pad(mates[pick], (0, k - len(pick)), constant_values=-1)
+        rows = np.flatnonzero(tie & self.alive.ravel())
+        if len(rows):  # exact ties only: rare, resolved over each row's whole swarm
+            mates = (rows // N)[:, None] * N + np.arange(N)[None, :]
+            diff = flat_pos[mates] - flat_pos[rows][:, None, :]
+            d = np.sqrt(np.einsum("rkd,rkd->rk", diff, diff))
+            d = np.where(self.alive.ravel()[mates] & (mates != rows[:, None]), d, np.inf)
+            pick = np.lexsort((mates, d), axis=-1)[:, :k]
+            dist[rows, :k] = np.take_along_axis(d, pick, axis=1)
+            who[rows, :k] = np.where(
+                np.isfinite(dist[rows, :k]), np.take_along_axis(mates, pick, axis=1), -1
+            )
         dist, who = dist[:, :k], who[:, :k]
         dead = ~self.alive.ravel()
         dist[dead], who[dead] = np.inf, -1
@@ -435,8 +441,12 @@ class StepFrame:
         return close.reshape(self.n_swarms, self.n_agents)
 
 
-def _zone_groups(zones: Sequence[TargetZone]) -> list[tuple[TargetZone, np.ndarray]]:
-    """Swarms grouped by identical zone (same object, or equal type and fields)."""
+def zone_groups(zones: Sequence[TargetZone]) -> list[tuple[TargetZone, np.ndarray]]:
+    """``[(zone, swarm indices), ...]``: swarms grouped by identical zone.
+
+    Zones are identical when they are the same object or of one type with equal fields; zone
+    membership is then one call per distinct zone.
+    """
     groups: list[tuple[TargetZone, list[int]]] = []
     for b, zone in enumerate(zones):
         for first, members in groups:

@@ -155,7 +155,7 @@ def test_coverage_tracker_is_exact_along_random_motion(seed, n_swarms, n_agents,
     for _ in range(12):
         pos[..., :2] += rng.normal(0, speed, (n_swarms, n_agents, 2))
         alive &= rng.random((n_swarms, n_agents)) > 0.05
-        frame = StepFrame(pos, alive, 2, [None] * n_swarms, 0.1, targets, tracker)
+        frame = StepFrame(pos, alive, 2, [], 0.1, targets, tracker)
         cost = frame.coverage_cost
         for b, samples in enumerate(targets.per_swarm):
             live = pos[b, alive[b], :2]
@@ -165,7 +165,7 @@ def test_coverage_tracker_is_exact_along_random_motion(seed, n_swarms, n_agents,
             brute = np.min(((samples[:, None] - live[None]) ** 2).sum(-1), axis=1).mean()
             assert cost[b] == pytest.approx(brute, rel=1e-12, abs=1e-12)
             one = StepFrame(
-                pos[b : b + 1], alive[b : b + 1], 2, [None], 0.1, TargetSet([samples]), singles[b]
+                pos[b : b + 1], alive[b : b + 1], 2, [], 0.1, TargetSet([samples]), singles[b]
             )
             assert one.coverage_cost[0] == cost[b]
 
@@ -177,13 +177,13 @@ def test_neighbours_break_exact_ties_by_index_whatever_the_batch():
     pos[0, :, :2] = grid
     targets = TargetSet([grid])
     alive = np.ones((1, 25), dtype=bool)
-    one = StepFrame(pos, alive, 2, [None], 0.1, targets, CoverageTracker(targets, 25))
+    one = StepFrame(pos, alive, 2, [], 0.1, targets, CoverageTracker(targets, 25))
     rng = np.random.default_rng(0)
     others = rng.uniform(-50, 50, (3, 25, 3))
     many_pos = np.concatenate([others[:2], pos, others[2:]])
     many_t = TargetSet([grid] * 4)
     many = StepFrame(
-        many_pos, np.ones((4, 25), bool), 2, [None] * 4, 0.1, many_t, CoverageTracker(many_t, 25)
+        many_pos, np.ones((4, 25), bool), 2, [], 0.1, many_t, CoverageTracker(many_t, 25)
     )
     for k in (1, 2, 3, 5, 6):
         d1, w1 = one.neighbours_k(k)

@@ -414,7 +414,7 @@ def test_coverage_credit_is_the_difference_reward_of_the_lloyd_cost(seed, n_agen
     """C_i = H_{−i} − H by brute force, and an agent moving alone earns exactly −ΔH."""
     from swarm_cover_env.core.metrics import coverage_cost
     from swarm_cover_env.core.zones import Disc
-    from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
+    from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet, zone_groups
 
     rng = np.random.default_rng(seed)
     positions = np.zeros((n_agents, 3))
@@ -427,7 +427,7 @@ def test_coverage_credit_is_the_difference_reward_of_the_lloyd_cost(seed, n_agen
 
     def frame(pos: np.ndarray) -> StepFrame:
         coverage = CoverageTracker(target_set, n_agents)
-        return StepFrame(pos[None], alive[None], 2, [zone], 0.1, target_set, coverage)
+        return StepFrame(pos[None], alive[None], 2, zone_groups([zone]), 0.1, target_set, coverage)
 
     before = frame(positions)
     credit, cost = before.coverage_credit[0], before.coverage_cost[0]
