@@ -451,7 +451,6 @@ class SwarmCoverBatchEnv:
         )
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (b, n_agents, n), np.float32)
         self._returns = np.zeros((b, n_agents))
-        self._next_seeds: list[int | None] = [None] * b
         self._started = False
 
     def reset(
@@ -515,8 +514,7 @@ class SwarmCoverBatchEnv:
                 "rate": batch.convergence_rates(),
                 "coverage": batch.coverage_costs() / batch.initial_coverage_costs,
             }
-            obs, fresh = self.reset(self._next_seeds)
-            self._next_seeds = [None] * self.num_envs
+            obs, fresh = self.reset()  # each swarm's generator continues
             infos.update(fresh)
         return obs, rewards, terminated, truncated.copy(), infos
 
