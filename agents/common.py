@@ -2,9 +2,20 @@
 
 from __future__ import annotations
 
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
-__all__ = ["build_env_config", "check_teacher", "dnn_preserving_start"]
+__all__ = [
+    "RunArgs",
+    "build_env_config",
+    "check_args_file",
+    "check_teacher",
+    "dnn_preserving_start",
+    "write_atomic",
+]
 
 
 def check_teacher(name: str) -> None:
@@ -36,6 +47,9 @@ def build_env_config(scenario: str, action_mode: str, env: dict[str, Any]) -> An
     from swarm_cover_env.config import EnvConfig, env_config_from_dict, env_config_to_dict
 
     data = env_config_to_dict(EnvConfig(scenario=scenario))
+    unknown = sorted(set(env) - set(data))
+    if unknown:
+        raise TypeError(f"env: unknown EnvConfig field(s) {unknown}; known: {sorted(data)}")
     data["action"]["mode"] = action_mode
     for key, value in env.items():
         if key in ("action", "observation", "reward") and isinstance(value, dict):
@@ -61,3 +75,84 @@ def dnn_preserving_start(model: Any, log_std: float) -> None:
             actor.mu.bias.zero_()
             actor.log_std.weight.zero_()
             actor.log_std.bias.fill_(log_std)
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file, so a kill never leaves half a file."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def check_args_file(args: Any, run_dir: Path, resumable: tuple[str, ...]) -> None:
+    """Write ``args.json`` (a dataclass's fields) on a fresh run; on resume, refuse changes.
+
+    Parameters
+    ----------
+    args
+        The run's argument dataclass (it has a ``resume`` field).
+    run_dir
+        The run directory.
+    resumable
+        Fields that may differ between a run and its resumption (e.g. the total budget).
+
+    Raises
+    ------
+    ValueError
+        On resume, naming the first field whose value differs from the saved one.
+    """
+    path = run_dir / "args.json"
+    current = asdict(args)
+    if not args.resume or not path.exists():
+        write_atomic(path, json.dumps(current, indent=2))
+        return
+    saved = json.loads(path.read_text())
+    changed = [
+        name
+        for name in current
+        if name not in resumable
+        and json.dumps(saved.get(name))
+        != json.dumps(list(current[name]) if isinstance(current[name], tuple) else current[name])
+    ]
+    if changed:
+        name = changed[0]
+        raise ValueError(
+            f"resume: {name} was {saved.get(name)!r} in {path}, now {current[name]!r}; "
+            "resume with the first run's arguments (only "
+            f"{', '.join(r for r in resumable if r != 'resume')} may change)"
+        )
+
+
+class RunArgs:
+    """What the argument dataclasses of the training scripts share (a mixin).
+
+    A subclass has the fields ``scenario``, ``action_mode``, ``env``, ``out`` and ``seed``,
+    and names its method (``"ppo"``, ``"mappo"``, ...) in the property ``method``.
+    """
+
+    scenario: str
+    action_mode: str
+    env: dict[str, Any]
+    out: str
+    seed: int
+
+    @property
+    def method(self) -> str:  # pragma: no cover - every subclass overrides it
+        """The method's name in the run directory."""
+        raise NotImplementedError
+
+    def env_config(self) -> Any:
+        """The :class:`~swarm_cover_env.config.EnvConfig` of training (and of evaluation).
+
+        Raises
+        ------
+        TypeError, ValueError
+            On an unknown or out-of-range field of ``env`` or a bad ``action_mode``.
+        """
+        return build_env_config(self.scenario, self.action_mode, self.env)
+
+    @property
+    def run_dir(self) -> Path:
+        """``out/{scenario}__{method}__s{seed}``; a scenario file is named by its stem."""
+        stem = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
+        return Path(self.out) / f"{stem}__{self.method}__s{self.seed}"

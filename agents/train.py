@@ -21,15 +21,20 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from agents.common import build_env_config, check_teacher, dnn_preserving_start
+from agents.common import (
+    RunArgs,
+    check_args_file,
+    check_teacher,
+    dnn_preserving_start,
+    write_atomic,
+)
 
 __all__ = [
     "SB3Policy",
@@ -45,7 +50,7 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class TrainArgs:
+class TrainArgs(RunArgs):
     """Training settings.
 
     Attributes
@@ -110,21 +115,10 @@ class TrainArgs:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         self.env_config()  # bad env settings fail here, naming the field
 
-    def env_config(self) -> Any:
-        """The :class:`~swarm_cover_env.config.EnvConfig` training runs in.
-
-        Raises
-        ------
-        TypeError, ValueError
-            On an unknown or out-of-range field of ``env`` or a bad ``action_mode``.
-        """
-        return build_env_config(self.scenario, self.action_mode, self.env)
-
     @property
-    def run_dir(self) -> Path:
-        """``out/{scenario}__{algo}__s{seed}``."""
-        stem = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
-        return Path(self.out) / f"{stem}__{self.algo}__s{self.seed}"
+    def method(self) -> str:
+        """The run directory's method part: ``algo``."""
+        return self.algo
 
 
 CONFIG_MEMBER = "swarm_cover_env_config.json"  # the EnvConfig inside a saved model archive
@@ -263,35 +257,6 @@ def _latest_checkpoint(run_dir: Path) -> Path | None:
 _RESUMABLE_FIELDS = ("timesteps", "resume")  # may change between a run and its resumption
 
 
-def _check_args_file(args: TrainArgs, run_dir: Path) -> None:
-    """Write ``args.json`` on a fresh run; on resume, refuse arguments that changed."""
-    path = run_dir / "args.json"
-    current = asdict(args)
-    if not args.resume or not path.exists():
-        _write_atomic(path, json.dumps(current, indent=2))
-        return
-    saved = json.loads(path.read_text())
-    changed = [
-        name
-        for name in current
-        if name not in _RESUMABLE_FIELDS
-        and json.dumps(saved.get(name))
-        != json.dumps(list(current[name]) if isinstance(current[name], tuple) else current[name])
-    ]
-    if changed:
-        name = changed[0]
-        raise ValueError(
-            f"resume: {name} was {saved.get(name)!r} in {path}, now {current[name]!r}; "
-            "resume with the first run's arguments (only timesteps may grow)"
-        )
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _csv_logger(run_dir: Path, resume_at: int | None) -> Any:
     """SB3's CSV logger on ``progress.csv``, continuing the file when resuming.
 
@@ -355,7 +320,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
     checkpoint = _latest_checkpoint(run_dir) if args.resume else None
     if args.resume and checkpoint is None:
         raise ValueError(f"resume: no checkpoint in {run_dir}")
-    _check_args_file(args, run_dir)
+    check_args_file(args, run_dir, _RESUMABLE_FIELDS)
     config = args.env_config()
     vec = SwarmCoverVecEnv(n_envs=args.n_envs, seed=args.seed, config=config)
     algo = {"ppo": PPO, "sac": SAC}[args.algo]
@@ -387,7 +352,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
                     ),
                     model=model,
                 )
-                _write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
+                write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
         logger = _csv_logger(run_dir, model.num_timesteps if checkpoint is not None else None)
         model.set_logger(logger)
         remaining = max(0, args.timesteps - model.num_timesteps)
@@ -424,7 +389,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
         "learned_rate": learned,
         "dnn_rate": float(np.mean(dnn)),
     }
-    _write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2))
+    write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2))
     return summary
 
 
@@ -482,16 +447,26 @@ class SB3Policy:
 
 
 def load_policy(name: str) -> Any:
-    """A policy by name: ``"sb3:PATH.zip"`` for a trained model, else a scripted baseline.
+    """A policy by name: a trained model or a scripted baseline.
+
+    ``"sb3:PATH.zip"`` loads a stable-baselines3 model (:class:`SB3Policy`),
+    ``"torchrl:PATH.pt"`` a MAPPO/IPPO checkpoint of :mod:`agents.mappo`
+    (:class:`agents.mappo.TorchRLPolicy`); any other name is a scripted policy of
+    :data:`baselines.policies.POLICIES`.
 
     Raises
     ------
     ValueError
         If the name is unknown, or the model file is missing or not a model.
     """
-    if name.startswith("sb3:"):
+    if name.startswith(("sb3:", "torchrl:")):
+        kind, path = name.split(":", 1)
         try:
-            return SB3Policy(name[4:])
+            if kind == "sb3":
+                return SB3Policy(path)
+            from agents.mappo import TorchRLPolicy
+
+            return TorchRLPolicy(path)
         except ValueError as exc:
             raise ValueError(f"policy {name!r}: {exc}") from None
     from baselines.policies import make_policy
@@ -499,7 +474,7 @@ def load_policy(name: str) -> Any:
     try:
         return make_policy(name)
     except ValueError as exc:
-        raise ValueError(f"{exc} or sb3:PATH.zip") from None
+        raise ValueError(f"{exc}, sb3:PATH.zip or torchrl:PATH.pt") from None
 
 
 def evaluate_model(path: str | Path, scenario: str, seeds: tuple[int, ...] | list[int]) -> float:

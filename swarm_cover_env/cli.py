@@ -9,7 +9,8 @@ Subcommands:
   several formations at once and prints the distribution.
 * ``eval SCENARIO --policies dnn,lloyd,assignment,hover --seeds 0-19 [--faults SPEC]``:
   every policy on the same seeds and faults; table with 95 % intervals, CSV/JSON, plots.
-  ``sb3:PATH.zip`` evaluates a trained model.
+  ``sb3:PATH.zip`` evaluates a trained SB3 model, ``torchrl:PATH.pt`` a MAPPO/IPPO checkpoint
+  of ``python -m agents.mappo``.
 * ``train SCENARIO [--timesteps N] [--resume]``: train a shared SB3 policy (checkpoints,
   CSV log, progress bar), then compare it with the DNN on held-out seeds.
 * ``bench faults --grid FILE --out DIR [--workers K] [--engine local|ray] [--resume]

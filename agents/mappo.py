@@ -1,0 +1,747 @@
+"""MAPPO and IPPO on TorchRL over the batched swarm env, in one file read top to bottom.
+
+Every controlled agent acts with one shared actor, a Gaussian policy whose mean comes from an
+MLP of the agent's own observation. The critic is also shared.
+
+* ``critic="mappo"``: the critic is centralized. It reads the global state
+  :meth:`SwarmBatch.state <swarm_cover_env.batch.SwarmBatch.state>` (every agent's position,
+  velocity and role, plus τ and β) with the agent's own observation appended. That is MAPPO's
+  agent-specific global state, and it gives one value per agent, because the rewards are per
+  agent.
+* ``critic="ippo"``: the critic reads only the agent's own observation.
+
+TorchRL provides the pieces: ``MLP``, ``ProbabilisticActor`` with ``IndependentNormal``,
+``ClipPPOLoss`` and the functional GAE. The env is
+:class:`~swarm_cover_env.batch.SwarmCoverBatchEnv`: B swarms stepped as ``(B, N)`` arrays,
+with no PettingZoo dicts.
+
+An iteration runs one whole episode in each of the B swarms, seeded by
+``(seed, iteration)``. The episode's horizon is its end: the state carries τ, so no bootstrap
+is needed. Then come ``epochs`` passes of clipped PPO over the (step, swarm, agent) samples of
+the agents that were controlled and alive. Because of this structure a resumed run repeats
+the uninterrupted one exactly: each iteration's seeds, the torch generator and the optimizer
+are all in the checkpoint.
+
+The default action mode is ``residual``, with a DNN-preserving start: the actor's last layer
+is zero and log σ = −2. The untrained policy therefore flies the paper's DNN transport
+(Sec. III), and learning adds residual offsets to it.
+
+Observations are normalized by statistics fitted once, on the first rollout. They are frozen
+after that, so the policy that collected a batch is the one PPO's ratio is taken against; they
+are saved with the weights. The env's velocity, acceleration and jerk features have standard
+deviations of 0.03, 0.005 and 0.001, which an MLP would barely see without this step.
+
+Outputs go to the run directory ``out/{scenario}__{critic}__s{seed}``:
+
+* ``args.json``;
+* ``progress.csv``, one row per iteration, rewritten atomically;
+* ``checkpoint_{iteration}.pt``;
+* ``policy.pt``, the last checkpoint;
+* ``learning_curve.png``;
+* ``summary.json``, the learned policy against the DNN on ``eval_seeds``.
+
+Any of the ``.pt`` files evaluates as ``swarm-cover eval SCENARIO --policies
+dnn,torchrl:PATH`` (:class:`TorchRLPolicy`), in the world it was trained in.
+
+Usage: ``python -m agents.mappo small --iterations 30`` (``--help`` lists the arguments).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.common import RunArgs, check_args_file, write_atomic
+
+__all__ = ["MappoArgs", "TorchRLPolicy", "build_actor", "main", "train_mappo"]
+
+CHECKPOINT_FORMAT = "swarm-cover-mappo/1"
+_RESUMABLE_FIELDS = ("iterations", "resume")  # may change between a run and its resumption
+
+
+@dataclass(frozen=True)
+class MappoArgs(RunArgs):
+    """MAPPO/IPPO settings.
+
+    Attributes
+    ----------
+    scenario
+        Scenario name or ``.toml`` path.
+    critic
+        ``"mappo"`` (centralized critic on the global state) or ``"ippo"`` (own observation).
+    iterations
+        Training iterations. Each one is an episode in each of the ``n_envs`` swarms, followed
+        by ``epochs`` PPO passes.
+    n_envs
+        B, the swarms stepped together.
+    epochs, minibatch_size
+        PPO passes per iteration, and the samples per gradient step.
+    lr, gamma, lmbda, clip_epsilon, entropy_coeff, critic_coeff, max_grad_norm
+        Adam's learning rate, the discount, GAE's λ, PPO's clip, the entropy bonus, the value
+        loss weight and the gradient-norm clip.
+    hidden
+        Hidden layer widths of the actor and of the critic.
+    log_std_init
+        Initial log σ of the actions (state independent, learned).
+    seed
+        Seed of the networks, the sampling and the training formations. Iteration k uses
+        formation seeds ``10_000 + 1_000_003·seed + k·B + b``, which stay clear of the
+        evaluation seeds.
+    out
+        Parent directory of the run directory.
+    checkpoint_every
+        Save a checkpoint every this many iterations (and always after the last one).
+    resume
+        Continue from the newest checkpoint in the run directory.
+    eval_seeds
+        Held-out formation seeds of the final comparison with the DNN.
+    action_mode
+        The env's action mode. ``"residual"`` makes the DNN-preserving start exact.
+    env
+        Further :class:`~swarm_cover_env.config.EnvConfig` fields as JSON data (see
+        :func:`agents.common.build_env_config`), e.g. ``{"max_steps": 100}``.
+
+    Raises
+    ------
+    ValueError
+        On a bad critic, a non-positive count or rate, or a bad env field (named).
+    """
+
+    scenario: str = "small"
+    critic: str = "mappo"
+    iterations: int = 30
+    n_envs: int = 16
+    epochs: int = 4
+    minibatch_size: int = 4096
+    lr: float = 3e-4
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 0.0
+    critic_coeff: float = 0.5
+    max_grad_norm: float = 0.5
+    hidden: tuple[int, ...] = (128, 128)
+    log_std_init: float = -2.0
+    seed: int = 0
+    out: str = "runs"
+    checkpoint_every: int = 5
+    resume: bool = False
+    eval_seeds: tuple[int, ...] = (100, 101, 102)
+    action_mode: str = "residual"
+    env: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.critic not in ("mappo", "ippo"):
+            raise ValueError(f"critic must be 'mappo' or 'ippo', got {self.critic!r}")
+        for name in ("iterations", "n_envs", "epochs", "minibatch_size", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.lr <= 0 or not 0 < self.gamma <= 1 or not 0 <= self.lmbda <= 1:
+            raise ValueError(
+                f"need lr > 0, 0 < gamma <= 1, 0 <= lmbda <= 1; got lr={self.lr}, "
+                f"gamma={self.gamma}, lmbda={self.lmbda}"
+            )
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden must be positive layer widths, got {self.hidden}")
+        self.env_config()
+
+    @property
+    def method(self) -> str:
+        """The run directory's method part: ``critic``."""
+        return self.critic
+
+    def formation_seeds(self, iteration: int) -> list[int]:
+        """The B formation seeds of ``iteration`` (disjoint across iterations and seeds)."""
+        base = 10_000 + 1_000_003 * self.seed + iteration * self.n_envs
+        return [base + b for b in range(self.n_envs)]
+
+
+# --- networks -------------------------------------------------------------------------------
+
+
+def _torch() -> Any:
+    try:
+        import torch
+    except ImportError as exc:  # pragma: no cover - torch is a dependency of .[rl]
+        raise ImportError("agents.mappo needs torch: pip install -e '.[rl,torchrl]'") from exc
+    return torch
+
+
+def _normalizer(size: int) -> Any:
+    """A frozen affine normalization ``clip((x − mean) / std, ±10)`` with saved statistics."""
+    torch = _torch()
+
+    class Normalize(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.register_buffer("mean", torch.zeros(size))
+            self.register_buffer("std", torch.ones(size))
+
+        def fit(self, samples: Any) -> None:
+            std = samples.std(dim=0)
+            # A constant feature (std 0) passes through centred instead of exploding.
+            self.mean.copy_(samples.mean(dim=0))
+            self.std.copy_(torch.where(std > 1e-8, std, torch.ones_like(std)))
+
+        def forward(self, x: Any) -> Any:
+            return ((x - self.mean) / self.std).clamp(-10.0, 10.0)
+
+    return Normalize()
+
+
+def build_actor(obs_dim: int, act_dim: int, hidden: tuple[int, ...], log_std_init: float) -> Any:
+    """The shared actor: ``obs (..., D)`` to the mean and σ of ``(..., n)`` actions.
+
+    A ``torch.nn.Module`` with ``forward(obs) -> (loc, scale)``, a frozen input normalizer
+    (``.normalize``), an MLP whose last layer starts at zero (``.body``: the mean action is 0,
+    the DNN in residual mode), and a state-independent learned ``log_std``.
+    """
+    torch = _torch()
+    from torchrl.modules import MLP
+
+    class Actor(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.normalize = _normalizer(obs_dim)
+            self.body = MLP(
+                in_features=obs_dim,
+                out_features=act_dim,
+                num_cells=list(hidden),
+                activation_class=torch.nn.Tanh,
+            )
+            last = self.body[-1]
+            torch.nn.init.zeros_(last.weight)
+            torch.nn.init.zeros_(last.bias)
+            self.log_std = torch.nn.Parameter(torch.full((act_dim,), float(log_std_init)))
+
+        def forward(self, obs: Any) -> tuple[Any, Any]:
+            loc = self.body(self.normalize(obs))
+            return loc, self.log_std.exp().expand_as(loc)
+
+    return Actor()
+
+
+def _build_critic(in_dim: int, hidden: tuple[int, ...]) -> Any:
+    torch = _torch()
+    from torchrl.modules import MLP
+
+    return torch.nn.Sequential(
+        _normalizer(in_dim),
+        MLP(
+            in_features=in_dim,
+            out_features=1,
+            num_cells=list(hidden),
+            activation_class=torch.nn.Tanh,
+        ),
+    )
+
+
+def _critic_input(critic: str, state: Any, obs: Any) -> Any:
+    """``(..., C)`` critic features: the global state with the agent's observation, or it alone."""
+    torch = _torch()
+    if critic == "ippo":
+        return obs
+    return torch.cat([state, obs], dim=-1)
+
+
+def _loss_module(actor: Any, critic: Any, args: MappoArgs) -> Any:
+    """TorchRL's clipped PPO loss over tensordicts of flat (step, swarm, agent) samples."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import IndependentNormal, ProbabilisticActor
+    from torchrl.objectives import ClipPPOLoss
+
+    policy = ProbabilisticActor(
+        TensorDictModule(actor, in_keys=["observation"], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+    )
+    value = TensorDictModule(critic, in_keys=["critic_input"], out_keys=["state_value"])
+    loss = ClipPPOLoss(
+        policy,
+        value,
+        clip_epsilon=args.clip_epsilon,
+        entropy_bonus=args.entropy_coeff > 0,
+        entropy_coeff=args.entropy_coeff,
+        critic_coeff=args.critic_coeff,
+        loss_critic_type="l2",
+        normalize_advantage=True,
+    )
+    loss.set_keys(advantage="advantage", value_target="value_target", value="state_value")
+    return loss
+
+
+# --- rollouts -------------------------------------------------------------------------------
+
+
+def _rollout(env: Any, actor: Any, args: MappoArgs, iteration: int) -> dict[str, Any]:
+    """One episode in each swarm with actions sampled from ``actor``; ``(T, B, N, ...)`` arrays."""
+    torch = _torch()
+    obs, infos = env.reset(seed=args.formation_seeds(iteration))
+    steps = env.batch.max_cycles
+    rows: dict[str, list[Any]] = {k: [] for k in ("obs", "state", "act", "mask", "rew", "term")}
+    episode: dict[str, Any] = {}
+    for _ in range(steps):
+        mask = infos["controlled"] & infos["alive"]
+        obs_t = torch.as_tensor(obs)
+        with torch.no_grad():
+            loc, scale = actor(obs_t)
+            action = loc + scale * torch.randn(loc.shape)
+        rows["obs"].append(obs_t)
+        rows["state"].append(torch.as_tensor(env.batch.state(), dtype=torch.float32))
+        rows["act"].append(action)
+        rows["mask"].append(torch.as_tensor(mask))
+        # The env takes actions in [-1, 1]; the sample (not the clip) is what the loss rates.
+        obs, rewards, terminated, _, infos = env.step(action.clamp(-1.0, 1.0).numpy())
+        rows["rew"].append(torch.as_tensor(rewards, dtype=torch.float32))
+        rows["term"].append(torch.as_tensor(terminated))
+        episode = infos.get("episode", episode)
+    if not episode:
+        raise RuntimeError("the rollout ended before the episode's horizon")
+    data = {k: torch.stack(v) for k, v in rows.items()}
+    data["episode"] = episode
+    return data
+
+
+def _advantages(data: dict[str, Any], values: Any, args: MappoArgs) -> tuple[Any, Any]:
+    """GAE over each agent's episode: ``(T, B, N)`` advantages and value targets.
+
+    An agent's trajectory ends where it is lost (terminated) or at the horizon; in both
+    cases nothing is bootstrapped after it.
+    """
+    torch = _torch()
+    from torchrl.objectives.value.functional import generalized_advantage_estimate
+
+    done = data["term"].clone()
+    done[-1] = True
+    next_values = torch.cat([values[1:], torch.zeros_like(values[:1])])
+
+    def to_time_last(x: Any) -> Any:  # (T, B, N) -> (B, N, T, 1), GAE's layout
+        return x.permute(1, 2, 0).unsqueeze(-1)
+
+    adv, target = generalized_advantage_estimate(
+        args.gamma,
+        args.lmbda,
+        to_time_last(values),
+        to_time_last(next_values),
+        to_time_last(data["rew"]),
+        to_time_last(done),
+        to_time_last(done),
+        time_dim=-2,
+    )
+    return adv.squeeze(-1).permute(2, 0, 1), target.squeeze(-1).permute(2, 0, 1)
+
+
+# --- checkpoints and logs -------------------------------------------------------------------
+
+
+def _checkpoint(
+    args: MappoArgs, config: Any, dims: dict[str, int], nets: dict[str, Any], iteration: int
+) -> dict[str, Any]:
+    torch = _torch()
+    from swarm_cover_env.config import env_config_to_dict
+
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "iteration": iteration,
+        "args": json.loads(json.dumps(asdict(args))),
+        "env_config": env_config_to_dict(config),
+        "dims": dims,
+        "actor": nets["actor"].state_dict(),
+        "critic": nets["critic"].state_dict(),
+        "optimizer": nets["optimizer"].state_dict(),
+        "torch_rng": torch.get_rng_state(),
+    }
+
+
+def _save(path: Path, payload: dict[str, Any]) -> None:
+    torch = _torch()
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_bytes(buffer.getvalue())
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """A checkpoint written by :func:`train_mappo` (tensors and plain data only).
+
+    Raises
+    ------
+    ValueError
+        If the file is missing, unreadable or not a checkpoint of this format.
+    """
+    torch = _torch()
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"no checkpoint file {str(path)!r}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types on a foreign file
+        raise ValueError(f"{str(path)!r} is not a readable torch checkpoint: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        got = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise ValueError(f"{str(path)!r} is not a {CHECKPOINT_FORMAT} checkpoint (got {got!r})")
+    return data
+
+
+def _latest_checkpoint(run_dir: Path) -> Path | None:
+    found = sorted(run_dir.glob("checkpoint_*.pt"))
+    return found[-1] if found else None
+
+
+LOG_FIELDS = (
+    "iteration",
+    "agent_transitions",
+    "wall_s",
+    "ep_return_mean",
+    "ep_rate_mean",
+    "ep_coverage_mean",
+    "loss_objective",
+    "loss_critic",
+    "kl_approx",
+    "clip_fraction",
+    "log_std_mean",
+)
+
+
+def _read_log(path: Path, until: int) -> list[dict[str, str]]:
+    """The rows of ``progress.csv`` up to iteration ``until`` (later ones are re-run)."""
+    if not path.exists():
+        return []
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    return [r for r in rows if r.get("iteration") and int(r["iteration"]) <= until]
+
+
+def _write_log(path: Path, rows: list[dict[str, Any]]) -> None:
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=LOG_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomic(path, out.getvalue())
+
+
+def plot_curve(run_dir: Path) -> Path | None:
+    """``learning_curve.png`` from ``progress.csv``: return, rate and coverage per iteration."""
+    rows = _read_log(run_dir / "progress.csv", until=10**9)
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = {
+        "ep_return_mean": "mean agent return",
+        "ep_rate_mean": "convergence rate",
+        "ep_coverage_mean": "coverage H_T/H_0",
+    }
+    x = [float(r["agent_transitions"]) for r in rows]
+    fig, axes = plt.subplots(1, len(series), figsize=(13.5, 3.4))
+    for ax, (key, label) in zip(axes, series.items(), strict=True):
+        ax.plot(x, [float(r[key]) for r in rows], marker=".")
+        ax.set_xlabel("agent transitions")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = run_dir / "learning_curve.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+# --- training -------------------------------------------------------------------------------
+
+
+def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
+    """Train (or resume) MAPPO/IPPO, then compare with the DNN; returns ``summary.json``'s data.
+
+    Raises
+    ------
+    ValueError
+        If ``resume`` is set and no checkpoint exists, or the arguments differ from the first
+        run's (other than ``iterations``).
+    """
+    torch = _torch()
+    from tqdm.auto import tqdm
+
+    from swarm_cover_env.batch import SwarmCoverBatchEnv
+
+    run_dir = args.run_dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint_path = _latest_checkpoint(run_dir) if args.resume else None
+    if args.resume and checkpoint_path is None:
+        raise ValueError(f"resume: no checkpoint in {run_dir}")
+    check_args_file(args, run_dir, _RESUMABLE_FIELDS)
+    config = args.env_config()
+    env = SwarmCoverBatchEnv(args.n_envs, config=config)
+    obs_dim, act_dim = env.single_observation_space.shape[0], env.single_action_space.shape[0]
+    env.reset(seed=args.formation_seeds(0))
+    state_dim = env.batch.state().shape[-1]
+    dims = {"obs": obs_dim, "act": act_dim, "state": state_dim}
+    critic_dim = obs_dim if args.critic == "ippo" else state_dim + obs_dim
+
+    torch.manual_seed(args.seed)
+    actor = build_actor(obs_dim, act_dim, args.hidden, args.log_std_init)
+    critic = _build_critic(critic_dim, args.hidden)
+    optimizer = torch.optim.Adam([*actor.parameters(), *critic.parameters()], lr=args.lr)
+    nets = {"actor": actor, "critic": critic, "optimizer": optimizer}
+    start = 0
+    if checkpoint_path is not None:
+        saved = load_checkpoint(checkpoint_path)
+        if saved["dims"] != dims:
+            raise ValueError(
+                f"resume: checkpoint dims {saved['dims']} differ from the env's {dims}"
+            )
+        actor.load_state_dict(saved["actor"])
+        critic.load_state_dict(saved["critic"])
+        optimizer.load_state_dict(saved["optimizer"])
+        torch.set_rng_state(saved["torch_rng"])
+        start = int(saved["iteration"])
+    loss_module = _loss_module(actor, critic, args)
+    log_rows = _read_log(run_dir / "progress.csv", until=start)
+    transitions = int(log_rows[-1]["agent_transitions"]) if log_rows else 0
+    bar = tqdm(
+        range(start, args.iterations), initial=start, total=args.iterations, disable=not progress
+    )
+    for iteration in bar:
+        began = time.perf_counter()
+        data = _rollout(env, actor, args, iteration)
+        if iteration == 0:
+            # Fit the normalizers on the first rollout, then freeze them (module docstring).
+            chosen = data["mask"]
+            actor.normalize.fit(data["obs"][chosen])
+            state_rows = data["state"].unsqueeze(2).expand(-1, -1, data["obs"].shape[2], -1)
+            critic[0].fit(_critic_input(args.critic, state_rows, data["obs"])[chosen])
+        stats = _update(data, actor, critic, loss_module, optimizer, args, iteration)
+        transitions += int(data["mask"].sum())
+        episode = data["episode"]
+        controlled = data["mask"][0]
+        returns = np.asarray(episode["r"])[controlled.numpy()]
+        row = {
+            "iteration": iteration + 1,
+            "agent_transitions": transitions,
+            "wall_s": round(time.perf_counter() - began, 3),
+            "ep_return_mean": float(returns.mean()),
+            "ep_rate_mean": float(np.mean(episode["rate"])),
+            "ep_coverage_mean": float(np.mean(episode["coverage"])),
+            **stats,
+            "log_std_mean": float(actor.log_std.detach().mean()),
+        }
+        log_rows.append(row)
+        _write_log(run_dir / "progress.csv", log_rows)
+        bar.set_postfix(rate=f"{row['ep_rate_mean']:.3f}", cov=f"{row['ep_coverage_mean']:.3f}")
+        done = iteration + 1
+        if done % args.checkpoint_every == 0 or done == args.iterations:
+            _save(
+                run_dir / f"checkpoint_{done:05d}.pt", _checkpoint(args, config, dims, nets, done)
+            )
+    bar.close()
+    final = _latest_checkpoint(run_dir)
+    assert final is not None  # the loop saves after the last iteration, or resumed at the end
+    policy_path = run_dir / "policy.pt"
+    policy_path.write_bytes(final.read_bytes())
+    curve = plot_curve(run_dir)
+    summary = {
+        "run_dir": str(run_dir),
+        "policy": str(policy_path),
+        "critic": args.critic,
+        "iterations": args.iterations,
+        "agent_transitions": transitions,
+        "learning_curve": None if curve is None else str(curve),
+        **_compare_with_dnn(policy_path, args),
+    }
+    write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def _update(
+    data: dict[str, Any],
+    actor: Any,
+    critic: Any,
+    loss_module: Any,
+    optimizer: Any,
+    args: MappoArgs,
+    iteration: int,
+) -> dict[str, float]:
+    """``epochs`` passes of clipped PPO over the rollout's controlled, live samples."""
+    torch = _torch()
+    from tensordict import TensorDict
+
+    obs, state = data["obs"], data["state"]
+    n_agents = obs.shape[2]
+    with torch.no_grad():
+        state_rows = state.unsqueeze(2).expand(-1, -1, n_agents, -1)
+        values = critic(_critic_input(args.critic, state_rows, obs)).squeeze(-1)
+        loc, scale = actor(obs)
+        log_prob = torch.distributions.Normal(loc, scale).log_prob(data["act"]).sum(-1)
+    advantages, targets = _advantages(data, values, args)
+    t_idx, b_idx, i_idx = data["mask"].nonzero(as_tuple=True)
+    n_samples = len(t_idx)
+    sample_log_prob = loss_module.tensor_keys.sample_log_prob
+    generator = torch.Generator().manual_seed(args.seed * 1_000_003 + iteration)
+    totals: dict[str, float] = {"loss_objective": 0.0, "loss_critic": 0.0, "kl_approx": 0.0}
+    totals["clip_fraction"] = 0.0
+    steps = 0
+    for _ in range(args.epochs):
+        order = torch.randperm(n_samples, generator=generator)
+        for chunk in order.split(args.minibatch_size):
+            t, b, i = t_idx[chunk], b_idx[chunk], i_idx[chunk]
+            batch = TensorDict(
+                {
+                    "observation": obs[t, b, i],
+                    "critic_input": _critic_input(args.critic, state[t, b], obs[t, b, i]),
+                    "action": data["act"][t, b, i],
+                    sample_log_prob: log_prob[t, b, i],
+                    "advantage": advantages[t, b, i].unsqueeze(-1),
+                    "value_target": targets[t, b, i].unsqueeze(-1),
+                },
+                batch_size=[len(chunk)],
+            )
+            out = loss_module(batch)
+            loss = out["loss_objective"] + out["loss_critic"]
+            if "loss_entropy" in out.keys():  # noqa: SIM118 - a TensorDict, not a dict
+                loss = loss + out["loss_entropy"]
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(
+                [*actor.parameters(), *critic.parameters()], args.max_grad_norm
+            )
+            optimizer.step()
+            for key in totals:
+                if key in out.keys():  # noqa: SIM118 - a TensorDict, not a dict
+                    totals[key] += float(out[key].detach().mean())
+            steps += 1
+    return {k: v / max(steps, 1) for k, v in totals.items()}
+
+
+def _compare_with_dnn(policy_path: Path, args: MappoArgs) -> dict[str, Any]:
+    """The learned policy and the DNN on ``eval_seeds``, in the learned policy's world."""
+    from baselines.harness import evaluate
+
+    policy = TorchRLPolicy(policy_path)
+    seeds = list(args.eval_seeds)
+    learned = evaluate(args.scenario, [policy], seeds)
+    dnn = evaluate(args.scenario, ["dnn"], seeds, env_kwargs=policy.env_overrides)
+
+    def mean(rows: list[dict[str, Any]], key: str) -> float:
+        return float(np.mean([r[key] for r in rows]))
+
+    return {
+        "eval_seeds": seeds,
+        "learned_rate": mean(learned, "rate"),
+        "learned_coverage": mean(learned, "coverage"),
+        "dnn_rate": mean(dnn, "rate"),
+        "dnn_coverage": mean(dnn, "coverage"),
+    }
+
+
+# --- the trained policy in the evaluation harness -------------------------------------------
+
+
+class TorchRLPolicy:
+    """A :func:`train_mappo` checkpoint as a :class:`baselines.policies.Policy`.
+
+    The shared actor's mean action is applied to every agent of the env (the env uses the
+    controlled ones); ``env_overrides`` carries the EnvConfig the policy was trained with, so
+    the harness evaluates it in that world (a residual policy is scored as residual).
+
+    Raises
+    ------
+    ValueError
+        If the file is not a checkpoint of this format, or, at :meth:`reset`, if the env's
+        observation or action size differs from the policy's.
+    """
+
+    description = "a TorchRL MAPPO/IPPO actor shared by every controlled agent"
+
+    def __init__(self, path: str | Path) -> None:
+        from agents.train import model_env_overrides
+        from swarm_cover_env.config import env_config_from_dict
+
+        data = load_checkpoint(path)
+        args = data["args"]
+        self.dims = dict(data["dims"])
+        self.actor = build_actor(
+            self.dims["obs"], self.dims["act"], tuple(args["hidden"]), args["log_std_init"]
+        )
+        self.actor.load_state_dict(data["actor"])
+        self.actor.eval()
+        self.name = f"torchrl:{Path(path).name}"
+        self.env_config = env_config_from_dict(data["env_config"])
+        self.env_overrides = model_env_overrides(self.env_config)
+
+    def reset(self, env: Any, seed: int) -> None:
+        """Remember the env and check that its spaces are the policy's."""
+        agent = env.possible_agents[0]
+        got = (env.observation_space(agent).shape[0], env.action_space(agent).shape[0])
+        if got != (self.dims["obs"], self.dims["act"]):
+            raise ValueError(
+                f"{self.name}: env has observation/action sizes {got}, the policy "
+                f"{(self.dims['obs'], self.dims['act'])}"
+            )
+        self.env = env
+
+    def act(
+        self, observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]
+    ) -> dict[str, np.ndarray]:
+        """The mean actions, clipped to [-1, 1], of the agents in ``env.agents``."""
+        torch = _torch()
+        names = list(self.env.agents)
+        batch = torch.as_tensor(np.stack([observations[n] for n in names]))
+        with torch.no_grad():
+            loc, _ = self.actor(batch)
+        actions = loc.clamp(-1.0, 1.0).numpy().astype(np.float32)
+        return dict(zip(names, actions, strict=True))
+
+
+# --- command line ---------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m agents.mappo SCENARIO [options]``: train, print the summary as JSON."""
+    defaults = MappoArgs()
+    parser = argparse.ArgumentParser(
+        prog="python -m agents.mappo", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("scenario", nargs="?", default=defaults.scenario)
+    parser.add_argument("--critic", choices=("mappo", "ippo"), default=defaults.critic)
+    for name in ("iterations", "n_envs", "epochs", "minibatch_size", "seed", "checkpoint_every"):
+        parser.add_argument(
+            f"--{name.replace('_', '-')}", type=int, default=getattr(defaults, name)
+        )
+    for name in ("lr", "gamma", "lmbda", "clip_epsilon", "entropy_coeff", "log_std_init"):
+        parser.add_argument(
+            f"--{name.replace('_', '-')}", type=float, default=getattr(defaults, name)
+        )
+    parser.add_argument("--hidden", type=int, nargs="+", default=list(defaults.hidden))
+    parser.add_argument("--eval-seeds", type=int, nargs="+", default=list(defaults.eval_seeds))
+    parser.add_argument("--action-mode", default=defaults.action_mode)
+    parser.add_argument("--env", type=json.loads, default={}, help="EnvConfig fields as JSON")
+    parser.add_argument("--out", default=defaults.out)
+    parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--no-progress", action="store_true")
+    ns = parser.parse_args(argv)
+    options = vars(ns)
+    progress = not options.pop("no_progress")
+    options["hidden"] = tuple(options["hidden"])
+    options["eval_seeds"] = tuple(options["eval_seeds"])
+    try:
+        args = MappoArgs(**options)
+        summary = train_mappo(args, progress=progress)
+    except (TypeError, ValueError) as exc:
+        parser.error(str(exc))
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,167 @@
+"""agents/mappo.py: MAPPO/IPPO on TorchRL over the batched env, its checkpoints and its policy."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torchrl", reason="torchrl is not installed: pip install -e '.[torchrl]'")
+
+import torch
+
+from agents.mappo import (
+    MappoArgs,
+    TorchRLPolicy,
+    _checkpoint,
+    _save,
+    build_actor,
+    load_checkpoint,
+    train_mappo,
+)
+from agents.train import load_policy
+from baselines.harness import run_episode
+from swarm_cover_env.env import SwarmCoverEnv
+from tests.conftest import run_cli
+
+# Short episodes keep a run to seconds: 2 swarms × 20 steps per iteration.
+TINY = {"n_envs": 2, "env": {"mission_time": 2.0}, "minibatch_size": 64, "eval_seeds": (7,)}
+
+
+def _rows(path):
+    return list(csv.DictReader(path.read_text().splitlines()))
+
+
+def test_args_refuse_bad_values():
+    with pytest.raises(ValueError, match="critic must be 'mappo' or 'ippo'"):
+        MappoArgs(critic="qmix")
+    with pytest.raises(ValueError, match="n_envs must be >= 1"):
+        MappoArgs(n_envs=0)
+    with pytest.raises(ValueError, match="gamma"):
+        MappoArgs(gamma=1.5)
+    with pytest.raises(TypeError, match=r"unknown EnvConfig field\(s\) \['warp_speed'\]"):
+        MappoArgs(env={"warp_speed": 9})
+
+
+def test_formation_seeds_are_disjoint_across_iterations_and_from_evaluation():
+    args = MappoArgs(n_envs=4)
+    seen = [s for k in range(50) for s in args.formation_seeds(k)]
+    assert len(set(seen)) == len(seen)
+    assert min(seen) >= 10_000  # evaluation seeds (0-999) are never trained on
+    assert not set(seen) & set(MappoArgs(n_envs=4, seed=1).formation_seeds(0))
+
+
+def test_untrained_actor_is_exactly_the_dnn_in_residual_mode(tmp_path):
+    actor = build_actor(40, 2, (16, 16), -2.0)
+    loc, scale = actor(torch.randn(5, 40) * 100)
+    assert torch.equal(loc, torch.zeros(5, 2))
+    assert torch.allclose(scale, torch.full((5, 2), float(np.exp(-2.0))))
+    args = MappoArgs(scenario="small", hidden=(16, 16), out=str(tmp_path))
+    critic = torch.nn.Linear(1, 1)
+    nets = {"actor": actor, "critic": critic, "optimizer": torch.optim.Adam(critic.parameters())}
+    path = tmp_path / "untrained.pt"
+    dims = {"obs": 40, "act": 2, "state": 162}
+    _save(path, _checkpoint(args, args.env_config(), dims, nets, 0))
+    policy = load_policy(f"torchrl:{path}")
+    assert isinstance(policy, TorchRLPolicy) and policy.name == "torchrl:untrained.pt"
+    assert policy.env_config.action.mode == "residual"
+    env = SwarmCoverEnv(scenario="small", **policy.env_overrides)
+    learned = run_episode(env, policy, 7)
+    dnn = run_episode(env, load_policy("dnn"), 7)
+    for key in ("rate", "coverage", "min_separation", "path_length"):
+        assert learned[key] == dnn[key], key
+
+
+@pytest.mark.parametrize("critic", ["mappo", "ippo"])
+def test_training_writes_log_checkpoints_curve_and_summary(tmp_path, critic):
+    args = MappoArgs(critic=critic, iterations=2, out=str(tmp_path), **TINY)
+    summary = train_mappo(args, progress=False)
+    run = args.run_dir
+    assert run.name == f"small__{critic}__s0"
+    rows = _rows(run / "progress.csv")
+    assert [int(r["iteration"]) for r in rows] == [1, 2]
+    # 11 controlled agents × 2 swarms × 20 steps per iteration
+    assert [int(r["agent_transitions"]) for r in rows] == [440, 880]
+    for row in rows:
+        assert 0.0 <= float(row["ep_rate_mean"]) <= 1.0
+        assert np.isfinite(float(row["loss_critic"]))
+    assert (run / "learning_curve.png").stat().st_size > 0
+    assert sorted(p.name for p in run.glob("*.pt")) == ["checkpoint_00002.pt", "policy.pt"]
+    data = load_checkpoint(run / "policy.pt")
+    assert data["iteration"] == 2 and data["args"]["critic"] == critic
+    assert json.loads((run / "summary.json").read_text()) == summary
+    assert 0.0 <= summary["learned_rate"] <= 1.0 and 0.0 <= summary["dnn_rate"] <= 1.0
+    # The normalizer was fitted on the first rollout (not the identity any more).
+    actor = build_actor(data["dims"]["obs"], data["dims"]["act"], args.hidden, -2.0)
+    actor.load_state_dict(data["actor"])
+    assert not torch.equal(actor.normalize.std, torch.ones_like(actor.normalize.std))
+
+
+def test_resume_repeats_the_uninterrupted_run_exactly(tmp_path):
+    whole = MappoArgs(iterations=3, checkpoint_every=1, out=str(tmp_path / "a"), **TINY)
+    train_mappo(whole, progress=False)
+    first = MappoArgs(iterations=2, checkpoint_every=1, out=str(tmp_path / "b"), **TINY)
+    train_mappo(first, progress=False)
+    resumed = MappoArgs(
+        iterations=3, checkpoint_every=1, resume=True, out=str(tmp_path / "b"), **TINY
+    )
+    train_mappo(resumed, progress=False)
+    a = load_checkpoint(whole.run_dir / "policy.pt")
+    b = load_checkpoint(resumed.run_dir / "policy.pt")
+    for name, tensor in a["actor"].items():
+        assert torch.equal(tensor, b["actor"][name]), name
+    rows_a, rows_b = _rows(whole.run_dir / "progress.csv"), _rows(resumed.run_dir / "progress.csv")
+    assert len(rows_b) == 3  # one continuous log
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        assert {k: v for k, v in ra.items() if k != "wall_s"} == {
+            k: v for k, v in rb.items() if k != "wall_s"
+        }
+
+
+def test_resume_refuses_changed_arguments_and_missing_checkpoints(tmp_path):
+    with pytest.raises(ValueError, match="no checkpoint"):
+        train_mappo(MappoArgs(resume=True, out=str(tmp_path), **TINY), progress=False)
+    train_mappo(MappoArgs(iterations=1, out=str(tmp_path), **TINY), progress=False)
+    changed = {**TINY, "minibatch_size": 32}
+    with pytest.raises(ValueError, match="minibatch_size was 64"):
+        train_mappo(
+            MappoArgs(iterations=2, resume=True, out=str(tmp_path), **changed), progress=False
+        )
+
+
+def test_policy_refuses_foreign_files_and_mismatched_envs(tmp_path):
+    with pytest.raises(ValueError, match="no checkpoint file"):
+        load_policy(f"torchrl:{tmp_path / 'missing.pt'}")
+    junk = tmp_path / "junk.pt"
+    junk.write_text("not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable torch checkpoint"):
+        load_policy(f"torchrl:{junk}")
+    other = tmp_path / "other.pt"
+    torch.save({"format": "something-else"}, other)
+    with pytest.raises(ValueError, match="not a swarm-cover-mappo/1 checkpoint"):
+        load_policy(f"torchrl:{other}")
+    args = MappoArgs(iterations=1, out=str(tmp_path), **TINY)
+    train_mappo(args, progress=False)
+    policy = load_policy(f"torchrl:{args.run_dir / 'policy.pt'}")
+    env_3d = SwarmCoverEnv(scenario="irregular-3d", **policy.env_overrides)
+    env_3d.reset(seed=0)
+    with pytest.raises(ValueError, match="observation/action sizes"):
+        policy.reset(env_3d, 0)
+
+
+def test_eval_cli_loads_a_trained_checkpoint(tmp_path):
+    args = MappoArgs(iterations=1, out=str(tmp_path), **TINY)
+    train_mappo(args, progress=False)
+    out = tmp_path / "eval.json"
+    path = args.run_dir / "policy.pt"
+    proc = run_cli(
+        "eval", "small", "--policies", f"dnn,torchrl:{path}", "--seeds", "3", "--json", str(out)
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert data["policies"] == ["dnn", "torchrl:policy.pt"]
+    by_policy = {row["policy"]: row for row in data["episodes"]}
+    assert 0.0 <= by_policy["torchrl:policy.pt"]["rate"] <= 1.0
+    assert "torchrl" in proc.stdout  # the table has a row for it (rich may shorten the name)
