@@ -451,19 +451,24 @@ def load_policy(name: str) -> Any:
 
     ``"sb3:PATH.zip"`` loads a stable-baselines3 model (:class:`SB3Policy`),
     ``"torchrl:PATH.pt"`` a MAPPO/IPPO checkpoint of :mod:`agents.mappo`
-    (:class:`agents.mappo.TorchRLPolicy`); any other name is a scripted policy of
-    :data:`baselines.policies.POLICIES`.
+    (:class:`agents.mappo.TorchRLPolicy`), ``"rllib:DIR"`` an RLlib checkpoint of
+    :mod:`agents.rllib_ppo` (:class:`agents.rllib_ppo.RLlibPolicy`); any other name is a
+    scripted policy of :data:`baselines.policies.POLICIES`.
 
     Raises
     ------
     ValueError
         If the name is unknown, or the model file is missing or not a model.
     """
-    if name.startswith(("sb3:", "torchrl:")):
+    if name.startswith(("sb3:", "torchrl:", "rllib:")):
         kind, path = name.split(":", 1)
         try:
             if kind == "sb3":
                 return SB3Policy(path)
+            if kind == "rllib":
+                from agents.rllib_ppo import RLlibPolicy
+
+                return RLlibPolicy(path)
             from agents.mappo import TorchRLPolicy
 
             return TorchRLPolicy(path)
@@ -474,7 +479,7 @@ def load_policy(name: str) -> Any:
     try:
         return make_policy(name)
     except ValueError as exc:
-        raise ValueError(f"{exc}, sb3:PATH.zip or torchrl:PATH.pt") from None
+        raise ValueError(f"{exc}, sb3:PATH.zip, torchrl:PATH.pt or rllib:DIR") from None
 
 
 def evaluate_model(path: str | Path, scenario: str, seeds: tuple[int, ...] | list[int]) -> float:

@@ -39,6 +39,8 @@ def test_readme_names_no_file_outside_the_repository():
 def test_readme_block_runs(index, tmp_path):
     if "torchrl" in BLOCKS[index]:
         pytest.importorskip("torchrl", reason="the TorchRL block needs pip install -e '.[torchrl]'")
+    if "rllib" in BLOCKS[index]:
+        pytest.importorskip("ray.rllib", reason="the RLlib block needs pip install -e '.[rllib]'")
     proc = subprocess.run(
         [sys.executable, "-c", BLOCKS[index]],
         capture_output=True,
