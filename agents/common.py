@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import asdict
@@ -14,6 +15,7 @@ __all__ = [
     "check_args_file",
     "check_teacher",
     "dnn_preserving_start",
+    "model_env_overrides",
     "write_atomic",
 ]
 
@@ -156,3 +158,18 @@ class RunArgs:
         """``out/{scenario}__{method}__s{seed}``; a scenario file is named by its stem."""
         stem = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
         return Path(self.out) / f"{stem}__{self.method}__s{self.seed}"
+
+
+# EnvConfig fields that belong to the evaluation, not to the model: where, what and which faults.
+_WORLD_FIELDS = ("scenario", "scenario_overrides", "randomize_formation", "faults")
+
+
+def model_env_overrides(config: Any | None) -> dict[str, Any]:
+    """EnvConfig fields a model must be evaluated with (all but the scenario and faults)."""
+    if config is None:
+        return {}
+    return {
+        f.name: getattr(config, f.name)
+        for f in dataclasses.fields(config)
+        if f.name not in _WORLD_FIELDS
+    }

@@ -664,7 +664,7 @@ class TorchRLPolicy:
     description = "a TorchRL MAPPO/IPPO actor shared by every controlled agent"
 
     def __init__(self, path: str | Path) -> None:
-        from agents.train import model_env_overrides
+        from agents.common import model_env_overrides
         from swarm_cover_env.config import env_config_from_dict
 
         data = load_checkpoint(path)

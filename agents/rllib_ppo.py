@@ -207,7 +207,7 @@ class RLlibPolicy:
     description = "an RLlib PPO module shared by every agent"
 
     def __init__(self, path: str | Path) -> None:
-        from agents.train import model_env_overrides
+        from agents.common import model_env_overrides
         from swarm_cover_env.config import env_config_from_dict
 
         path = Path(path)

@@ -19,7 +19,6 @@ Usage: ``swarm-cover train small --timesteps 50000`` (see :func:`swarm_cover_env
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import re
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ from agents.common import (
     check_args_file,
     check_teacher,
     dnn_preserving_start,
+    model_env_overrides,
     write_atomic,
 )
 
@@ -149,21 +149,6 @@ def saved_env_config(path: str | Path) -> Any | None:
         if CONFIG_MEMBER not in archive.namelist():
             return None
         return env_config_from_dict(json.loads(archive.read(CONFIG_MEMBER)))
-
-
-# EnvConfig fields that belong to the evaluation, not to the model: where, what and which faults.
-_WORLD_FIELDS = ("scenario", "scenario_overrides", "randomize_formation", "faults")
-
-
-def model_env_overrides(config: Any | None) -> dict[str, Any]:
-    """EnvConfig fields a model must be evaluated with (all but the scenario and faults)."""
-    if config is None:
-        return {}
-    return {
-        f.name: getattr(config, f.name)
-        for f in dataclasses.fields(config)
-        if f.name not in _WORLD_FIELDS
-    }
 
 
 def _episode_callback() -> Any:

@@ -165,3 +165,24 @@ def test_eval_cli_loads_a_trained_checkpoint(tmp_path):
     by_policy = {row["policy"]: row for row in data["episodes"]}
     assert 0.0 <= by_policy["torchrl:policy.pt"]["rate"] <= 1.0
     assert "torchrl" in proc.stdout  # the table has a row for it (rich may shorten the name)
+
+
+@pytest.mark.slow
+def test_mappo_learns_to_cover_better_than_the_dnn_on_held_out_formations(tmp_path):
+    # Residual MAPPO from the DNN-preserving start with the per-agent coverage credit: in
+    # 25 iterations (about 1.5 min on 2 cores) the learned policy keeps the DNN's rate and
+    # lowers the coverage cost H_T/H_0 on formations it never saw.
+    args = MappoArgs(
+        iterations=25,
+        env={"reward": {"coverage_credit": 5.0}},
+        eval_seeds=(200, 201, 202, 203),
+        checkpoint_every=25,
+        out=str(tmp_path),
+    )
+    summary = train_mappo(args, progress=False)
+    assert summary["learned_rate"] >= summary["dnn_rate"] - 0.05, summary
+    assert summary["learned_coverage"] < 0.95 * summary["dnn_coverage"], summary
+    rows = _rows(args.run_dir / "progress.csv")
+    early = np.mean([float(r["ep_coverage_mean"]) for r in rows[:5]])
+    late = np.mean([float(r["ep_coverage_mean"]) for r in rows[-5:]])
+    assert late < early  # the training episodes themselves cover better
