@@ -36,7 +36,7 @@ Outputs go to the run directory ``out/{scenario}__{critic}__s{seed}``:
 * ``args.json``;
 * ``progress.csv``, one row per iteration, rewritten atomically;
 * ``checkpoint_{iteration}.pt``;
-* ``policy.pt``, the last checkpoint;
+* ``policy.pt``, the last checkpoint's policy alone (:func:`export_policy`);
 * ``learning_curve.png``;
 * ``summary.json``, the learned policy against the DNN on ``eval_seeds``.
 
@@ -61,7 +61,15 @@ import numpy as np
 
 from agents.common import RunArgs, check_args_file, write_atomic
 
-__all__ = ["MappoArgs", "TorchRLPolicy", "build_actor", "main", "train_mappo"]
+__all__ = [
+    "MappoArgs",
+    "TorchRLPolicy",
+    "build_actor",
+    "export_policy",
+    "load_checkpoint",
+    "main",
+    "train_mappo",
+]
 
 CHECKPOINT_FORMAT = "swarm-cover-mappo/1"
 _RESUMABLE_FIELDS = ("iterations", "resume")  # may change between a run and its resumption
@@ -107,7 +115,11 @@ class MappoArgs(RunArgs):
         The env's action mode. ``"residual"`` makes the DNN-preserving start exact.
     env
         Further :class:`~swarm_cover_env.config.EnvConfig` fields as JSON data (see
-        :func:`agents.common.build_env_config`), e.g. ``{"max_steps": 100}``.
+        :func:`agents.common.build_env_config`), e.g. ``{"mission_time": 10.0}``.
+    init_from
+        A checkpoint or ``policy.pt`` of this script whose actor (weights, σ and observation
+        statistics) starts a fresh run, e.g. a policy trained on ``small`` fine-tuned on
+        ``paper-s1``. Its statistics are kept, not refitted; the critic starts fresh.
 
     Raises
     ------
@@ -137,6 +149,7 @@ class MappoArgs(RunArgs):
     eval_seeds: tuple[int, ...] = (100, 101, 102)
     action_mode: str = "residual"
     env: dict[str, Any] = field(default_factory=dict)
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         if self.critic not in ("mappo", "ippo"):
@@ -393,6 +406,24 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
+    """Write the policy of ``checkpoint`` alone (no critic, optimizer or generator) to ``out``.
+
+    The file stays a checkpoint of this format that :class:`TorchRLPolicy` loads (and that
+    ``init_from`` accepts), about a tenth of the size: what is shipped in ``agents/models``.
+
+    Raises
+    ------
+    ValueError
+        As :func:`load_checkpoint`.
+    """
+    data = load_checkpoint(checkpoint)
+    slim = {k: v for k, v in data.items() if k not in ("critic", "optimizer", "torch_rng")}
+    out = Path(out)
+    _save(out, slim)
+    return out
+
+
 def _latest_checkpoint(run_dir: Path) -> Path | None:
     found = sorted(run_dir.glob("checkpoint_*.pt"))
     return found[-1] if found else None
@@ -489,6 +520,9 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
     dims = {"obs": obs_dim, "act": act_dim, "state": state_dim}
     critic_dim = obs_dim if args.critic == "ippo" else state_dim + obs_dim
 
+    # One intra-op thread: results do not depend on the machine's core count, and on two
+    # cores the env, not the small MLPs, is the bottleneck.
+    torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     actor = build_actor(obs_dim, act_dim, args.hidden, args.log_std_init)
     critic = _build_critic(critic_dim, args.hidden)
@@ -506,6 +540,19 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
         optimizer.load_state_dict(saved["optimizer"])
         torch.set_rng_state(saved["torch_rng"])
         start = int(saved["iteration"])
+    elif args.init_from is not None:
+        warm = load_checkpoint(args.init_from)
+        if (warm["dims"]["obs"], warm["dims"]["act"]) != (obs_dim, act_dim):
+            raise ValueError(
+                f"init_from: {args.init_from!r} has observation/action sizes "
+                f"{(warm['dims']['obs'], warm['dims']['act'])}, the env {(obs_dim, act_dim)}"
+            )
+        if tuple(warm["args"]["hidden"]) != tuple(args.hidden):
+            raise ValueError(
+                f"init_from: {args.init_from!r} has hidden {tuple(warm['args']['hidden'])}, "
+                f"this run {tuple(args.hidden)}"
+            )
+        actor.load_state_dict(warm["actor"])
     loss_module = _loss_module(actor, critic, args)
     log_rows = _read_log(run_dir / "progress.csv", until=start)
     transitions = int(log_rows[-1]["agent_transitions"]) if log_rows else 0
@@ -518,7 +565,8 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
         if iteration == 0:
             # Fit the normalizers on the first rollout, then freeze them (module docstring).
             chosen = data["mask"]
-            actor.normalize.fit(data["obs"][chosen])
+            if args.init_from is None:  # a warm-started actor keeps its statistics
+                actor.normalize.fit(data["obs"][chosen])
             state_rows = data["state"].unsqueeze(2).expand(-1, -1, data["obs"].shape[2], -1)
             critic[0].fit(_critic_input(args.critic, state_rows, data["obs"])[chosen])
         stats = _update(data, actor, critic, loss_module, optimizer, args, iteration)
@@ -548,7 +596,7 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
     final = _latest_checkpoint(run_dir)
     assert final is not None  # the loop saves after the last iteration, or resumed at the end
     policy_path = run_dir / "policy.pt"
-    policy_path.write_bytes(final.read_bytes())
+    export_policy(final, policy_path)
     curve = plot_curve(run_dir)
     summary = {
         "run_dir": str(run_dir),
@@ -726,6 +774,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-seeds", type=int, nargs="+", default=list(defaults.eval_seeds))
     parser.add_argument("--action-mode", default=defaults.action_mode)
     parser.add_argument("--env", type=json.loads, default={}, help="EnvConfig fields as JSON")
+    parser.add_argument("--init-from", default=None, help="start from this policy's actor")
     parser.add_argument("--out", default=defaults.out)
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--no-progress", action="store_true")

@@ -186,3 +186,30 @@ def test_mappo_learns_to_cover_better_than_the_dnn_on_held_out_formations(tmp_pa
     early = np.mean([float(r["ep_coverage_mean"]) for r in rows[:5]])
     late = np.mean([float(r["ep_coverage_mean"]) for r in rows[-5:]])
     assert late < early  # the training episodes themselves cover better
+
+
+def test_warm_start_keeps_the_actor_and_its_statistics(tmp_path):
+    first = MappoArgs(iterations=1, out=str(tmp_path / "a"), **TINY)
+    train_mappo(first, progress=False)
+    policy = first.run_dir / "policy.pt"
+    slim = load_checkpoint(policy)
+    assert "critic" not in slim and "optimizer" not in slim  # the exported policy alone
+    assert policy.stat().st_size < (first.run_dir / "checkpoint_00001.pt").stat().st_size / 2
+    warm = MappoArgs(iterations=1, lr=1e-30, init_from=str(policy), out=str(tmp_path / "b"), **TINY)
+    train_mappo(warm, progress=False)
+    after = load_checkpoint(warm.run_dir / "policy.pt")["actor"]
+    for name in ("normalize.mean", "normalize.std"):
+        assert torch.equal(after[name], slim["actor"][name]), name  # kept, not refitted
+    for name, tensor in slim["actor"].items():
+        assert torch.allclose(after[name], tensor, atol=1e-20), name
+    with pytest.raises(ValueError, match=r"init_from: .* observation/action sizes"):
+        train_mappo(
+            MappoArgs(
+                scenario="irregular-3d",
+                iterations=1,
+                init_from=str(policy),
+                out=str(tmp_path / "c"),
+                **TINY,
+            ),
+            progress=False,
+        )
