@@ -73,6 +73,7 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "swarm-cover-mappo/1"
 _RESUMABLE_FIELDS = ("iterations", "resume")  # may change between a run and its resumption
+FIT_SAMPLES = 50_000  # samples of the first rollout the critic's input statistics are fitted on
 
 
 @dataclass(frozen=True)
@@ -567,8 +568,12 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
             chosen = data["mask"]
             if args.init_from is None:  # a warm-started actor keeps its statistics
                 actor.normalize.fit(data["obs"][chosen])
-            state_rows = data["state"].unsqueeze(2).expand(-1, -1, data["obs"].shape[2], -1)
-            critic[0].fit(_critic_input(args.critic, state_rows, data["obs"])[chosen])
+            t, b, i = chosen.nonzero(as_tuple=True)
+            # At most FIT_SAMPLES evenly spaced samples: the statistics, not the memory of
+            # every critic input of the rollout.
+            pick = torch.linspace(0, len(t) - 1, min(len(t), FIT_SAMPLES)).long()
+            t, b, i = t[pick], b[pick], i[pick]
+            critic[0].fit(_critic_input(args.critic, data["state"][t, b], data["obs"][t, b, i]))
         stats = _update(data, actor, critic, loss_module, optimizer, args, iteration)
         transitions += int(data["mask"].sum())
         episode = data["episode"]
@@ -627,8 +632,18 @@ def _update(
     obs, state = data["obs"], data["state"]
     n_agents = obs.shape[2]
     with torch.no_grad():
-        state_rows = state.unsqueeze(2).expand(-1, -1, n_agents, -1)
-        values = critic(_critic_input(args.critic, state_rows, obs)).squeeze(-1)
+        # One step at a time: all (step, swarm, agent) critic inputs at once would be
+        # T·B·N·(S + D) floats, about 600 MB on paper-s1 with B = 8.
+        values = torch.stack(
+            [
+                critic(
+                    _critic_input(
+                        args.critic, state[t].unsqueeze(1).expand(-1, n_agents, -1), obs[t]
+                    )
+                ).squeeze(-1)
+                for t in range(obs.shape[0])
+            ]
+        )
         loc, scale = actor(obs)
         log_prob = torch.distributions.Normal(loc, scale).log_prob(data["act"]).sum(-1)
     advantages, targets = _advantages(data, values, args)
