@@ -1,0 +1,174 @@
+"""Model cards of the shipped policies in agents/models/: held-out figures against the DNN.
+
+For every model in ``agents/models/models.json`` (name, scenario, file, the command that
+trains it, its training seeds and wall time), this evaluates the model and the DNN on the
+model's held-out formation seeds. The DNN runs in the model's world. It then writes
+
+* ``agents/models/cards.json``: the figures (mean, 95 % half-width, n per metric);
+* ``agents/models/<name>.md``: one card per model;
+* ``agents/models/README.md``: the summary table.
+
+``tests/test_shipped_models.py`` re-runs the first held-out episodes and checks them against
+``cards.json``, episode by episode. Run: ``python benchmarks/model_cards.py`` (a few minutes
+on 2 cores), or ``--only NAME``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ROOT / "agents" / "models"
+CARD_METRICS = ("rate", "coverage", "w2", "collisions", "min_separation")
+LABELS = {
+    "rate": "convergence rate",
+    "coverage": "H_T/H_0",
+    "w2": "W2 (m)",
+    "collisions": "pairs < 1 m",
+    "min_separation": "min separation (m)",
+}
+
+
+def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dict[str, Any]:
+    """The model's and the DNN's episodes and figures on held-out seeds.
+
+    Parameters
+    ----------
+    entry
+        A ``models.json`` entry.
+    seeds
+        Formation seeds (default ``entry["eval_seeds"]``).
+
+    Returns
+    -------
+    dict
+        ``{"model" | "dnn": {"episodes": [{"seed", metric...}], metric: {"mean", "half",
+        "n"}}}``.
+
+    Raises
+    ------
+    ValueError
+        If the model file is missing or not a policy (as :func:`agents.train.load_policy`).
+    """
+    from agents.train import load_policy
+    from baselines.harness import evaluate, mean_interval
+
+    policy = load_policy(f"torchrl:{MODELS / entry['file']}")
+    seeds = list(entry["eval_seeds"] if seeds is None else seeds)
+    rows = {
+        "model": evaluate(entry["scenario"], [policy], seeds),
+        "dnn": evaluate(entry["scenario"], ["dnn"], seeds, env_kwargs=policy.env_overrides),
+    }
+    out: dict[str, Any] = {}
+    for who, episodes in rows.items():
+        out[who] = {
+            "episodes": [
+                {"seed": int(r["seed"]), **{m: float(r[m]) for m in CARD_METRICS}} for r in episodes
+            ]
+        }
+        for metric in CARD_METRICS:
+            mean, half, n = mean_interval(r[metric] for r in episodes)
+            out[who][metric] = {"mean": mean, "half": half, "n": n}
+    return out
+
+
+def _cell(stat: dict[str, float]) -> str:
+    return f"{stat['mean']:.3g} ± {stat['half']:.2g}"
+
+
+def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
+    seeds = entry["eval_seeds"]
+    lines = [
+        f"# {entry['name']}: MAPPO on `{entry['scenario']}`",
+        "",
+        entry["description"],
+        "",
+        f"- File: `agents/models/{entry['file']}`. Evaluate it with `swarm-cover eval "
+        f"{entry['scenario']} --policies dnn,torchrl:agents/models/{entry['file']}`.",
+        f"- Reproduce: `{entry['command']}`.",
+        f"- Training formations: {entry['training_seeds']}. Wall time: {entry['wall_time']}, "
+        "on 2 CPU cores.",
+        f"- Held-out formations: seeds {seeds[0]}-{seeds[-1]} (n = {len(seeds)}). No fault. "
+        "The DNN runs in the model's world (same action mode and leaders).",
+        "",
+        "| metric | model | DNN |",
+        "|---|---|---|",
+    ]
+    for metric in CARD_METRICS:
+        lines.append(
+            f"| {LABELS[metric]} | {_cell(figures['model'][metric])} | "
+            f"{_cell(figures['dnn'][metric])} |"
+        )
+    lines += ["", "Mean ± 95 % t-interval half-width over the held-out formations.", ""]
+    return "\n".join(lines)
+
+
+def _summary(entries: list[dict[str, Any]], cards: dict[str, Any]) -> str:
+    lines = [
+        "# Shipped policies",
+        "",
+        "Each file is a policy checkpoint of `agents/mappo.py`: the actor alone, its",
+        "observation statistics and the EnvConfig it was trained in. `swarm-cover eval",
+        "SCENARIO --policies dnn,torchrl:agents/models/FILE` runs it without training.",
+        "`benchmarks/model_cards.py` writes this table and the cards from `models.json`;",
+        "`tests/test_shipped_models.py` checks the figures against a fresh evaluation.",
+        "",
+        "| model | scenario | rate (model / DNN) | H_T/H_0 (model / DNN) | pairs < 1 m "
+        "(model / DNN) | training |",
+        "|---|---|---|---|---|---|",
+    ]
+    for entry in entries:
+        fig = cards[entry["name"]]
+        cells = [
+            f"{fig['model'][m]['mean']:.3g} / {fig['dnn'][m]['mean']:.3g}"
+            for m in ("rate", "coverage", "collisions")
+        ]
+        lines.append(
+            f"| [{entry['name']}]({entry['name']}.md) | {entry['scenario']} | "
+            + " | ".join(cells)
+            + f" | {entry['wall_time']} |"
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Evaluate the models of ``models.json`` (or ``--only`` one) and write the cards."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--only", default=None, help="re-evaluate one model by name")
+    parser.add_argument(
+        "--render", action="store_true", help="evaluate nothing; rewrite the cards from cards.json"
+    )
+    ns = parser.parse_args(argv)
+    entries = json.loads((MODELS / "models.json").read_text())
+    cards_path = MODELS / "cards.json"
+    cards = json.loads(cards_path.read_text()) if cards_path.exists() else {}
+    names = [e["name"] for e in entries]
+    if ns.only is not None and ns.only not in names:
+        parser.error(f"--only: unknown model {ns.only!r}; known: {names}")
+    for entry in entries:
+        if not ns.render and (ns.only is None or entry["name"] == ns.only):
+            print(f"evaluating {entry['name']} on {entry['scenario']} ...", file=sys.stderr)
+            cards[entry["name"]] = evaluate_model(entry)
+            _write(cards_path, json.dumps(cards, indent=2) + "\n")
+    for entry in entries:
+        if entry["name"] in cards:
+            _write(MODELS / f"{entry['name']}.md", _card(entry, cards[entry["name"]]))
+    _write(MODELS / "README.md", _summary([e for e in entries if e["name"] in cards], cards))
+    print(_summary([e for e in entries if e["name"] in cards], cards))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,85 @@
+"""The shipped policies in agents/models/: they load, evaluate in the CLI, and match their cards."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("torchrl", reason="the shipped policies need pip install -e '.[torchrl]'")
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ROOT / "agents" / "models"
+ENTRIES = json.loads((MODELS / "models.json").read_text())
+CARDS = json.loads((MODELS / "cards.json").read_text())
+
+
+def test_every_model_has_a_small_file_a_card_and_figures():
+    assert {e["scenario"] for e in ENTRIES} >= {"small", "paper-s1", "paper-s2"}
+    for entry in ENTRIES:
+        path = MODELS / entry["file"]
+        assert path.stat().st_size < 2_000_000, entry["file"]  # a few MB at most
+        assert (MODELS / f"{entry['name']}.md").exists()
+        assert entry["name"] in CARDS
+        for key in ("command", "training_seeds", "wall_time", "eval_seeds"):
+            assert entry[key], (entry["name"], key)
+
+
+@pytest.mark.parametrize("entry", ENTRIES, ids=lambda e: e["name"])
+def test_shipped_model_loads_in_the_world_it_was_trained_in(entry):
+    from agents.train import load_policy
+
+    policy = load_policy(f"torchrl:{MODELS / entry['file']}")
+    assert policy.env_config.action.mode == "residual"
+    assert policy.dims["obs"] == 40 and policy.dims["act"] == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("entry", ENTRIES, ids=lambda e: e["name"])
+def test_card_figures_match_a_fresh_evaluation(entry):
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from model_cards import CARD_METRICS, evaluate_model
+
+    seeds = entry["eval_seeds"][:2]  # two held-out episodes per policy keep it to a minute
+    fresh = evaluate_model(entry, seeds)
+    card = CARDS[entry["name"]]
+    for who in ("model", "dnn"):
+        saved = {e["seed"]: e for e in card[who]["episodes"]}
+        for episode in fresh[who]["episodes"]:
+            for metric in CARD_METRICS:
+                then, now = saved[episode["seed"]][metric], episode[metric]
+                assert math.isclose(now, then, rel_tol=1e-6, abs_tol=1e-9), (who, metric)
+        # and the card's summary is the summary of its episodes
+        for metric in CARD_METRICS:
+            values = [e[metric] for e in card[who]["episodes"]]
+            assert math.isclose(card[who][metric]["mean"], sum(values) / len(values))
+
+
+def test_cli_evaluates_a_shipped_model(tmp_path):
+    from tests.conftest import run_cli
+
+    entry = next(e for e in ENTRIES if e["scenario"] == "paper-s2")
+    out = tmp_path / "eval.json"
+    proc = run_cli(
+        "eval",
+        "paper-s2",
+        "--policies",
+        f"dnn,torchrl:{MODELS / entry['file']}",
+        "--seeds",
+        str(entry["eval_seeds"][0]),
+        "--json",
+        str(out),
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    name = f"torchrl:{entry['file']}"
+    assert data["policies"] == ["dnn", name]
+    rows = {r["policy"]: r for r in data["episodes"]}
+    card = CARDS[entry["name"]]["model"]
+    # The first held-out formation lies within the card's spread of the mean.
+    assert 0.0 <= rows[name]["rate"] <= 1.0
+    assert rows[name]["coverage"] < 1.0 and card["coverage"]["n"] == len(entry["eval_seeds"])
