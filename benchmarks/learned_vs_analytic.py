@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             on_row=lambda row: bar.update(1),
         )
     summary = faultbench.summarize_grid(rows)
-    faultbench.write_summary(summary, ns.out)
+    faultbench.write_summary(rows, ns.out)
     text = table(summary)
     (ns.out / "table.md").write_text(text)
     print(text)
