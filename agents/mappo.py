@@ -51,6 +51,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import itertools
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -211,26 +212,46 @@ def _normalizer(size: int) -> Any:
     return Normalize()
 
 
-def build_actor(obs_dim: int, act_dim: int, hidden: tuple[int, ...], log_std_init: float) -> Any:
+def build_actor(
+    obs_dim: int,
+    act_dim: int,
+    hidden: tuple[int, ...],
+    log_std_init: float,
+    use_torchrl: bool = True,
+) -> Any:
     """The shared actor: ``obs (..., D)`` to the mean and σ of ``(..., n)`` actions.
 
     A ``torch.nn.Module`` with ``forward(obs) -> (loc, scale)``, a frozen input normalizer
     (``.normalize``), an MLP whose last layer starts at zero (``.body``: the mean action is 0,
     the DNN in residual mode), and a state-independent learned ``log_std``.
+
+    ``use_torchrl=False`` builds the body from plain ``torch.nn`` layers with the same
+    parameter names and the same function (Linear and Tanh, alternating), so that a trained
+    policy evaluates where only torch is installed.
     """
     torch = _torch()
-    from torchrl.modules import MLP
 
-    class Actor(torch.nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.normalize = _normalizer(obs_dim)
-            self.body = MLP(
+    def body() -> Any:
+        if use_torchrl:
+            from torchrl.modules import MLP
+
+            return MLP(
                 in_features=obs_dim,
                 out_features=act_dim,
                 num_cells=list(hidden),
                 activation_class=torch.nn.Tanh,
             )
+        widths = [obs_dim, *hidden]
+        layers: list[Any] = []
+        for a, b in itertools.pairwise(widths):
+            layers += [torch.nn.Linear(a, b), torch.nn.Tanh()]
+        return torch.nn.Sequential(*layers, torch.nn.Linear(widths[-1], act_dim))
+
+    class Actor(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.normalize = _normalizer(obs_dim)
+            self.body = body()
             last = self.body[-1]
             torch.nn.init.zeros_(last.weight)
             torch.nn.init.zeros_(last.bias)
@@ -734,7 +755,11 @@ class TorchRLPolicy:
         args = data["args"]
         self.dims = dict(data["dims"])
         self.actor = build_actor(
-            self.dims["obs"], self.dims["act"], tuple(args["hidden"]), args["log_std_init"]
+            self.dims["obs"],
+            self.dims["act"],
+            tuple(args["hidden"]),
+            args["log_std_init"],
+            use_torchrl=False,  # evaluation needs torch only (the README's base install)
         )
         self.actor.load_state_dict(data["actor"])
         self.actor.eval()

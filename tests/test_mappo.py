@@ -213,3 +213,13 @@ def test_warm_start_keeps_the_actor_and_its_statistics(tmp_path):
             ),
             progress=False,
         )
+
+
+def test_plain_torch_actor_computes_what_the_torchrl_actor_computes():
+    trained = build_actor(40, 2, (32, 16), -1.0)
+    for parameter in trained.body.parameters():  # not the zero start: a generic network
+        torch.nn.init.normal_(parameter)
+    plain = build_actor(40, 2, (32, 16), -1.0, use_torchrl=False)
+    plain.load_state_dict(trained.state_dict())  # same parameter names
+    x = torch.randn(64, 40)
+    assert torch.equal(plain(x)[0], trained(x)[0])

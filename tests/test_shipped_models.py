@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("torchrl", reason="the shipped policies need pip install -e '.[torchrl]'")
+# Evaluating a shipped policy needs torch only (the README's base install), not TorchRL.
+pytest.importorskip("torch", reason="the shipped policies need torch: pip install -e '.[rl]'")
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "agents" / "models"
