@@ -79,10 +79,16 @@ def dnn_preserving_start(model: Any, log_std: float) -> None:
             actor.log_std.bias.fill_(log_std)
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file, so a kill never leaves half a file."""
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write ``data`` (text or bytes) to ``path`` through a temporary file.
+
+    A kill at any moment leaves the old file or the new one, never half of one.
+    """
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
+    if isinstance(data, bytes):
+        tmp.write_bytes(data)
+    else:
+        tmp.write_text(data)
     os.replace(tmp, path)
 
 

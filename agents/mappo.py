@@ -401,9 +401,7 @@ def _save(path: Path, payload: dict[str, Any]) -> None:
     torch = _torch()
     buffer = io.BytesIO()
     torch.save(payload, buffer)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_bytes(buffer.getvalue())
-    tmp.replace(path)
+    write_atomic(path, buffer.getvalue())
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -672,8 +670,7 @@ def _update(
     n_samples = len(t_idx)
     sample_log_prob = loss_module.tensor_keys.sample_log_prob
     generator = torch.Generator().manual_seed(args.seed * 1_000_003 + iteration)
-    totals: dict[str, float] = {"loss_objective": 0.0, "loss_critic": 0.0, "kl_approx": 0.0}
-    totals["clip_fraction"] = 0.0
+    totals = dict.fromkeys(("loss_objective", "loss_critic", "kl_approx", "clip_fraction"), 0.0)
     steps = 0
     for _ in range(args.epochs):
         order = torch.randperm(n_samples, generator=generator)

@@ -140,26 +140,18 @@ def train_rllib(
     """
     import ray
 
-    from swarm_cover_env.config import env_config_to_dict
-
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint"
     algo_config = build_config(**config)
-    env_data = env_config_to_dict(
-        build_env_config(
-            config.get("scenario", "small"),
-            config.get("action_mode", "residual"),
-            config.get("env") or {},
-        )
-    )
+    env_data = algo_config.env_config  # the EnvConfig data build_config gave the env
     log = out / "progress.jsonl"
     done = 0
     if (checkpoint / CONFIG_FILE).exists():
         saved = json.loads((checkpoint / CONFIG_FILE).read_text())
-        if saved != json.loads(json.dumps(env_data)):
+        if saved != json.loads(json.dumps(dict(env_data))):
             raise ValueError(f"resume: the EnvConfig in {checkpoint} differs from this run's")
         done = len(log.read_text().splitlines()) if log.exists() else 0
     ray.init(address=address, ignore_reinit_error=True, include_dashboard=False)
@@ -182,7 +174,7 @@ def train_rllib(
                 "time_s": result.get("time_this_iter_s"),
             }
             algo.save_to_path(str(checkpoint.resolve()))
-            write_atomic(checkpoint / CONFIG_FILE, json.dumps(env_data, indent=2))
+            write_atomic(checkpoint / CONFIG_FILE, json.dumps(dict(env_data), indent=2))
             lines.append(json.dumps(row))
             write_atomic(log, "\n".join(lines) + "\n")
     finally:

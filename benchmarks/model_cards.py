@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -137,14 +136,10 @@ def _summary(entries: list[dict[str, Any]], cards: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _write(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def main(argv: list[str] | None = None) -> int:
     """Evaluate the models of ``models.json`` (or ``--only`` one) and write the cards."""
+    from agents.common import write_atomic
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--only", default=None, help="re-evaluate one model by name")
     parser.add_argument(
@@ -161,11 +156,11 @@ def main(argv: list[str] | None = None) -> int:
         if not ns.render and (ns.only is None or entry["name"] == ns.only):
             print(f"evaluating {entry['name']} on {entry['scenario']} ...", file=sys.stderr)
             cards[entry["name"]] = evaluate_model(entry)
-            _write(cards_path, json.dumps(cards, indent=2) + "\n")
+            write_atomic(cards_path, json.dumps(cards, indent=2) + "\n")
     for entry in entries:
         if entry["name"] in cards:
-            _write(MODELS / f"{entry['name']}.md", _card(entry, cards[entry["name"]]))
-    _write(MODELS / "README.md", _summary([e for e in entries if e["name"] in cards], cards))
+            write_atomic(MODELS / f"{entry['name']}.md", _card(entry, cards[entry["name"]]))
+    write_atomic(MODELS / "README.md", _summary([e for e in entries if e["name"] in cards], cards))
     print(_summary([e for e in entries if e["name"] in cards], cards))
     return 0
 
