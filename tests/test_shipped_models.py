@@ -64,6 +64,7 @@ def test_cli_evaluates_a_shipped_model(tmp_path):
     from tests.conftest import run_cli
 
     entry = next(e for e in ENTRIES if e["scenario"] == "paper-s2")
+    seed = entry["eval_seeds"][0]
     out = tmp_path / "eval.json"
     proc = run_cli(
         "eval",
@@ -71,7 +72,7 @@ def test_cli_evaluates_a_shipped_model(tmp_path):
         "--policies",
         f"dnn,torchrl:{MODELS / entry['file']}",
         "--seeds",
-        str(entry["eval_seeds"][0]),
+        str(seed),
         "--json",
         str(out),
     )
@@ -80,7 +81,8 @@ def test_cli_evaluates_a_shipped_model(tmp_path):
     name = f"torchrl:{entry['file']}"
     assert data["policies"] == ["dnn", name]
     rows = {r["policy"]: r for r in data["episodes"]}
-    card = CARDS[entry["name"]]["model"]
-    # The first held-out formation lies within the card's spread of the mean.
-    assert 0.0 <= rows[name]["rate"] <= 1.0
-    assert rows[name]["coverage"] < 1.0 and card["coverage"]["n"] == len(entry["eval_seeds"])
+    # The CLI's episode is the card's episode on the same held-out formation.
+    card = next(e for e in CARDS[entry["name"]]["model"]["episodes"] if e["seed"] == seed)
+    for metric in ("rate", "coverage", "collisions"):
+        assert math.isclose(rows[name][metric], card[metric], rel_tol=1e-6, abs_tol=1e-9), metric
+    assert rows[name]["coverage"] < rows["dnn"]["coverage"]  # it covers better than the DNN
