@@ -159,10 +159,19 @@ class MappoArgs(RunArgs):
         for name in ("iterations", "n_envs", "epochs", "minibatch_size", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.lr <= 0 or not 0 < self.gamma <= 1 or not 0 <= self.lmbda <= 1:
+        # Written as "not (valid)" so that NaN, which fails every comparison, is refused.
+        if not (self.lr > 0 and 0 < self.gamma <= 1 and 0 <= self.lmbda <= 1):
             raise ValueError(
                 f"need lr > 0, 0 < gamma <= 1, 0 <= lmbda <= 1; got lr={self.lr}, "
                 f"gamma={self.gamma}, lmbda={self.lmbda}"
+            )
+        for name in ("clip_epsilon", "critic_coeff", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.entropy_coeff >= 0 or not np.isfinite(self.log_std_init):
+            raise ValueError(
+                f"need entropy_coeff >= 0 and a finite log_std_init; got "
+                f"{self.entropy_coeff}, {self.log_std_init}"
             )
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden}")

@@ -41,6 +41,12 @@ def test_args_refuse_bad_values():
         MappoArgs(n_envs=0)
     with pytest.raises(ValueError, match="gamma"):
         MappoArgs(gamma=1.5)
+    with pytest.raises(ValueError, match="lr=nan"):
+        MappoArgs(lr=float("nan"))
+    with pytest.raises(ValueError, match="clip_epsilon must be > 0"):
+        MappoArgs(clip_epsilon=float("nan"))
+    with pytest.raises(ValueError, match="finite log_std_init"):
+        MappoArgs(log_std_init=float("inf"))
     with pytest.raises(TypeError, match=r"unknown EnvConfig field\(s\) \['warp_speed'\]"):
         MappoArgs(env={"warp_speed": 9})
 
