@@ -118,6 +118,12 @@ class MappoArgs(RunArgs):
     env
         Further :class:`~swarm_cover_env.config.EnvConfig` fields as JSON data (see
         :func:`agents.common.build_env_config`), e.g. ``{"mission_time": 10.0}``.
+    fault_mix
+        Fault cases of the training swarms, cycled over them: swarm b of every iteration gets
+        ``fault_mix[b % len(fault_mix)]``, a fault spec (``"static:0.05:unknown"``, as in
+        :func:`~swarm_cover_env.core.faults.parse_fault_spec`) or ``"none"``. Empty (the
+        default): every swarm has the env's configured faults. Training under unknown faults
+        is how a policy learns to leave a mentor that does not fly the schedule.
     init_from
         A checkpoint or ``policy.pt`` of this script whose actor (weights, σ and observation
         statistics) starts a fresh run, e.g. a policy trained on ``small`` fine-tuned on
@@ -151,6 +157,7 @@ class MappoArgs(RunArgs):
     eval_seeds: tuple[int, ...] = (100, 101, 102)
     action_mode: str = "residual"
     env: dict[str, Any] = field(default_factory=dict)
+    fault_mix: tuple[str, ...] = ()
     init_from: str | None = None
 
     def __post_init__(self) -> None:
@@ -176,6 +183,23 @@ class MappoArgs(RunArgs):
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden}")
         self.env_config()
+        from swarm_cover_env.core.faults import parse_fault_spec
+
+        for k, case in enumerate(self.fault_mix):
+            if not isinstance(case, str):
+                raise TypeError(f"fault_mix[{k}] must be a string, got {type(case).__name__}")
+            if case != "none":
+                try:
+                    parse_fault_spec(case)
+                except ValueError as exc:
+                    raise ValueError(f"fault_mix[{k}]: {exc}") from exc
+
+    def reset_options(self) -> list[dict[str, Any]] | None:
+        """Per-swarm reset options carrying ``fault_mix`` (None when it is empty)."""
+        if not self.fault_mix:
+            return None
+        cases = [self.fault_mix[b % len(self.fault_mix)] for b in range(self.n_envs)]
+        return [{"faults": [] if case == "none" else [case]} for case in cases]
 
     @property
     def method(self) -> str:
@@ -329,7 +353,7 @@ def _loss_module(actor: Any, critic: Any, args: MappoArgs) -> Any:
 def _rollout(env: Any, actor: Any, args: MappoArgs, iteration: int) -> dict[str, Any]:
     """One episode in each swarm with actions sampled from ``actor``; ``(T, B, N, ...)`` arrays."""
     torch = _torch()
-    obs, infos = env.reset(seed=args.formation_seeds(iteration))
+    obs, infos = env.reset(seed=args.formation_seeds(iteration), options=args.reset_options())
     steps = env.batch.max_cycles
     rows: dict[str, list[Any]] = {k: [] for k in ("obs", "state", "act", "mask", "rew", "term")}
     episode: dict[str, Any] = {}
@@ -820,6 +844,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-seeds", type=int, nargs="+", default=list(defaults.eval_seeds))
     parser.add_argument("--action-mode", default=defaults.action_mode)
     parser.add_argument("--env", type=json.loads, default={}, help="EnvConfig fields as JSON")
+    parser.add_argument(
+        "--fault-mix",
+        nargs="+",
+        default=[],
+        metavar="CASE",
+        help='fault cases cycled over the training swarms, e.g. none "static:0.05:unknown"',
+    )
     parser.add_argument("--init-from", default=None, help="start from this policy's actor")
     parser.add_argument("--out", default=defaults.out)
     parser.add_argument("--resume", action="store_true")
@@ -829,6 +860,7 @@ def main(argv: list[str] | None = None) -> int:
     progress = not options.pop("no_progress")
     options["hidden"] = tuple(options["hidden"])
     options["eval_seeds"] = tuple(options["eval_seeds"])
+    options["fault_mix"] = tuple(options["fault_mix"])
     try:
         args = MappoArgs(**options)
         summary = train_mappo(args, progress=progress)

@@ -14,7 +14,8 @@ model is evaluated (:class:`SB3Policy`) or resumed. The default action mode is `
 with a DNN-preserving start: the policy's mean action is zero and its exploration small
 (log σ = −2), so the untrained policy *is* the DNN transport and learning starts from it.
 
-Usage: ``swarm-cover train small --timesteps 50000`` (see :func:`swarm_cover_env.cli.main`).
+Usage: ``swarm-cover train small --algo ppo --timesteps 50000`` (see
+:func:`swarm_cover_env.cli.main`; without ``--algo ppo|sac`` it trains MAPPO).
 """
 
 from __future__ import annotations

@@ -457,30 +457,88 @@ def _check_faults(args: argparse.Namespace, faults: list[Any]) -> None:
     Episode(_scenario(args, seed), faults=faults, rngs=[np.random.default_rng(seed)])
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
-    from agents.train import TrainArgs, train
+MAPPO_ALGOS = ("mappo", "ippo")  # agents.mappo on TorchRL; "ppo" and "sac" are SB3's
+DEFAULT_COVERAGE_CREDIT = 5.0  # the per-agent credit the shipped MAPPO models train with
 
+
+def _train_env(args: argparse.Namespace) -> dict[str, Any]:
+    """``--env`` with ``--coverage-credit`` merged into its reward (both given: refused)."""
+    env = dict(args.env)
+    credit = args.coverage_credit
+    if credit is None and args.algo in MAPPO_ALGOS:
+        credit = DEFAULT_COVERAGE_CREDIT
+    if credit is None:
+        return env
+    reward = dict(env.get("reward", {}))
+    if "coverage_credit" in reward and args.coverage_credit is not None:
+        raise ValueError("--coverage-credit: also set in --env's reward; give it once")
+    reward.setdefault("coverage_credit", credit)
+    env["reward"] = reward
+    return env
+
+
+# Options of one family of algorithms only, and each family's defaults of the shared ones.
+_MAPPO_ONLY = ("iterations", "init_from", "fault_mix")
+_SB3_ONLY = ("timesteps", "teacher")
+_TRAIN_DEFAULTS = {
+    "mappo": {"iterations": 30, "n_envs": 16, "checkpoint_every": 5},
+    "sb3": {"timesteps": 50_000, "n_envs": 4, "checkpoint_every": 10_000},
+}
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
     _check_scenario(args)
     _check_output(args.out, "--out", directory=True)
-    targs = TrainArgs(
-        scenario=args.scenario,
-        algo=args.algo,
-        timesteps=args.timesteps,
-        n_envs=args.n_envs,
-        seed=args.seed,
-        out=args.out,
-        checkpoint_every=args.checkpoint_every,
-        resume=args.resume,
-        action_mode=args.action_mode,
-        env=args.env,
-        teacher=args.teacher,
-        dagger_rounds=args.dagger_rounds,
-    )
-    summary = train(targs)
+    family = "mappo" if args.algo in MAPPO_ALGOS else "sb3"
+    foreign, owner = (_SB3_ONLY, "ppo|sac") if family == "mappo" else (_MAPPO_ONLY, "mappo|ippo")
+    for name in foreign:
+        if getattr(args, name):
+            raise ValueError(f"--{name.replace('_', '-')}: applies to --algo {owner}")
+    given = {k: getattr(args, k) for k in ("iterations", "timesteps", "n_envs", "checkpoint_every")}
+    sized = {k: v for k, v in given.items() if v is not None}
+    common = {
+        "scenario": args.scenario,
+        "seed": args.seed,
+        "out": args.out,
+        "resume": args.resume,
+        "action_mode": args.action_mode,
+        "env": _train_env(args),
+        **{k: v for k, v in _TRAIN_DEFAULTS[family].items() if k not in sized},
+        **{k: v for k, v in sized.items() if k in _TRAIN_DEFAULTS[family]},
+    }
+    if family == "mappo":
+        from agents.mappo import MappoArgs, train_mappo
+
+        margs = MappoArgs(
+            critic=args.algo,
+            fault_mix=tuple(args.fault_mix),
+            init_from=args.init_from,
+            **common,
+        )
+        summary = train_mappo(margs, progress=not args.no_progress)
+        steps = f"{summary['iterations']} iterations ({summary['agent_transitions']} transitions)"
+        model = summary["policy"]
+    else:
+        from agents.train import TrainArgs, train
+
+        targs = TrainArgs(
+            algo=args.algo,
+            teacher=args.teacher,
+            dagger_rounds=args.dagger_rounds,
+            **common,
+        )
+        summary = train(targs)
+        steps, model = f"{summary['timesteps']} timesteps", summary["model"]
     _console().print(
-        f"trained {summary['timesteps']} timesteps -> {summary['model']}\n"
-        f"convergence rate on seeds {summary['eval_seeds']}: learned "
+        f"trained {steps} -> {model}\n"
+        f"on held-out seeds {summary['eval_seeds']}: learned rate "
         f"{summary['learned_rate']:.1%}, DNN transport {summary['dnn_rate']:.1%}"
+        + (
+            f"; H_T/H_0 learned {summary['learned_coverage']:.3f}, "
+            f"DNN {summary['dnn_coverage']:.3f}"
+            if "learned_coverage" in summary
+            else ""
+        )
     )
     return 0
 
@@ -616,20 +674,69 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--plot", metavar="FILE", help="rate over time and final metrics")
     ev.set_defaults(func=_cmd_eval)
 
-    tr = sub.add_parser("train", help="train a shared SB3 policy on the swarm VecEnv")
+    tr = sub.add_parser(
+        "train", help="train a shared policy: MAPPO on TorchRL (default) or SB3 PPO/SAC"
+    )
     tr.add_argument("scenario", help=scen_help)
-    tr.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
-    tr.add_argument("--timesteps", type=_positive_int, default=50_000, help="agent transitions")
-    tr.add_argument("--n-envs", type=_positive_int, default=4, help="environments in the VecEnv")
+    tr.add_argument(
+        "--algo",
+        choices=(*MAPPO_ALGOS, "ppo", "sac"),
+        default="mappo",
+        help="mappo (default; centralized critic), ippo (local critic), or SB3's ppo, sac",
+    )
+    tr.add_argument(
+        "--iterations",
+        type=_positive_int,
+        default=None,
+        help="MAPPO iterations, one episode per swarm each (default 30)",
+    )
+    tr.add_argument(
+        "--timesteps",
+        type=_positive_int,
+        default=None,
+        help="SB3: agent transitions (default 50000)",
+    )
+    tr.add_argument(
+        "--n-envs",
+        type=_positive_int,
+        default=None,
+        help="swarms stepped together (default 16 for MAPPO, 4 for SB3)",
+    )
     tr.add_argument("--seed", type=_nonneg_int, default=0)
     tr.add_argument("--out", default="runs", help="parent directory of the run directory")
-    tr.add_argument("--checkpoint-every", type=_positive_int, default=10_000)
+    tr.add_argument(
+        "--checkpoint-every",
+        type=_positive_int,
+        default=None,
+        help="MAPPO: iterations (default 5); SB3: timesteps (default 10000)",
+    )
     tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
+    tr.add_argument(
+        "--coverage-credit",
+        type=_nonneg_float,
+        default=None,
+        metavar="W",
+        help=f"weight of the per-agent coverage credit (default {DEFAULT_COVERAGE_CREDIT:g} "
+        "for MAPPO, the env's 0 for SB3)",
+    )
+    tr.add_argument(
+        "--fault-mix",
+        nargs="+",
+        default=[],
+        metavar="CASE",
+        help='MAPPO: fault cases cycled over the training swarms, e.g. none "static:0.05:unknown"',
+    )
+    tr.add_argument(
+        "--init-from",
+        default=None,
+        metavar="POLICY",
+        help="MAPPO: start from this policy.pt's actor (e.g. agents/models/mappo-small.pt)",
+    )
     tr.add_argument(
         "--teacher",
         default=None,
         metavar="POLICY",
-        help="distil this scripted policy by DAgger first (e.g. dnn-lloyd), then PPO",
+        help="SB3: distil this scripted policy by DAgger first (e.g. dnn-lloyd), then PPO",
     )
     tr.add_argument("--dagger-rounds", type=_positive_int, default=3, help="DAgger rounds")
     tr.add_argument(
@@ -643,8 +750,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=_json_object,
         default={},
         metavar="JSON",
-        help='further EnvConfig fields, e.g. \'{"reward": {"coverage": 5}, "leaders": "zone"}\'',
+        help='further EnvConfig fields, e.g. \'{"reward": {"collision": 5}, "leaders": "zone"}\'',
     )
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
 
     bench = sub.add_parser("bench", help="benchmark protocols (fault injection)")

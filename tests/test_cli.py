@@ -229,14 +229,20 @@ def test_sigint_at_several_points_then_resume_is_lossless(tmp_path):
     reference = tmp_path / "ref.csv"
     assert run_cli(*argv, "--csv", str(reference)).returncode == 0
     path = tmp_path / "interrupted.csv"
-    for delay in (2.0, 3.5, 5.0):
+    for after_rows in (0, 2, 5):
         proc = subprocess.Popen(
             [sys.executable, "-m", "swarm_cover_env.cli", *argv, "--csv", str(path), "--resume"],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
         )
-        time.sleep(delay)
+        # Interrupt once the CLI runs (not during Python's imports, whose KeyboardInterrupt is
+        # the interpreter's): when the file holds more than `after_rows` episodes.
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and time.monotonic() < deadline:
+            if path.exists() and len(path.read_text().splitlines()) > after_rows + 1:
+                break
+            time.sleep(0.05)
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=120)

@@ -229,3 +229,60 @@ def test_plain_torch_actor_computes_what_the_torchrl_actor_computes():
     plain.load_state_dict(trained.state_dict())  # same parameter names
     x = torch.randn(64, 40)
     assert torch.equal(plain(x)[0], trained(x)[0])
+
+
+def test_train_cli_defaults_to_mappo_with_the_coverage_credit(tmp_path):
+    proc = run_cli(
+        "train", "small", "--iterations", "1", "--n-envs", "2", "--no-progress",
+        "--env", '{"mission_time": 2.0}', "--out", str(tmp_path),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    run_dir = tmp_path / "small__mappo__s0"
+    saved = json.loads((run_dir / "args.json").read_text())
+    assert saved["critic"] == "mappo"
+    assert saved["env"]["reward"]["coverage_credit"] == 5.0  # the recipe's default credit
+    assert saved["env"]["mission_time"] == 2.0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["iterations"] == 1
+    assert (run_dir / "policy.pt").exists()
+    # The printed line carries the summary's figures.
+    assert f"DNN transport {summary['dnn_rate']:.1%}" in proc.stdout
+    assert f"learned {summary['learned_coverage']:.3f}" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--teacher", "dnn-lloyd"], "--teacher: applies to --algo ppo|sac"),
+        (["--timesteps", "100"], "--timesteps: applies to --algo ppo|sac"),
+        (["--algo", "ppo", "--iterations", "3"], "--iterations: applies to --algo mappo|ippo"),
+        (["--algo", "ppo", "--fault-mix", "none"], "--fault-mix: applies to --algo mappo|ippo"),
+        (["--fault-mix", "melt:1"], "fault_mix[0]: FaultSpec.mode"),
+        (
+            ["--coverage-credit", "1", "--env", '{"reward": {"coverage_credit": 2}}'],
+            "--coverage-credit: also set in --env",
+        ),
+    ],
+)
+def test_train_cli_refuses_options_of_the_other_algorithm(tmp_path, argv, message, capsys):
+    from swarm_cover_env.cli import main
+
+    assert main(["train", "small", "--out", str(tmp_path), *argv]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_fault_mix_is_cycled_over_the_training_swarms():
+    from swarm_cover_env.batch import NO_FAULT, SwarmCoverBatchEnv
+
+    args = MappoArgs(n_envs=3, fault_mix=("none", "static:2:unknown"))
+    assert args.reset_options() == [
+        {"faults": []},
+        {"faults": ["static:2:unknown"]},
+        {"faults": []},
+    ]
+    env = SwarmCoverBatchEnv(3, config=args.env_config())
+    _, infos = env.reset(seed=args.formation_seeds(0), options=args.reset_options())
+    faulty = (infos["fault"] != NO_FAULT).sum(axis=1)
+    assert faulty.tolist() == [0, 2, 0]
+    with pytest.raises(TypeError, match=r"fault_mix\[1\] must be a string"):
+        MappoArgs(fault_mix=("none", 3))
