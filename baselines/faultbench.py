@@ -638,7 +638,7 @@ def summarize_grid(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """One summary row per cell (scenario, mode, faulty, onset, awareness, policy).
 
     Each has ``n`` (seeds), mean and 95 % t-interval half-width (``*_ci``) of rate, coverage,
-    time_to_90, min_separation and collisions, mean ``n_faulty``, and detection ``precision``
+    time_to_90, w2, min_separation and collisions, mean ``n_faulty``, and detection ``precision``
     (true flags / flags), ``recall`` (true flags / watched faulty agents) and mean
     ``detection_delay`` (s), pooled over seeds (NaN where undefined).
     """
@@ -650,7 +650,7 @@ def summarize_grid(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         summary: dict[str, Any] = dict(zip(CELL_FIELDS, key, strict=True))
         summary["n"] = len(members)
         summary["n_faulty"] = float(np.mean([float(r["n_faulty"]) for r in members]))
-        for name in ("rate", "coverage", "time_to_90", "min_separation", "collisions"):
+        for name in ("rate", "coverage", "time_to_90", "w2", "min_separation", "collisions"):
             mean, half, _ = mean_interval(r[name] for r in members)
             summary[name], summary[f"{name}_ci"] = mean, half
         flags = sum(int(r["flags"]) for r in members)

@@ -1,25 +1,45 @@
-"""The learned-vs-analytic table: shipped MAPPO policies against the analytic controllers.
+"""The learned-vs-analytic table: learned policies against the analytic controllers.
 
-Runs (or resumes) the fault grid ``benchmarks/learned-vs-analytic.toml`` into
-``results/learned-vs-analytic/``, one row per episode as it ends. It then prints the README's
-table: for each scenario and fault case, every policy's convergence rate, H_T/H_0 and pairs
-closer than 1 m, with 95 % intervals. The episodes are the same held-out formations and
-faults for every policy.
+Step 1 trains the stable-baselines3 rows (:data:`SB3_ROWS`, on ``paper-s1``, about 10 min on
+2 cores) into ``results/learned-vs-analytic/models/``: residual PPO from the DNN-preserving
+start, DAgger of the DNN, DAgger of the local teacher ``dnn-lloyd``, and that DAgger policy
+fine-tuned by PPO. Each model is written with a ``NAME.json`` of its settings; a re-run skips
+the models whose settings match and refuses those whose settings changed (delete them to
+retrain). Step 2 runs (or resumes) the fault grid ``benchmarks/learned-vs-analytic.toml`` into
+``results/learned-vs-analytic/``, one row per episode as it ends: the same held-out formations
+and faults for every policy. It then writes and prints the tables: ``table.md`` (every policy's
+rate, H_T/H_0 and pairs closer than 1 m per fault case) and ``table-full.md`` (also W2 and
+the minimum separation), means with 95 % intervals.
 
-Run: ``python benchmarks/learned_vs_analytic.py [--workers 2]`` (about 20 min on 2 cores;
-a kill loses only the episodes in flight, and a re-run continues).
+Run from the repository root: ``python benchmarks/learned_vs_analytic.py [--workers 2]``
+(about 45 min on 2 cores; a kill loses only the model or the episodes in flight, and a re-run
+continues).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import shutil
+import time
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = ROOT / "benchmarks" / "learned-vs-analytic.toml"
 OUT = ROOT / "results" / "learned-vs-analytic"
+MODELS = OUT / "models"
+SB3_SCENARIO = "paper-s1"  # the SB3 rows train here and fly paper-s2 zero-shot
+SB3_ENV = {"reward": {"coverage_credit": 5.0, "collision": 5.0}}  # the MAPPO models' reward
+PPO_TIMESTEPS = 240_000  # about ten paper-s1 episodes of agent transitions
+# name -> how it is trained: PPO from the DNN-preserving start, DAgger of a teacher, or both
+SB3_ROWS: dict[str, dict[str, Any]] = {
+    "sb3-ppo": {"teacher": None, "ppo_timesteps": PPO_TIMESTEPS},
+    "sb3-dagger-dnn": {"teacher": "dnn", "ppo_timesteps": 0},
+    "sb3-dagger-lloyd": {"teacher": "dnn-lloyd", "ppo_timesteps": 0},
+    "sb3-dagger-lloyd-ppo": {"teacher": "dnn-lloyd", "ppo_timesteps": PPO_TIMESTEPS},
+}
 # (mode, faulty, awareness) of the table's columns, in the order of the issue's protocol
 CASES = (
     ("none", 0.0, None, "no fault"),
@@ -30,47 +50,168 @@ CASES = (
 )
 
 
-def _cell(row: dict[str, Any]) -> str:
-    def fmt(mean: float, half: float, digits: int) -> str:
-        if not math.isfinite(mean):
-            return "–"
-        return f"{mean:.{digits}f} ± {half:.{digits}f}" if math.isfinite(half) else f"{mean:.2f}"
+def _sb3_spec(name: str) -> dict[str, Any]:
+    """Everything one SB3 row is trained with (what its ``NAME.json`` must match)."""
+    return {
+        "name": name,
+        "scenario": SB3_SCENARIO,
+        "env": SB3_ENV,
+        "action_mode": "residual",
+        "seed": 0,
+        "dagger_rounds": 3,
+        "dagger_episodes": 4,
+        **SB3_ROWS[name],
+    }
 
-    return " / ".join(
-        (
-            fmt(row["rate"], row["rate_ci"], 2),
-            fmt(row["coverage"], row["coverage_ci"], 2),
-            fmt(row["collisions"], row["collisions_ci"], 0),
+
+def train_sb3_row(name: str, models: Path = MODELS) -> Path:
+    """Train (or find) one SB3 row's model: ``models/NAME.zip`` with its EnvConfig inside.
+
+    Raises
+    ------
+    ValueError
+        If ``models/NAME.json`` exists with other settings (the model would mix experiments).
+    """
+    from agents.dagger import DaggerArgs, dagger
+    from agents.train import TrainArgs, embed_env_config, train
+
+    spec = _sb3_spec(name)
+    target, record = models / f"{name}.zip", models / f"{name}.json"
+    if record.exists():
+        saved = json.loads(record.read_text())
+        if saved["spec"] != spec:
+            raise ValueError(f"{record}: trained with other settings; delete it to retrain")
+        if target.exists():
+            return target
+    models.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    history: Any = None
+    if spec["ppo_timesteps"]:
+        run_dir = models / "runs" / name
+        args = TrainArgs(
+            scenario=spec["scenario"],
+            algo="ppo",
+            timesteps=spec["ppo_timesteps"],
+            n_envs=2,
+            seed=spec["seed"],
+            out=str(run_dir),
+            checkpoint_every=spec["ppo_timesteps"] // 4,
+            resume=any(run_dir.glob("*/model_*_steps.zip")),
+            eval_seeds=(100,),
+            action_mode=spec["action_mode"],
+            env=spec["env"],
+            teacher=spec["teacher"],
+            dagger_rounds=spec["dagger_rounds"],
+            dagger_episodes=spec["dagger_episodes"],
         )
-    )
+        summary = train(args)
+        tmp = target.with_suffix(".zip.tmp")
+        shutil.copyfile(summary["model"], tmp)
+        tmp.replace(target)
+    else:
+        dargs = DaggerArgs(
+            scenario=spec["scenario"],
+            teacher=spec["teacher"],
+            rounds=spec["dagger_rounds"],
+            episodes_per_round=spec["dagger_episodes"],
+            seed=spec["seed"],
+            action_mode=spec["action_mode"],
+            env=spec["env"],
+        )
+        model, history = dagger(dargs)
+        tmp = models / f"{name}.tmp.zip"  # SB3 appends .zip to a name without it
+        model.save(tmp)
+        embed_env_config(tmp, dargs.env_config())
+        tmp.replace(target)
+    seconds = time.perf_counter() - started
+    payload = {"spec": spec, "wall_s": round(seconds, 1), "dagger": history}
+    record.with_suffix(".json.tmp").write_text(json.dumps(payload, indent=2))
+    record.with_suffix(".json.tmp").replace(record)
+    return target
+
+
+# (summary key, column title, digits) of the full table; the compact one keeps COMPACT
+METRICS = (
+    ("rate", "rate", 2),
+    ("coverage", "H_T/H_0", 2),
+    ("w2", "W2 [m]", 1),
+    ("collisions", "pairs < 1 m", 0),
+    ("min_separation", "min sep [m]", 2),
+)
+COMPACT = ("rate", "coverage", "collisions")
+
+
+def _fmt(row: dict[str, Any], key: str, digits: int) -> str:
+    mean, half = row[key], row[f"{key}_ci"]
+    if not math.isfinite(mean):
+        return "–"
+    return f"{mean:.{digits}f} ± {half:.{digits}f}" if math.isfinite(half) else f"{mean:.2f}"
+
+
+def _short(policy: str) -> str:
+    """``torchrl:agents/models/mappo-small.pt`` -> ``mappo-small`` (and so for sb3 paths)."""
+    if ":" not in policy:
+        return policy
+    return Path(policy.split(":", 1)[1]).stem
+
+
+def _case_row(rows: list[dict[str, Any]], policy: str, case: tuple[Any, ...]) -> dict | None:
+    mode, faulty, awareness, _ = case
+    for r in rows:
+        if (
+            r["policy"] == policy
+            and r["mode"] == mode
+            and math.isclose(float(r["faulty"]), faulty)
+            and (awareness is None or r["awareness"] == awareness)
+            # paper-s2's own uncooperative agents are known in the paper's scenario
+            and (awareness is not None or r["awareness"] in ("none", "known"))
+        ):
+            return r
+    return None
 
 
 def table(summary: list[dict[str, Any]]) -> str:
-    """Markdown: one table per scenario, policies as rows, fault cases as columns."""
+    """Markdown: one table per scenario, policies as rows, fault cases as columns.
+
+    Each cell is rate / H_T/H_0 / pairs < 1 m, mean ± 95 % interval over the seeds.
+    """
+    digits = {key: d for key, _, d in METRICS}
     blocks = []
     for scenario in dict.fromkeys(r["scenario"] for r in summary):
         rows = [r for r in summary if r["scenario"] == scenario]
-        policies = list(dict.fromkeys(r["policy"] for r in rows))
         header = "| " + scenario + " | " + " | ".join(c[3] for c in CASES) + " |"
         lines = [header, "|---" * (len(CASES) + 1) + "|"]
-        for policy in policies:
+        for policy in dict.fromkeys(r["policy"] for r in rows):
             cells = []
-            for mode, faulty, awareness, _ in CASES:
-                match = [
-                    r
-                    for r in rows
-                    if r["policy"] == policy
-                    and r["mode"] == mode
-                    and math.isclose(float(r["faulty"]), faulty)
-                    and (awareness is None or r["awareness"] == awareness)
-                    # paper-s2's own uncooperative agents are known in the paper's scenario
-                    and (awareness is not None or r["awareness"] in ("none", "known"))
-                ]
-                cells.append(_cell(match[0]) if match else "–")
-            name = policy.replace("torchrl:agents/models/", "").replace(".pt", "")
-            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+            for case in CASES:
+                row = _case_row(rows, policy, case)
+                cells.append(
+                    "–"
+                    if row is None
+                    else " / ".join(_fmt(row, key, digits[key]) for key in COMPACT)
+                )
+            lines.append(f"| {_short(policy)} | " + " | ".join(cells) + " |")
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks) + "\n\nEach cell: rate / H_T/H_0 / pairs < 1 m (mean ± 95 % CI).\n"
+
+
+def full_table(summary: list[dict[str, Any]]) -> str:
+    """Markdown: per scenario and fault case, every policy's five metrics with intervals."""
+    blocks = []
+    for scenario in dict.fromkeys(r["scenario"] for r in summary):
+        rows = [r for r in summary if r["scenario"] == scenario]
+        for case in CASES:
+            lines = [
+                f"| {scenario}, {case[3]} | " + " | ".join(t for _, t, _ in METRICS) + " |",
+                "|---" * (len(METRICS) + 1) + "|",
+            ]
+            for policy in dict.fromkeys(r["policy"] for r in rows):
+                row = _case_row(rows, policy, case)
+                if row is not None:
+                    cells = [_fmt(row, key, d) for key, _, d in METRICS]
+                    lines.append(f"| {_short(policy)} | " + " | ".join(cells) + " |")
+            blocks.append("\n".join(lines))
+    return "\n\n".join(blocks) + "\n\nMean ± 95 % t-interval over the held-out formations.\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,7 +224,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument(
+        "--models-only", action="store_true", help="train the SB3 rows, skip the grid"
+    )
     ns = parser.parse_args(argv)
+    for name in tqdm(SB3_ROWS, desc="SB3 rows"):
+        train_sb3_row(name, ns.out / "models")
+    if ns.models_only:
+        return 0
     grid = faultbench.load_grid(GRID)
     with tqdm(total=len(faultbench.expand(grid)), desc="episodes") as bar:
         rows = faultbench.run_grid(
@@ -98,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     faultbench.write_summary(rows, ns.out)
     text = table(summary)
     (ns.out / "table.md").write_text(text)
+    (ns.out / "table-full.md").write_text(full_table(summary))
     print(text)
     return 0
 
