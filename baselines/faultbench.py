@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import io
 import json
 import math
@@ -57,6 +58,7 @@ __all__ = [
     "load_grid",
     "plot_locality",
     "plot_resilience",
+    "policy_fingerprint",
     "run_grid",
     "run_task",
     "summarize_grid",
@@ -407,6 +409,55 @@ def _results(grid: Grid, out: Path) -> ResultsFile:
     return ResultsFile(out / "rows.csv", ROW_FIELDS, KEY_FIELDS, experiment_of(grid))
 
 
+def policy_fingerprint(policy: str) -> str | None:
+    """SHA-256 (16 hex digits) of a file-based policy's model, or None for a named policy.
+
+    ``"sb3:PATH"``, ``"torchrl:PATH"``: the file's bytes; ``"rllib:DIR"``: every file under
+    the directory, with its relative path. A missing path gives None (loading it fails later,
+    with its own message).
+    """
+    if ":" not in policy:
+        return None
+    path = Path(policy.split(":", 1)[1])
+    digest = hashlib.sha256()
+    if path.is_file():
+        digest.update(path.read_bytes())
+    elif path.is_dir():
+        for file in sorted(p for p in path.rglob("*") if p.is_file()):
+            digest.update(str(file.relative_to(path)).encode() + b"\0" + file.read_bytes())
+    else:
+        return None
+    return digest.hexdigest()[:16]
+
+
+def _check_policy_files(grid: Grid, results: ResultsFile, recorded: set[str]) -> None:
+    """Refuse to continue rows of a model whose file changed; record the current files.
+
+    The fingerprints live next to the rows (``rows.csv.policies.json``); a policy with rows
+    but no fingerprint (a file from before fingerprints) is taken as it is now.
+
+    Raises
+    ------
+    ValueError
+        Naming the policy whose model file differs from the one its rows were made with.
+    """
+    path = results.path.with_name(results.path.name + ".policies.json")
+    saved = json.loads(path.read_text()) if path.exists() else {}
+    current = {p: f for p in grid.policies if (f := policy_fingerprint(p)) is not None}
+    for policy, fingerprint in current.items():
+        if policy in recorded and saved.get(policy, fingerprint) != fingerprint:
+            raise ValueError(
+                f"{results.path}: the model of policy {policy!r} changed since its rows were "
+                f"recorded (fingerprint {saved[policy]} -> {fingerprint}); remove its rows or "
+                "choose another --out"
+            )
+    merged = {**saved, **current}
+    if merged != saved:
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(merged, indent=2, sort_keys=True) + "\n")
+        os.replace(tmp, path)
+
+
 def _key_text(row: dict[str, Any]) -> tuple[str, ...]:
     return tuple(repr(float(row[k])) if k == "onset" else str(row[k]) for k in KEY_FIELDS)
 
@@ -437,7 +488,9 @@ def run_grid(
         cluster, or a local one started for the run).
     resume
         Continue a results file, running only the missing episodes; without it a file that
-        already records one of the grid's episodes is an error.
+        already records one of the grid's episodes is an error. Either way, the rows of a
+        file-based policy (``sb3:``, ``torchrl:``, ``rllib:``) are only continued with the
+        same model file (:func:`policy_fingerprint`, kept in ``rows.csv.policies.json``).
     on_row
         Called with each row as it is written (progress bars); skipped episodes are reported
         as ``{"skipped": True, ...}``.
@@ -453,7 +506,8 @@ def run_grid(
     ------
     ValueError
         On an unknown engine, a bad worker count, episodes already recorded without
-        ``resume``, or (:class:`GridError`) a number of faulty agents that cannot be drawn.
+        ``resume``, a model file changed under recorded rows, or (:class:`GridError`) a
+        number of faulty agents that cannot be drawn.
     ImportError
         For ``engine="ray"`` when ray is not installed (``pip install 'swarm-cover-env[ray]'``).
     """
@@ -474,6 +528,7 @@ def run_grid(
             f"{results.path} already records {len(done & wanted)} of this grid's episodes: "
             "pass resume (--resume) to continue it, or choose another --out"
         )
+    _check_policy_files(grid, results, {row["policy"] for row in results.rows})
     todo = [t for t in tasks if _key_text(t.key()) not in done]
     for task in tasks:
         if _key_text(task.key()) in done and on_row:

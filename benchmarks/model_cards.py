@@ -46,8 +46,9 @@ def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dic
     Returns
     -------
     dict
-        ``{"model" | "dnn": {"episodes": [{"seed", metric...}], metric: {"mean", "half",
-        "n"}}}``.
+        ``{"model" | "dnn" | "dnn_default": {"episodes": [{"seed", metric...}], metric:
+        {"mean", "half", "n"}}}``: ``dnn`` flies in the model's world (its action mode,
+        leaders, safety filter), ``dnn_default`` in the env's defaults (the paper's DNN).
 
     Raises
     ------
@@ -62,6 +63,7 @@ def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dic
     rows = {
         "model": evaluate(entry["scenario"], [policy], seeds),
         "dnn": evaluate(entry["scenario"], ["dnn"], seeds, env_kwargs=policy.env_overrides),
+        "dnn_default": evaluate(entry["scenario"], ["dnn"], seeds),
     }
     out: dict[str, Any] = {}
     for who, episodes in rows.items():
@@ -80,6 +82,12 @@ def _cell(stat: dict[str, float]) -> str:
     return f"{stat['mean']:.3g} ± {stat['half']:.2g}"
 
 
+def _world_matters(figures: dict[str, Any]) -> bool:
+    """Whether the DNN flies differently in the model's world than in the env's defaults."""
+    default = figures.get("dnn_default")
+    return default is not None and default["episodes"] != figures["dnn"]["episodes"]
+
+
 def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
     seeds = entry["eval_seeds"]
     lines = [
@@ -93,15 +101,25 @@ def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
         f"- Training formations: {entry['training_seeds']}. Wall time: {entry['wall_time']}, "
         "on 2 CPU cores.",
         f"- Held-out formations: seeds {seeds[0]}-{seeds[-1]} (n = {len(seeds)}). No fault. "
-        "The DNN runs in the model's world (same action mode and leaders).",
+        "The DNN runs in the model's world (same action mode, leaders and safety filter)"
+        + (
+            "; the last column is the DNN in the env's defaults (no safety filter)."
+            if _world_matters(figures)
+            else ", which for this model flies it exactly as the env's defaults do."
+        ),
         "",
-        "| metric | model | DNN |",
-        "|---|---|---|",
+    ]
+    columns = ["model", "dnn"] + (["dnn_default"] if _world_matters(figures) else [])
+    titles = {"model": "model", "dnn": "DNN", "dnn_default": "DNN, env defaults"}
+    lines += [
+        "| metric | " + " | ".join(titles[c] for c in columns) + " |",
+        "|---" * (len(columns) + 1) + "|",
     ]
     for metric in CARD_METRICS:
         lines.append(
-            f"| {LABELS[metric]} | {_cell(figures['model'][metric])} | "
-            f"{_cell(figures['dnn'][metric])} |"
+            f"| {LABELS[metric]} | "
+            + " | ".join(_cell(figures[c][metric]) for c in columns if c in figures)
+            + " |"
         )
     lines += ["", "Mean ± 95 % t-interval half-width over the held-out formations.", ""]
     return "\n".join(lines)
@@ -118,8 +136,8 @@ def _summary(entries: list[dict[str, Any]], cards: dict[str, Any]) -> str:
         "`tests/test_shipped_models.py` checks the figures against a fresh evaluation.",
         "",
         "| model | scenario | rate (model / DNN) | H_T/H_0 (model / DNN) | pairs < 1 m "
-        "(model / DNN) | training |",
-        "|---|---|---|---|---|---|",
+        "(model / DNN) | pairs < 1 m, DNN in env defaults | training |",
+        "|---|---|---|---|---|---|---|",
     ]
     for entry in entries:
         fig = cards[entry["name"]]
@@ -127,6 +145,8 @@ def _summary(entries: list[dict[str, Any]], cards: dict[str, Any]) -> str:
             f"{fig['model'][m]['mean']:.3g} / {fig['dnn'][m]['mean']:.3g}"
             for m in ("rate", "coverage", "collisions")
         ]
+        default = fig.get("dnn_default", fig["dnn"])
+        cells.append(f"{default['collisions']['mean']:.3g}")
         lines.append(
             f"| [{entry['name']}]({entry['name']}.md) | {entry['scenario']} | "
             + " | ".join(cells)

@@ -216,3 +216,55 @@ def test_shipped_grids_parse_and_the_full_grid_is_large():
     assert faultbench.estimate(full, probe=False)["episodes"] > 20 * len(faultbench.expand(quick))
     assert max(full.faulty) >= 0.2 and set(full.awareness) == {"known", "unknown", "detected"}
     assert os.path.basename(quick.name) == "faults-quick"
+
+
+def test_policy_fingerprint_of_files_directories_and_names(tmp_path):
+    model = tmp_path / "m.zip"
+    model.write_bytes(b"weights")
+    first = faultbench.policy_fingerprint(f"sb3:{model}")
+    assert first is not None and len(first) == 16
+    model.write_bytes(b"other weights")
+    assert faultbench.policy_fingerprint(f"sb3:{model}") != first
+    checkpoint = tmp_path / "ckpt"
+    (checkpoint / "sub").mkdir(parents=True)
+    (checkpoint / "sub" / "w.bin").write_bytes(b"a")
+    before = faultbench.policy_fingerprint(f"rllib:{checkpoint}")
+    (checkpoint / "sub" / "w.bin").write_bytes(b"b")
+    assert faultbench.policy_fingerprint(f"rllib:{checkpoint}") != before
+    assert faultbench.policy_fingerprint("dnn") is None
+    assert faultbench.policy_fingerprint(f"sb3:{tmp_path / 'missing.zip'}") is None
+
+
+def test_resume_refuses_rows_of_a_model_file_that_changed(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from agents.train import embed_env_config, load_policy
+    from swarm_cover_env.config import EnvConfig
+    from swarm_cover_env.vector import SwarmCoverVecEnv
+
+    config = EnvConfig(scenario="small", mission_time=2.0)
+
+    def save(seed: int) -> Path:
+        path = tmp_path / "model.zip"
+        model = PPO("MlpPolicy", SwarmCoverVecEnv(n_envs=1, seed=0, config=config), seed=seed)
+        model.save(path)
+        embed_env_config(path, config)
+        return path
+
+    path = save(0)
+    text = TINY.replace('policies = ["dnn", "hover"]', f'policies = ["dnn", "sb3:{path}"]')
+    text = text.replace('modes = ["drift", "crash"]', 'modes = ["crash"]')
+    text = text.replace("faulty = [0, 2]", "faulty = [0]")
+    text = text.replace('seeds = "900-901"', 'seeds = "900"')
+    text = text.replace("mission_time = 8.0", "mission_time = 2.0")
+    grid = faultbench.load_grid(_grid(tmp_path, text))
+    out = tmp_path / "out"
+    run = {"workers": 1, "policy_factory": load_policy}
+    rows = faultbench.run_grid(grid, out, **run)
+    assert {r["policy"] for r in rows} == {"dnn", f"sb3:{path}"}
+    again = faultbench.run_grid(grid, out, resume=True, **run)  # same file: fine
+    assert [r["coverage"] for r in again] == [r["coverage"] for r in rows]
+    save(1)  # another model under the same path
+    with pytest.raises(ValueError, match="changed since its rows were recorded"):
+        faultbench.run_grid(grid, out, resume=True, **run)
