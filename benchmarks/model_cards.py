@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -85,7 +86,14 @@ def _cell(stat: dict[str, float]) -> str:
 def _world_matters(figures: dict[str, Any]) -> bool:
     """Whether the DNN flies differently in the model's world than in the env's defaults."""
     default = figures.get("dnn_default")
-    return default is not None and default["episodes"] != figures["dnn"]["episodes"]
+    if default is None:
+        return False
+    # Offset and residual actions round the same set point differently (about 1e-9 m).
+    return any(
+        not math.isclose(a[m], b[m], rel_tol=1e-6, abs_tol=1e-6)
+        for a, b in zip(default["episodes"], figures["dnn"]["episodes"], strict=True)
+        for m in CARD_METRICS
+    )
 
 
 def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
@@ -105,7 +113,7 @@ def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
         + (
             "; the last column is the DNN in the env's defaults (no safety filter)."
             if _world_matters(figures)
-            else ", which for this model flies it exactly as the env's defaults do."
+            else ", which for this model flies it as the env's defaults do (to 1e-6)."
         ),
         "",
     ]
@@ -136,8 +144,8 @@ def _summary(entries: list[dict[str, Any]], cards: dict[str, Any]) -> str:
         "`tests/test_shipped_models.py` checks the figures against a fresh evaluation.",
         "",
         "| model | scenario | rate (model / DNN) | H_T/H_0 (model / DNN) | pairs < 1 m "
-        "(model / DNN) | pairs < 1 m, DNN in env defaults | training |",
-        "|---|---|---|---|---|---|---|",
+        "(model / DNN) | training |",
+        "|---|---|---|---|---|---|",
     ]
     for entry in entries:
         fig = cards[entry["name"]]
@@ -145,8 +153,6 @@ def _summary(entries: list[dict[str, Any]], cards: dict[str, Any]) -> str:
             f"{fig['model'][m]['mean']:.3g} / {fig['dnn'][m]['mean']:.3g}"
             for m in ("rate", "coverage", "collisions")
         ]
-        default = fig.get("dnn_default", fig["dnn"])
-        cells.append(f"{default['collisions']['mean']:.3g}")
         lines.append(
             f"| [{entry['name']}]({entry['name']}.md) | {entry['scenario']} | "
             + " | ".join(cells)

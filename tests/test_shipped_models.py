@@ -48,6 +48,7 @@ def test_card_figures_match_a_fresh_evaluation(entry):
     seeds = entry["eval_seeds"][:2]  # two held-out episodes per policy keep it to a minute
     fresh = evaluate_model(entry, seeds)
     card = CARDS[entry["name"]]
+    assert {"model", "dnn", "dnn_default"} <= set(card)
     for who in ("model", "dnn", "dnn_default"):
         saved = {e["seed"]: e for e in card[who]["episodes"]}
         for episode in fresh[who]["episodes"]:
