@@ -12,7 +12,8 @@ rate, H_T/H_0 and pairs closer than 1 m per fault case) and ``table-full.md`` (a
 the minimum separation), means with 95 % intervals.
 
 Run from the repository root: ``python benchmarks/learned_vs_analytic.py [--workers 2]``
-(about 45 min on 2 cores; a kill loses only the model or the episodes in flight, and a re-run
+(about 45 min on 2 cores: 20-25 for the SB3 rows, 22 for the 750 episodes; a kill loses
+only the model or the episodes in flight, and a re-run
 continues).
 """
 
@@ -214,6 +215,44 @@ def full_table(summary: list[dict[str, Any]]) -> str:
     return "\n\n".join(blocks) + "\n\nMean ± 95 % t-interval over the held-out formations.\n"
 
 
+def paired_rate_gain(rows: list[dict[str, Any]]) -> str:
+    """Markdown: each learned policy's rate minus the DNN's under unknown faults, paired.
+
+    The pairs are the same (scenario, formation, fault case) episodes, pooled over the unknown
+    static, drift and crash cells: the mean difference, its 95 % t-interval, and how many
+    episodes went up or down.
+    """
+    from baselines.harness import mean_interval
+
+    unknown = [r for r in rows if r["awareness"] == "unknown" and float(r["faulty"]) > 0]
+
+    def key(r: dict[str, Any]) -> tuple[Any, ...]:
+        return (r["scenario"], r["mode"], r["seed"])
+
+    dnn = {key(r): float(r["rate"]) for r in unknown if r["policy"] == "dnn"}
+    lines = [
+        "| policy | scenario | rate − DNN's (unknown faults, paired) | up / down / equal |",
+        "|---|---|---|---|",
+    ]
+    learned = [p for p in dict.fromkeys(r["policy"] for r in unknown) if ":" in p]
+    for policy in learned:
+        for scenario in dict.fromkeys(r["scenario"] for r in unknown):
+            diffs = [
+                float(r["rate"]) - dnn[key(r)]
+                for r in unknown
+                if r["policy"] == policy and r["scenario"] == scenario and key(r) in dnn
+            ]
+            if not diffs:
+                continue
+            mean, half, n = mean_interval(diffs)
+            up, down = sum(d > 0 for d in diffs), sum(d < 0 for d in diffs)
+            lines.append(
+                f"| {_short(policy)} | {scenario} | {mean:+.4f} ± {half:.4f} (n = {n}) | "
+                f"{up} / {down} / {n - up - down} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the grid (resuming), write its summary files, print the table."""
     from tqdm import tqdm
@@ -247,7 +286,10 @@ def main(argv: list[str] | None = None) -> int:
     text = table(summary)
     (ns.out / "table.md").write_text(text)
     (ns.out / "table-full.md").write_text(full_table(summary))
+    gain = paired_rate_gain(rows)
+    (ns.out / "rate-gain.md").write_text(gain)
     print(text)
+    print(gain)
     return 0
 
 

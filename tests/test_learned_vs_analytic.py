@@ -58,3 +58,26 @@ def test_grid_lists_every_sb3_row():
     grid = faultbench.load_grid(lva.GRID)
     for name in lva.SB3_ROWS:
         assert f"sb3:results/learned-vs-analytic/models/{name}.zip" in grid.policies
+
+
+def test_paired_rate_gain_pairs_the_same_episodes_under_unknown_faults():
+    def row(policy, seed, rate, awareness="unknown", mode="static", faulty="0.05"):
+        return {
+            "policy": policy, "scenario": "paper-s1", "mode": mode, "faulty": faulty,
+            "awareness": awareness, "seed": seed, "rate": str(rate),
+        }  # fmt: skip
+
+    learned = "torchrl:agents/models/mappo-paper-s1.pt"
+    rows = [
+        row("dnn", "400", 0.90), row(learned, "400", 0.95),
+        row("dnn", "401", 1.00), row(learned, "401", 1.00),
+        row("dnn", "402", 0.96), row(learned, "402", 0.94),
+        # known faults and fault-free episodes are not paired
+        row("dnn", "400", 0.5, awareness="known"), row(learned, "400", 1.0, awareness="known"),
+        row("dnn", "400", 0.5, mode="none", faulty="0"),
+        row(learned, "400", 1.0, mode="none", faulty="0"),
+    ]  # fmt: skip
+    text = lva.paired_rate_gain(rows)
+    line = next(x for x in text.splitlines() if x.startswith("| mappo-paper-s1 |"))
+    assert "+0.0100 ±" in line and "(n = 3)" in line and line.endswith("| 1 / 1 / 1 |")
+    assert "| dnn |" not in text  # the DNN is the reference, not a row
