@@ -60,12 +60,13 @@ from typing import Any
 
 import numpy as np
 
-from agents.common import RunArgs, check_args_file, write_atomic
+from agents.common import RunArgs, check_args_file, check_teacher, write_atomic
 
 __all__ = [
     "MappoArgs",
     "TorchRLPolicy",
     "build_actor",
+    "dagger_warm_start",
     "export_policy",
     "load_checkpoint",
     "main",
@@ -75,6 +76,10 @@ __all__ = [
 CHECKPOINT_FORMAT = "swarm-cover-mappo/1"
 _RESUMABLE_FIELDS = ("iterations", "resume")  # may change between a run and its resumption
 FIT_SAMPLES = 50_000  # samples of the first rollout the critic's input statistics are fitted on
+# DAgger warm start: formation seeds 5000 + 1_000_003·seed + ..., clear of every evaluation set
+# and of the MAPPO iterations' seeds; the fit follows agents.dagger's settings.
+DAGGER_SEED_BASE = 5_000
+DAGGER_EPOCHS, DAGGER_BATCH, DAGGER_LR = 20, 256, 1e-3
 
 
 @dataclass(frozen=True)
@@ -124,6 +129,12 @@ class MappoArgs(RunArgs):
         :func:`~swarm_cover_env.core.faults.parse_fault_spec`) or ``"none"``. Empty (the
         default): every swarm has the env's configured faults. Training under unknown faults
         is how a policy learns to leave a mentor that does not fly the schedule.
+    teacher
+        A scripted policy of the harness (e.g. ``"dnn-lloyd"``) distilled into the actor by
+        DAgger before the first iteration of a fresh run (:func:`dagger_warm_start`); the
+        actor's observation statistics are then fitted on the teacher's own episodes.
+    dagger_rounds, dagger_episodes
+        DAgger rounds (round 0 flies the teacher, later ones the actor) and episodes per round.
     init_from
         A checkpoint or ``policy.pt`` of this script whose actor (weights, σ and observation
         statistics) starts a fresh run, e.g. a policy trained on ``small`` fine-tuned on
@@ -158,12 +169,20 @@ class MappoArgs(RunArgs):
     action_mode: str = "residual"
     env: dict[str, Any] = field(default_factory=dict)
     fault_mix: tuple[str, ...] = ()
+    teacher: str | None = None
+    dagger_rounds: int = 3
+    dagger_episodes: int = 4
     init_from: str | None = None
 
     def __post_init__(self) -> None:
         if self.critic not in ("mappo", "ippo"):
             raise ValueError(f"critic must be 'mappo' or 'ippo', got {self.critic!r}")
-        for name in ("iterations", "n_envs", "epochs", "minibatch_size", "checkpoint_every"):
+        if self.teacher is not None:
+            check_teacher(self.teacher)
+            if self.init_from is not None:
+                raise ValueError("give teacher or init_from, not both: each sets the start")
+        names = ("iterations", "n_envs", "epochs", "minibatch_size", "checkpoint_every")
+        for name in (*names, "dagger_rounds", "dagger_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         # Written as "not (valid)" so that NaN, which fails every comparison, is refused.
@@ -542,6 +561,69 @@ def plot_curve(run_dir: Path) -> Path | None:
     return out
 
 
+# --- DAgger warm start -----------------------------------------------------------------------
+
+
+class _ActorLearner:
+    """The actor's mean action behind SB3's ``predict``, so that agents.dagger can fly it."""
+
+    def __init__(self, actor: Any) -> None:
+        self.actor = actor
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
+        torch = _torch()
+        with torch.no_grad():
+            loc, _ = self.actor(torch.as_tensor(obs))
+        return loc.clamp(-1.0, 1.0).numpy(), None
+
+
+def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
+    """Distil ``args.teacher`` into ``actor`` by DAgger (Ross et al., 2011); one record a round.
+
+    Round 0 flies the teacher, later rounds the actor's mean action; every visited state of a
+    controlled agent is labelled with the teacher's action (:func:`agents.dagger.teacher_dataset`
+    on the PettingZoo env of ``args``). The observation statistics are fitted on round 0 and
+    then frozen, as a fresh MAPPO run fits them on its first rollout. After each round the
+    actor's mean is fitted to the aggregated labels (mean squared error, Adam); σ is left alone.
+    """
+    torch = _torch()
+    from agents.dagger import teacher_dataset
+    from baselines.policies import make_policy
+    from swarm_cover_env.env import SwarmCoverEnv
+
+    assert args.teacher is not None
+    env = SwarmCoverEnv(config=args.env_config())
+    teacher = make_policy(args.teacher)
+    optimizer = torch.optim.Adam(actor.parameters(), lr=DAGGER_LR)
+    generator = torch.Generator().manual_seed(args.seed)
+    xs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    history = []
+    for round_index in range(args.dagger_rounds):
+        learner = None if round_index == 0 else _ActorLearner(actor)
+        for e in range(args.dagger_episodes):
+            seed = DAGGER_SEED_BASE + 1_000_003 * args.seed + round_index * args.dagger_episodes + e
+            x, y = teacher_dataset(env, teacher, learner, seed)
+            xs.append(x)
+            ys.append(y)
+        obs, target = torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ys))
+        if round_index == 0:
+            actor.normalize.fit(obs)
+        total = 0.0
+        for _ in range(DAGGER_EPOCHS):
+            total = 0.0
+            for rows in torch.randperm(len(obs), generator=generator).split(DAGGER_BATCH):
+                loc, _ = actor(obs[rows])
+                loss = torch.mean((loc - target[rows]) ** 2)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                total += float(loss.detach()) * len(rows)
+        history.append({"round": round_index, "samples": len(obs), "loss": total / len(obs)})
+    env.close()
+    return history
+
+
 # --- training -------------------------------------------------------------------------------
 
 
@@ -606,6 +688,9 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
                 f"this run {tuple(args.hidden)}"
             )
         actor.load_state_dict(warm["actor"])
+    elif args.teacher is not None:
+        history = dagger_warm_start(actor, args)
+        write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
     loss_module = _loss_module(actor, critic, args)
     log_rows = _read_log(run_dir / "progress.csv", until=start)
     transitions = int(log_rows[-1]["agent_transitions"]) if log_rows else 0
@@ -618,7 +703,7 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
         if iteration == 0:
             # Fit the normalizers on the first rollout, then freeze them (module docstring).
             chosen = data["mask"]
-            if args.init_from is None:  # a warm-started actor keeps its statistics
+            if args.init_from is None and args.teacher is None:  # warm starts keep theirs
                 actor.normalize.fit(data["obs"][chosen])
             t, b, i = chosen.nonzero(as_tuple=True)
             # At most FIT_SAMPLES evenly spaced samples: the statistics, not the memory of
@@ -851,6 +936,9 @@ def main(argv: list[str] | None = None) -> int:
         metavar="CASE",
         help='fault cases cycled over the training swarms, e.g. none "static:0.05:unknown"',
     )
+    parser.add_argument("--teacher", default=None, help="DAgger warm start from this policy")
+    parser.add_argument("--dagger-rounds", type=int, default=defaults.dagger_rounds)
+    parser.add_argument("--dagger-episodes", type=int, default=defaults.dagger_episodes)
     parser.add_argument("--init-from", default=None, help="start from this policy's actor")
     parser.add_argument("--out", default=defaults.out)
     parser.add_argument("--resume", action="store_true")

@@ -479,7 +479,7 @@ def _train_env(args: argparse.Namespace) -> dict[str, Any]:
 
 # Options of one family of algorithms only, and each family's defaults of the shared ones.
 _MAPPO_ONLY = ("iterations", "init_from", "fault_mix")
-_SB3_ONLY = ("timesteps", "teacher")
+_SB3_ONLY = ("timesteps",)
 _TRAIN_DEFAULTS = {
     "mappo": {"iterations": 30, "n_envs": 16, "checkpoint_every": 5},
     "sb3": {"timesteps": 50_000, "n_envs": 4, "checkpoint_every": 10_000},
@@ -512,6 +512,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         margs = MappoArgs(
             critic=args.algo,
             fault_mix=tuple(args.fault_mix),
+            teacher=args.teacher,
+            dagger_rounds=args.dagger_rounds,
             init_from=args.init_from,
             **common,
         )
@@ -736,7 +738,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--teacher",
         default=None,
         metavar="POLICY",
-        help="SB3: distil this scripted policy by DAgger first (e.g. dnn-lloyd), then PPO",
+        help="distil this scripted policy by DAgger first (e.g. dnn-lloyd), then MAPPO or PPO",
     )
     tr.add_argument("--dagger-rounds", type=_positive_int, default=3, help="DAgger rounds")
     tr.add_argument(

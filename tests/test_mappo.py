@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -253,7 +254,8 @@ def test_train_cli_defaults_to_mappo_with_the_coverage_credit(tmp_path):
 @pytest.mark.parametrize(
     "argv,message",
     [
-        (["--teacher", "dnn-lloyd"], "--teacher: applies to --algo ppo|sac"),
+        (["--teacher", "dnn-lloyd", "--init-from", "x.pt"], "give teacher or init_from"),
+        (["--teacher", "teleport"], "teacher must be one of"),
         (["--timesteps", "100"], "--timesteps: applies to --algo ppo|sac"),
         (["--algo", "ppo", "--iterations", "3"], "--iterations: applies to --algo mappo|ippo"),
         (["--algo", "ppo", "--fault-mix", "none"], "--fault-mix: applies to --algo mappo|ippo"),
@@ -286,3 +288,38 @@ def test_fault_mix_is_cycled_over_the_training_swarms():
     assert faulty.tolist() == [0, 2, 0]
     with pytest.raises(TypeError, match=r"fault_mix\[1\] must be a string"):
         MappoArgs(fault_mix=("none", 3))
+
+
+def test_dagger_warm_start_distils_the_teacher_then_mappo_trains_on(tmp_path):
+    # DAgger(dnn-lloyd) before the first iteration: the actor is no longer the DNN (its mean
+    # action moves toward the teacher's), its statistics come from the teacher's episodes and
+    # are kept by iteration 0, and the run stays exactly reproducible.
+    args = MappoArgs(
+        iterations=1,
+        out=str(tmp_path / "a"),
+        teacher="dnn-lloyd",
+        dagger_rounds=2,
+        dagger_episodes=1,
+        **TINY,
+    )
+    summary = train_mappo(args, progress=False)
+    history = json.loads((args.run_dir / "dagger.json").read_text())
+    assert [h["round"] for h in history] == [0, 1]
+    assert history[1]["samples"] > history[0]["samples"] > 0
+    assert all(np.isfinite(h["loss"]) for h in history)
+    saved = load_checkpoint(args.run_dir / "policy.pt")
+    std = saved["actor"]["normalize.std"]
+    assert not torch.equal(std, torch.ones_like(std))  # fitted on the teacher's states
+    again = dataclasses.replace(args, out=str(tmp_path / "b"))
+    train_mappo(again, progress=False)
+    twin = load_checkpoint(again.run_dir / "policy.pt")
+    assert all(torch.equal(saved["actor"][k], twin["actor"][k]) for k in saved["actor"])
+    # the distilled actor acts: its mean action differs from the DNN's zero residual
+    actor = build_actor(saved["dims"]["obs"], saved["dims"]["act"], args.hidden, -2.0)
+    actor.load_state_dict(saved["actor"])
+    env = SwarmCoverEnv(config=args.env_config())
+    obs, _ = env.reset(seed=7, options={"formation_seed": 7})
+    with torch.no_grad():
+        loc, _ = actor(torch.as_tensor(np.stack(list(obs.values()))))
+    assert float(loc.abs().max()) > 1e-3
+    assert 0.0 <= summary["learned_rate"] <= 1.0
