@@ -453,9 +453,7 @@ def _check_policy_files(grid: Grid, results: ResultsFile, recorded: set[str]) ->
             )
     merged = {**saved, **current}
     if merged != saved:
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(merged, indent=2, sort_keys=True) + "\n")
-        os.replace(tmp, path)
+        _atomic_write(path, json.dumps(merged, indent=2, sort_keys=True) + "\n")
 
 
 def _key_text(row: dict[str, Any]) -> tuple[str, ...]:

@@ -73,6 +73,7 @@ def train_sb3_row(name: str, models: Path = MODELS) -> Path:
     ValueError
         If ``models/NAME.json`` exists with other settings (the model would mix experiments).
     """
+    from agents.common import write_atomic
     from agents.dagger import DaggerArgs, dagger
     from agents.train import TrainArgs, embed_env_config, train
 
@@ -126,8 +127,7 @@ def train_sb3_row(name: str, models: Path = MODELS) -> Path:
         tmp.replace(target)
     seconds = time.perf_counter() - started
     payload = {"spec": spec, "wall_s": round(seconds, 1), "dagger": history}
-    record.with_suffix(".json.tmp").write_text(json.dumps(payload, indent=2))
-    record.with_suffix(".json.tmp").replace(record)
+    write_atomic(record, json.dumps(payload, indent=2))
     return target
 
 
