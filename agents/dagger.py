@@ -15,6 +15,7 @@ the few lines it needs.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,7 +24,7 @@ from tqdm import tqdm
 
 from agents.common import build_env_config, check_teacher, dnn_preserving_start
 
-__all__ = ["DaggerArgs", "dagger", "teacher_dataset"]
+__all__ = ["DaggerArgs", "dagger", "fit_mean", "teacher_dataset"]
 
 
 @dataclass(frozen=True)
@@ -119,28 +120,71 @@ def teacher_dataset(
     return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
 
 
-def _fit(model: Any, x: np.ndarray, y: np.ndarray, args: DaggerArgs, rng: np.random.Generator):
-    """Fit the policy's mean action to ``y`` by mini-batch MSE; returns the last epoch's loss."""
+def fit_mean(
+    mean_of: Callable[[Any], Any],
+    optimizer: Any,
+    obs: Any,
+    target: Any,
+    epochs: int,
+    batches: Callable[[], Iterable[Any]],
+) -> float:
+    """Fit a policy's mean action to the teacher's labels by mini-batch MSE (the DAgger step).
+
+    Parameters
+    ----------
+    mean_of
+        Maps an ``(b, D)`` observation tensor to the ``(b, n)`` mean action.
+    optimizer
+        A torch optimizer over the policy's parameters (kept by the caller across rounds or not).
+    obs, target
+        ``(S, D)`` observations and ``(S, n)`` teacher actions (tensors).
+    epochs
+        Passes over the data.
+    batches
+        Called once per epoch; yields index tensors that partition ``range(S)`` (the caller's
+        seeded shuffle).
+
+    Returns
+    -------
+    float
+        The last epoch's mean loss (NaN when ``epochs`` is 0).
+    """
     import torch
 
-    policy = model.policy
-    optimizer = torch.optim.Adam(policy.parameters(), lr=args.learning_rate)
-    obs = torch.as_tensor(x)
-    target = torch.as_tensor(y)
     loss_value = float("nan")
-    for _ in range(args.epochs):
-        order = rng.permutation(len(x))
+    for _ in range(epochs):
         total = 0.0
-        for start in range(0, len(x), args.batch_size):
-            rows = torch.as_tensor(order[start : start + args.batch_size])
-            mean = policy.get_distribution(obs[rows]).distribution.mean
-            loss = torch.mean((mean - target[rows]) ** 2)
+        for rows in batches():
+            loss = torch.mean((mean_of(obs[rows]) - target[rows]) ** 2)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
             total += float(loss.detach()) * len(rows)
-        loss_value = total / len(x)
+        loss_value = total / len(obs)
     return loss_value
+
+
+def _fit(model: Any, x: np.ndarray, y: np.ndarray, args: DaggerArgs, rng: np.random.Generator):
+    """Fit the SB3 policy's mean action to ``y``; returns the last epoch's loss."""
+    import torch
+
+    policy = model.policy
+
+    def batches() -> list[Any]:
+        order = rng.permutation(len(x))
+        return [
+            torch.as_tensor(order[start : start + args.batch_size])
+            for start in range(0, len(x), args.batch_size)
+        ]
+
+    return fit_mean(
+        lambda obs: policy.get_distribution(obs).distribution.mean,
+        torch.optim.Adam(policy.parameters(), lr=args.learning_rate),
+        torch.as_tensor(x),
+        torch.as_tensor(y),
+        args.epochs,
+        batches,
+    )
 
 
 def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[str, float]]]:

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import io
 import itertools
 import json
@@ -577,6 +578,11 @@ class _ActorLearner:
         return loc.clamp(-1.0, 1.0).numpy(), None
 
 
+def _shuffled_batches(size: int, generator: Any) -> Any:
+    """Index tensors of one seeded shuffle of ``range(size)``, DAGGER_BATCH at a time."""
+    return _torch().randperm(size, generator=generator).split(DAGGER_BATCH)
+
+
 def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
     """Distil ``args.teacher`` into ``actor`` by DAgger (Ross et al., 2011); one record a round.
 
@@ -587,7 +593,7 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
     actor's mean is fitted to the aggregated labels (mean squared error, Adam); σ is left alone.
     """
     torch = _torch()
-    from agents.dagger import teacher_dataset
+    from agents.dagger import fit_mean, teacher_dataset
     from baselines.policies import make_policy
     from swarm_cover_env.env import SwarmCoverEnv
 
@@ -609,17 +615,15 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
         obs, target = torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ys))
         if round_index == 0:
             actor.normalize.fit(obs)
-        total = 0.0
-        for _ in range(DAGGER_EPOCHS):
-            total = 0.0
-            for rows in torch.randperm(len(obs), generator=generator).split(DAGGER_BATCH):
-                loc, _ = actor(obs[rows])
-                loss = torch.mean((loc - target[rows]) ** 2)
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-                total += float(loss.detach()) * len(rows)
-        history.append({"round": round_index, "samples": len(obs), "loss": total / len(obs)})
+        loss = fit_mean(
+            lambda batch: actor(batch)[0],
+            optimizer,
+            obs,
+            target,
+            DAGGER_EPOCHS,
+            functools.partial(_shuffled_batches, len(obs), generator),
+        )
+        history.append({"round": round_index, "samples": len(obs), "loss": loss})
     env.close()
     return history
 
