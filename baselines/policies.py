@@ -19,6 +19,8 @@ dnn-zone-safe  both
 dnn-centroid   the DNN with the other reading of an empty D_i (p_i = centroid of its mentors)
 dnn-lloyd      a local teacher: the DNN's desired position plus a Lloyd step toward the
                centroid of the agent's Voronoi cell of D, clipped to ±2 m per axis
+dnn-lloyd-     dnn-lloyd, and after t_f an agent whose DNN desired position is outside the zone
+rejoin         (a mentor stopped or lost) flies toward the nearest point of D at 4 m/s
 lloyd          Lloyd/CVT coverage: each controlled agent tracks the centroid of its Voronoi
                cell of the target samples (cells from all live agents; leaders hold)
 assignment     optimal-transport style: k-means goals, optimal assignment, minimum-jerk paths
@@ -45,6 +47,7 @@ __all__ = [
     "AssignmentPolicy",
     "DNNCentroidPolicy",
     "DNNLloydPolicy",
+    "DNNLloydRejoinPolicy",
     "DNNPolicy",
     "DNNSafePolicy",
     "DNNZonePolicy",
@@ -212,6 +215,53 @@ class DNNLloydPolicy(_DesiredPolicy):
         return ref + shift
 
 
+REJOIN_SPEED = 4.0  # m/s: how fast a stranded agent's set point moves toward D after t_f
+
+
+class DNNLloydRejoinPolicy(DNNLloydPolicy):
+    """The ``dnn-lloyd`` teacher plus a rejoin rule for agents the DNN strands outside the zone.
+
+    The DNN transport ends at ``t_f`` (the schedule β of eq. (18) reaches 1). After it, a
+    controlled agent whose DNN desired position ``r_d`` lies outside the zone is stranded: a
+    mentor stopped or crashed without being known as uncooperative, and the barycentric
+    combination of eq. (2) keeps pulling it out. Such an agent asks for
+
+        ``r_d + u · min(‖g − r_d‖, REJOIN_SPEED · (t − t_f))``
+
+    with ``g`` the sample of D nearest to ``r_d`` and ``u`` the unit vector toward it: a set
+    point that leaves ``r_d`` at a bounded speed and stops at D. Every other agent asks for what
+    ``dnn-lloyd`` asks. The rule needs the agent's own DNN set point and D, which every agent
+    has in the paper's setting; it changes nothing while the DNN's desired positions are in
+    the zone (without faults, or with known ones).
+    """
+
+    name = "dnn-lloyd-rejoin"
+    description = "dnn-lloyd; after t_f, agents the DNN leaves outside the zone fly to D (4 m/s)"
+
+    def reset(self, env: SwarmCoverEnv, seed: int) -> None:
+        """Index the target samples for the nearest-point queries."""
+        super().reset(env, seed)
+        self.samples = cKDTree(env.scenario.targets)
+
+    def desired(self) -> np.ndarray:
+        """``dnn-lloyd``'s desired positions, stranded agents' moved toward D after t_f."""
+        env = self.env
+        desired = super().desired()
+        late = env.time - env.network.tf
+        if late <= 0:
+            return desired
+        ref = env.reference_positions()
+        stranded = env.controlled & env.alive & ~env.scenario.zone.contains(ref)
+        if not stranded.any():
+            return desired
+        _, nearest = self.samples.query(ref[stranded])
+        gap = env.scenario.targets[nearest] - ref[stranded]
+        distance = np.linalg.norm(gap, axis=1, keepdims=True)
+        travel = np.minimum(distance, REJOIN_SPEED * late)
+        desired[stranded] = ref[stranded] + gap * (travel / np.maximum(distance, 1e-12))
+        return desired
+
+
 class LloydPolicy(_DesiredPolicy):
     """Lloyd/CVT coverage of the target samples (Cortés et al. 2004).
 
@@ -315,6 +365,7 @@ POLICIES: dict[str, Callable[[], Policy]] = {
     "dnn-zone-safe": DNNZoneSafePolicy,
     "dnn-centroid": DNNCentroidPolicy,
     "dnn-lloyd": DNNLloydPolicy,
+    "dnn-lloyd-rejoin": DNNLloydRejoinPolicy,
     "lloyd": LloydPolicy,
     "assignment": AssignmentPolicy,
     "hover": HoverPolicy,

@@ -68,6 +68,52 @@ def test_lloyd_coverage_cost_is_non_increasing():
     assert np.all(np.diff(costs) <= 1e-3 * costs[0]), np.diff(costs).max()
 
 
+def test_rejoin_teacher_moves_only_stranded_agents_after_tf():
+    # small, formation 10, one static fault unknown to the DNN: the DNN strands 4 of its 10
+    # scored agents outside the zone; dnn-lloyd (same set points until t_f) still strands 3.
+    from baselines.policies import REJOIN_SPEED, DNNLloydPolicy, DNNLloydRejoinPolicy
+
+    env = SwarmCoverEnv(scenario="small", uncooperative_awareness="unknown")
+    obs, infos = env.reset(seed=10, options={"formation_seed": 10, "faults": ["static:0.1"]})
+    rejoin, lloyd = DNNLloydRejoinPolicy(), DNNLloydPolicy()
+    rejoin.reset(env, 10)
+    lloyd.reset(env, 10)
+    moved_after_tf = 0
+    while env.agents:
+        want, base = rejoin.desired(), lloyd.desired()
+        late = env.time - env.network.tf
+        if late <= 0:
+            np.testing.assert_array_equal(want, base)
+        else:
+            ref = env.reference_positions()
+            changed = np.any(want != base, axis=1)
+            # only controlled agents whose DNN set point is outside the zone move, at most
+            # REJOIN_SPEED·(t − t_f) away from it
+            assert not np.any(changed & ~(env.controlled & ~env.scenario.zone.contains(ref)))
+            gap = np.linalg.norm(want[changed] - ref[changed], axis=1)
+            assert np.all(gap <= REJOIN_SPEED * late + 1e-9)
+            moved_after_tf += int(changed.any())
+        obs, _, _, _, infos = env.step(rejoin.act(obs, infos))
+    assert moved_after_tf > 0
+    rates = {
+        name: run_episode(env, make_policy(name), 10, faults=["static:0.1"])["rate"]
+        for name in ("dnn", "dnn-lloyd", "dnn-lloyd-rejoin")
+    }
+    assert rates["dnn"] < 0.7 and rates["dnn-lloyd"] < 0.8
+    assert rates["dnn-lloyd-rejoin"] == 1.0
+
+
+def test_rejoin_teacher_is_dnn_lloyd_without_faults():
+    rows = {
+        n: run_episode(SwarmCoverEnv(scenario="small"), make_policy(n), 3)
+        for n in ("dnn-lloyd", "dnn-lloyd-rejoin")
+    }
+    assert rows["dnn-lloyd-rejoin"]["rate"] == rows["dnn-lloyd"]["rate"] == 1.0
+    assert rows["dnn-lloyd-rejoin"]["coverage"] == pytest.approx(
+        rows["dnn-lloyd"]["coverage"], rel=1e-3
+    )
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_assignment_matches_brute_force(seed):
     rng = np.random.default_rng(seed)
