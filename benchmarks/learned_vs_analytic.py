@@ -9,7 +9,8 @@ retrain). Step 2 runs (or resumes) the fault grid ``benchmarks/learned-vs-analyt
 ``results/learned-vs-analytic/``, one row per episode as it ends: the same held-out formations
 and faults for every policy. It then writes and prints the tables: ``table.md`` (every policy's
 rate, H_T/H_0 and pairs closer than 1 m per fault case) and ``table-full.md`` (also W2 and
-the minimum separation), means with 95 % intervals.
+the minimum separation), means with 95 % intervals, and draws ``cases-SCENARIO.png`` (bars
+per fault case and policy) and ``resilience-SCENARIO.png`` (the fault benchmark's curves).
 
 Run from the repository root: ``python benchmarks/learned_vs_analytic.py [--workers 2]``
 (about 45 min on 2 cores: 20-25 for the SB3 rows, 22 for the 750 episodes; a kill loses
@@ -253,6 +254,51 @@ def paired_rate_gain(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def plot_cases(summary: list[dict[str, Any]], path: Path, scenario: str) -> Path:
+    """Grouped bars of one scenario: rate, H_T/H_0 and pairs < 1 m per fault case and policy.
+
+    One panel per metric, the fault cases of :data:`CASES` along x, one bar per policy with its
+    95 % interval; written to ``path``.
+    """
+    import numpy as np
+
+    from swarm_cover_env.render import _pyplot
+
+    plt = _pyplot()
+    rows = [r for r in summary if r["scenario"] == scenario]
+    policies = list(dict.fromkeys(r["policy"] for r in rows))
+    panels = (
+        ("rate", "convergence rate"),
+        ("coverage", "H_T / H_0"),
+        ("collisions", "pairs < 1 m"),
+    )
+    fig, axes = plt.subplots(len(panels), 1, figsize=(12, 9), sharex=True)
+    colors = plt.get_cmap("tab10" if len(policies) <= 10 else "tab20")
+    width = 0.8 / max(1, len(policies))
+    centres = np.arange(len(CASES))
+    for index, policy in enumerate(policies):
+        cells = [_case_row(rows, policy, case) for case in CASES]
+        x = centres - 0.4 + (index + 0.5) * width
+        for ax, (key, _) in zip(axes, panels, strict=True):
+            y = np.array([c[key] if c else np.nan for c in cells], dtype=float)
+            ci = np.array([c[f"{key}_ci"] if c else np.nan for c in cells], dtype=float)
+            ax.bar(x, y, width, yerr=np.nan_to_num(ci), capsize=1.5, color=colors(index),
+                   label=_short(policy))  # fmt: skip
+    for ax, (_, label) in zip(axes, panels, strict=True):
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+    low = min((r["rate"] - r["rate_ci"] for r in rows if math.isfinite(r["rate_ci"])), default=0)
+    axes[0].set_ylim(max(0.0, min(0.8, low - 0.02)), 1.01)
+    axes[-1].set_xticks(centres, [c[3] for c in CASES])
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=8)
+    fig.suptitle(f"{scenario}: learned vs analytic (mean, 95 % CI over held-out formations)")
+    fig.tight_layout(rect=(0, 0.03 + 0.022 * math.ceil(len(labels) / 5), 1, 0.97))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the grid (resuming), write its summary files, print the table."""
     from tqdm import tqdm
@@ -288,6 +334,10 @@ def main(argv: list[str] | None = None) -> int:
     (ns.out / "table-full.md").write_text(full_table(summary))
     gain = paired_rate_gain(rows)
     (ns.out / "rate-gain.md").write_text(gain)
+    for scenario in grid.scenarios:
+        stem = Path(scenario).stem
+        plot_cases(summary, ns.out / f"cases-{stem}.png", scenario)
+        faultbench.plot_resilience(rows, ns.out / f"resilience-{stem}.png", scenario)
     print(text)
     print(gain)
     return 0

@@ -41,6 +41,22 @@ def test_tables_place_each_case_and_shorten_model_paths():
     assert "| mappo-paper-s1 | 0.97 ± 0.10 | 0.50 ± 0.10 | 6.0 ± 0.1 | 20 ± 0 | 0.20 |" in full
 
 
+def test_case_plot_draws_one_bar_per_policy_and_case(tmp_path):
+    import matplotlib.image
+
+    summary = [
+        _cell(policy, mode, faulty, aware or "none", rate)
+        for policy in ("dnn", "torchrl:agents/models/mappo-paper-s1.pt")
+        for (mode, faulty, aware, _), rate in zip(
+            lva.CASES, (1.0, 0.99, 0.95, 0.96, 0.97), strict=True
+        )
+    ]
+    path = lva.plot_cases(summary, tmp_path / "cases.png", "paper-s1")
+    image = matplotlib.image.imread(path)
+    assert image.shape[0] > 500 and image.shape[1] > 1000
+    assert image[..., :3].std() > 0.05  # not a blank canvas
+
+
 def test_sb3_row_refuses_a_model_trained_with_other_settings(tmp_path):
     record = tmp_path / "sb3-ppo.json"
     spec = {**lva._sb3_spec("sb3-ppo"), "ppo_timesteps": 1}
