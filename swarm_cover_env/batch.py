@@ -322,6 +322,7 @@ class SwarmBatch:
             self.roles,
             self.time,
             self.beta(),
+            self.reference()[..., : self.dim] if self.config.observation.reference else None,
         )
 
     def state(self) -> np.ndarray:

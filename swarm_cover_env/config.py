@@ -49,10 +49,17 @@ class ObservationConfig:
         Number of nearest agents observed (relative position and velocity), >= 0.
     sensing_radius
         Radius (m) within which an agent senses target samples, > 0.
+    reference
+        Also observe the agent's DNN desired position ``r_{i,d}`` (eq. (2)) relative to its
+        own, and the nearest sample of D relative to ``r_{i,d}`` (2n features, / L): what an
+        agent computes from its mentors' broadcasts and D, and what a residual policy needs
+        to see where the DNN is taking it. Off by default (the observation of the paper
+        scenarios' shipped models up to 2026-12).
     """
 
     k_neighbors: int = 4
     sensing_radius: float = 8.0
+    reference: bool = False
 
     def __post_init__(self) -> None:
         _check(
@@ -62,6 +69,10 @@ class ObservationConfig:
         _check(
             np.isfinite(self.sensing_radius) and self.sensing_radius > 0,
             f"ObservationConfig.sensing_radius must be > 0, got {self.sensing_radius}",
+        )
+        _check(
+            isinstance(self.reference, bool | np.bool_),
+            f"ObservationConfig.reference must be a bool, got {self.reference!r}",
         )
 
 

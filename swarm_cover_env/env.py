@@ -65,6 +65,8 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     sensed target density               1      count / max count in any sensing disc
     mission phase τ, schedule β(t)      2      in [0, 1]
     role one-hot                        4      boundary, core, cooperative, uncooperative
+    DNN desired position − own, nearest n, n   / L, / L (only with
+    sample of D − DNN desired position         ``ObservationConfig.reference``)
     ==================================  =====  ==============================================
 
     The sensed targets are the samples within the sensing radius. Their count and coordinate

@@ -491,6 +491,8 @@ class Observer:
         self.dim, self.n_agents, self.lam, self.mission_time = dim, n_agents, lam, mission_time
         k, n = config.k_neighbors, dim
         self.size = 4 * n + (n + 1) * n + 1 + 2 * k * n + n + 1 + 2 + N_ROLES
+        if config.reference:
+            self.size += 2 * n
         self.state_size = n_agents * (2 * n + N_ROLES) + 2
 
     def reset(
@@ -500,6 +502,16 @@ class Observer:
         self.center = zone_centers[:, None, :]
         self.scale = workspace_scales[:, None, None]
         self.field = SensingField(targets, self.config.sensing_radius)
+        if self.config.reference:
+            # One tree over every swarm's samples, swarms on levels of an extra coordinate (as
+            # in SwarmIndex). The gap covers every point an agent of the workspace can reach;
+            # a point farther out, whose query may land in another swarm, is re-asked of its
+            # own swarm's samples alone (see _reference_features).
+            self.targets = targets
+            reach = float(np.max(np.abs(zone_centers))) + 2.0 * float(np.max(workspace_scales))
+            self.target_gap = _swarm_gap(targets.extent, reach)
+            lifted = np.column_stack([targets.points, targets.swarm * self.target_gap])
+            self.target_tree = cKDTree(lifted)
 
     def _phase(self, t: float, beta: np.ndarray) -> np.ndarray:
         return np.stack([np.full(len(beta), min(1.0, t / self.mission_time)), beta], axis=1)
@@ -513,6 +525,7 @@ class Observer:
         roles: np.ndarray,
         t: float,
         beta: np.ndarray,
+        reference: np.ndarray | None = None,
     ) -> np.ndarray:
         """``(B, N, D)`` float32 observations; rows of lost agents are zeros.
 
@@ -530,6 +543,14 @@ class Observer:
             ``(B, N)`` current role codes.
         t, beta
             Mission time (s) and ``(B,)`` schedule values β(t).
+        reference
+            ``(B, N, n)`` the DNN's desired positions (m); needed, and only read, when
+            ``config.reference`` is on.
+
+        Raises
+        ------
+        ValueError
+            If ``config.reference`` is on and ``reference`` is missing or of another shape.
         """
         cfg, n, k = self.config, self.dim, self.config.k_neighbors
         B, N = roles.shape
@@ -566,9 +587,34 @@ class Observer:
         ]
         parts.append(np.broadcast_to(self._phase(t, beta)[:, None, :], (B, N, 2)))
         parts.append(np.eye(N_ROLES)[roles])
+        if cfg.reference:
+            parts += self._reference_features(r, reference)
         obs = np.clip(np.concatenate(parts, axis=2), -OBS_BOUND, OBS_BOUND).astype(np.float32)
         obs[~frame.alive] = 0.0
         return obs
+
+    def _reference_features(self, r: np.ndarray, reference: np.ndarray | None) -> list[np.ndarray]:
+        """``(r_d − r) / L`` and ``(g − r_d) / L``, g the sample of D nearest to ``r_d``."""
+        if reference is None or reference.shape != r.shape:
+            got = None if reference is None else reference.shape
+            raise ValueError(
+                f"ObservationConfig.reference needs the (B, N, n) = {r.shape} desired "
+                f"positions, got {got}"
+            )
+        B, N, n = r.shape
+        swarm = np.repeat(np.arange(B), N)
+        flat = reference.reshape(B * N, n)
+        _, nearest = self.target_tree.query(
+            np.hstack([flat, swarm[:, None] * self.target_gap]), workers=QUERY_WORKERS
+        )
+        for b in np.unique(swarm[self.targets.swarm[nearest] != swarm]):
+            # points beyond the gap's reach (a drifting agent far out): exact, per swarm
+            rows = np.flatnonzero((swarm == b) & (self.targets.swarm[nearest] != swarm))
+            own = self.targets.per_swarm[b]
+            _, found = cKDTree(own).query(flat[rows])
+            nearest[rows] = self.targets.starts[b] + found
+        to_target = self.targets.points[nearest].reshape(B, N, n) - reference
+        return [(reference - r) / self.scale, to_target / self.scale]
 
     def global_state(
         self,

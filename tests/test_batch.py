@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarm_cover_env.batch import SwarmCoverBatchEnv
-from swarm_cover_env.config import ActionConfig, RewardConfig
+from swarm_cover_env.config import ActionConfig, ObservationConfig, RewardConfig
 from swarm_cover_env.env import SwarmCoverEnv
 from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
 from swarm_cover_env.vector import SwarmCoverVecEnv
@@ -48,8 +48,15 @@ def _run_singles(kwargs, seeds, actions):
             "reward": RewardConfig(coverage_credit=1.0),
         },
         {"scenario": "paper-s2", "mission_time": 1.0},
+        {
+            "scenario": "small",
+            "observation": ObservationConfig(reference=True),
+            "action": ActionConfig(mode="residual"),
+            "faults": ("drift:2@0.5", "crash:1@1.0"),
+            "mission_time": 3.0,
+        },
     ],
-    ids=["faults", "residual-credit", "paper-s2"],
+    ids=["faults", "residual-credit", "paper-s2", "reference-obs"],
 )
 def test_batched_env_equals_single_envs_bit_for_bit(kwargs):
     seeds = [3, 5, 8]
@@ -72,6 +79,43 @@ def test_batched_env_equals_single_envs_bit_for_bit(kwargs):
         np.testing.assert_array_equal(got_rew[:, b], rew_b)
         np.testing.assert_array_equal(got_term[:, b], term_b)
     assert got_term.any() == ("faults" in kwargs)  # the crash fault terminates an agent
+
+
+def test_reference_features_are_the_dnn_set_point_and_the_nearest_sample():
+    plain = SwarmCoverEnv(scenario="small", faults=("static:2",))
+    env = SwarmCoverEnv(
+        scenario="small", faults=("static:2",), observation=ObservationConfig(reference=True)
+    )
+    assert env.obs_dim == plain.obs_dim + 2 * env.dim
+    obs, _ = env.reset(seed=4)
+    base, _ = plain.reset(seed=4)
+    for _ in range(30):  # into the flight, where set points and positions differ
+        obs, *_ = env.step({a: np.zeros(env.dim, np.float32) for a in env.agents})
+        base, *_ = plain.step({a: np.zeros(env.dim, np.float32) for a in plain.agents})
+    scale = float(np.max(np.linalg.norm(env.scenario.positions - env.scenario.zone.center, axis=1)))
+    ref, pos = env.reference_positions(), env.agent_positions()
+    samples = env.scenario.targets
+    nearest = samples[np.argmin(((ref[:, None] - samples[None]) ** 2).sum(-1), axis=1)]
+    n = env.dim
+    for a in env.agents:
+        i = env.agent_index[a]
+        np.testing.assert_array_equal(obs[a][: plain.obs_dim], base[a])
+        np.testing.assert_allclose(obs[a][-2 * n : -n], (ref[i] - pos[i]) / scale, atol=1e-6)
+        np.testing.assert_allclose(obs[a][-n:], (nearest[i] - ref[i]) / scale, atol=1e-6)
+    assert np.abs(np.stack([obs[a][-2 * n : -n] for a in env.agents])).max() > 1e-3
+
+
+def test_reference_features_find_the_own_swarm_beyond_the_gap():
+    from swarm_cover_env.observations import Observer
+
+    observer = Observer(ObservationConfig(reference=True), 2, 1, 1.0, 10.0)
+    targets = TargetSet([np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[0.0, 5.0]])])
+    observer.reset(targets, np.zeros((2, 2)), np.ones(2))
+    far = np.array([[[0.0, -5e3]], [[0.0, 6.0]]])  # swarm 0's point is far beyond the gap
+    features = observer._reference_features(np.zeros_like(far), far)
+    np.testing.assert_allclose(features[1][:, 0], [[0.0, 5e3], [0.0, -1.0]])
+    with pytest.raises(ValueError, match="desired positions"):
+        observer._reference_features(np.zeros_like(far), None)
 
 
 def test_vecenv_slots_equal_single_env_agents():
