@@ -15,7 +15,7 @@ the few lines it needs.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,6 +81,7 @@ def teacher_dataset(
     teacher: Any,
     learner: Any | None,
     seed: int,
+    faults: Sequence[Any] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fly one episode and label every controlled agent's observation with the teacher's action.
 
@@ -94,13 +95,19 @@ def teacher_dataset(
         The SB3 model that flies (deterministic actions), or None to fly the teacher.
     seed
         Reset seed and formation seed.
+    faults
+        The episode's faults (reset option ``faults``: specs or spec strings); None keeps the
+        env's configured ones.
 
     Returns
     -------
     observations, actions
         ``(K, D)`` float32 and ``(K, n)`` float32, one row per controlled agent per step.
     """
-    obs, infos = env.reset(seed=seed, options={"formation_seed": seed})
+    options: dict[str, Any] = {"formation_seed": seed}
+    if faults is not None:
+        options["faults"] = list(faults)
+    obs, infos = env.reset(seed=seed, options=options)
     teacher.reset(env, seed)
     xs, ys = [], []
     while env.agents:

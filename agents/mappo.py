@@ -221,6 +221,17 @@ class MappoArgs(RunArgs):
         cases = [self.fault_mix[b % len(self.fault_mix)] for b in range(self.n_envs)]
         return [{"faults": [] if case == "none" else [case]} for case in cases]
 
+    def episode_faults(self, index: int) -> list[str] | None:
+        """The faults of DAgger episode ``index`` of a round, ``fault_mix`` cycled.
+
+        Episode e flies the case of swarm e of an iteration; None (an empty mix) keeps the
+        env's configured faults.
+        """
+        if not self.fault_mix:
+            return None
+        case = self.fault_mix[index % len(self.fault_mix)]
+        return [] if case == "none" else [case]
+
     @property
     def method(self) -> str:
         """The run directory's method part: ``critic``."""
@@ -588,7 +599,9 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
 
     Round 0 flies the teacher, later rounds the actor's mean action; every visited state of a
     controlled agent is labelled with the teacher's action (:func:`agents.dagger.teacher_dataset`
-    on the PettingZoo env of ``args``). The observation statistics are fitted on round 0 and
+    on the PettingZoo env of ``args``; episode e of a round flies
+    :meth:`MappoArgs.episode_faults`, so that the teacher shows what to do under the faults
+    that training will meet). The observation statistics are fitted on round 0 and
     then frozen, as a fresh MAPPO run fits them on its first rollout. After each round the
     actor's mean is fitted to the aggregated labels (mean squared error, Adam); σ is left alone.
     """
@@ -609,7 +622,7 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
         learner = None if round_index == 0 else _ActorLearner(actor)
         for e in range(args.dagger_episodes):
             seed = DAGGER_SEED_BASE + 1_000_003 * args.seed + round_index * args.dagger_episodes + e
-            x, y = teacher_dataset(env, teacher, learner, seed)
+            x, y = teacher_dataset(env, teacher, learner, seed, args.episode_faults(e))
             xs.append(x)
             ys.append(y)
         obs, target = torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ys))

@@ -69,6 +69,10 @@ def test_teacher_dataset_labels_every_controlled_agent():
     steps = round(2.0 / env.config.control_period)
     assert x.shape == (steps * int(env.controlled.sum()), env.obs_dim)
     assert y.shape == (len(x), env.dim) and np.all(np.abs(y) <= 1.0)
+    teacher_dataset(env, make_policy("dnn"), None, seed=3, faults=["static:2"])
+    assert len(env.faults.agents) == 2  # the episode flew the faults asked for
+    teacher_dataset(env, make_policy("dnn"), None, seed=3)
+    assert len(env.faults.agents) == 0  # and the env's own (none) otherwise
     with pytest.raises(ValueError, match="teacher"):
         DaggerArgs(teacher="oracle")
     with pytest.raises(ValueError, match="rounds"):

@@ -286,6 +286,9 @@ def test_fault_mix_is_cycled_over_the_training_swarms():
     _, infos = env.reset(seed=args.formation_seeds(0), options=args.reset_options())
     faulty = (infos["fault"] != NO_FAULT).sum(axis=1)
     assert faulty.tolist() == [0, 2, 0]
+    # the DAgger warm start's episodes cycle the same cases
+    assert [args.episode_faults(e) for e in range(3)] == [[], ["static:2:unknown"], []]
+    assert MappoArgs().episode_faults(0) is None  # no mix: the env's own faults
     with pytest.raises(TypeError, match=r"fault_mix\[1\] must be a string"):
         MappoArgs(fault_mix=("none", 3))
 
