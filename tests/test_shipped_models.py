@@ -33,8 +33,13 @@ def test_shipped_model_loads_in_the_world_it_was_trained_in(entry):
     from agents.train import load_policy
 
     policy = load_policy(f"torchrl:{MODELS / entry['file']}")
+    from swarm_cover_env.env import SwarmCoverEnv
+
     assert policy.env_config.action.mode == "residual"
-    assert policy.dims["obs"] == 40 and policy.dims["act"] == 2
+    world = SwarmCoverEnv(config=policy.env_config)
+    assert policy.dims["obs"] == world.obs_dim and policy.dims["act"] == world.dim == 2
+    # the paper models also observe their DNN set point (2 × 2 features more than small's)
+    assert world.obs_dim == 40 + 4 * policy.env_config.observation.reference
 
 
 @pytest.mark.slow
