@@ -13,7 +13,7 @@ the minimum separation), means with 95 % intervals, and draws ``cases-SCENARIO.p
 per fault case and policy) and ``resilience-SCENARIO.png`` (the fault benchmark's curves).
 
 Run from the repository root: ``python benchmarks/learned_vs_analytic.py [--workers 2]``
-(about 45 min on 2 cores: 20-25 for the SB3 rows, 22 for the 750 episodes; a kill loses
+(about 40 min on 2 cores: 20-25 for the SB3 rows, 16 for the 825 episodes; a kill loses
 only the model or the episodes in flight, and a re-run
 continues).
 """
