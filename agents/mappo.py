@@ -218,8 +218,7 @@ class MappoArgs(RunArgs):
         """Per-swarm reset options carrying ``fault_mix`` (None when it is empty)."""
         if not self.fault_mix:
             return None
-        cases = [self.fault_mix[b % len(self.fault_mix)] for b in range(self.n_envs)]
-        return [{"faults": [] if case == "none" else [case]} for case in cases]
+        return [{"faults": self.episode_faults(b)} for b in range(self.n_envs)]
 
     def episode_faults(self, index: int) -> list[str] | None:
         """The faults of DAgger episode ``index`` of a round, ``fault_mix`` cycled.

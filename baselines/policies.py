@@ -251,7 +251,7 @@ class DNNLloydRejoinPolicy(DNNLloydPolicy):
         if late <= 0:
             return desired
         ref = env.reference_positions()
-        stranded = env.controlled & env.alive & ~env.scenario.zone.contains(ref)
+        stranded = env.controlled & ~env.scenario.zone.contains(ref)  # controlled: alive too
         if not stranded.any():
             return desired
         _, nearest = self.samples.query(ref[stranded])
