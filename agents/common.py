@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
+
+from swarm_cover_env.results import write_atomic  # one atomic writer (fsync'd), re-exported
 
 __all__ = [
     "RunArgs",
@@ -77,19 +78,6 @@ def dnn_preserving_start(model: Any, log_std: float) -> None:
             actor.mu.bias.zero_()
             actor.log_std.weight.zero_()
             actor.log_std.bias.fill_(log_std)
-
-
-def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write ``data`` (text or bytes) to ``path`` through a temporary file.
-
-    A kill at any moment leaves the old file or the new one, never half of one.
-    """
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    if isinstance(data, bytes):
-        tmp.write_bytes(data)
-    else:
-        tmp.write_text(data)
-    os.replace(tmp, path)
 
 
 def check_args_file(args: Any, run_dir: Path, resumable: tuple[str, ...]) -> None:

@@ -62,6 +62,7 @@ from typing import Any
 import numpy as np
 
 from agents.common import RunArgs, check_args_file, check_teacher, write_atomic
+from swarm_cover_env.results import file_digest
 
 __all__ = [
     "MappoArgs",
@@ -883,19 +884,28 @@ class TorchRLPolicy:
         from swarm_cover_env.config import env_config_from_dict
 
         data = load_checkpoint(path)
-        args = data["args"]
-        self.dims = dict(data["dims"])
-        self.actor = build_actor(
-            self.dims["obs"],
-            self.dims["act"],
-            tuple(args["hidden"]),
-            args["log_std_init"],
-            use_torchrl=False,  # evaluation needs torch only (the README's base install)
-        )
-        self.actor.load_state_dict(data["actor"])
+        try:
+            args = data["args"]
+            self.dims = {"obs": int(data["dims"]["obs"]), "act": int(data["dims"]["act"])}
+            self.actor = build_actor(
+                self.dims["obs"],
+                self.dims["act"],
+                tuple(int(h) for h in args["hidden"]),
+                float(args["log_std_init"]),
+                use_torchrl=False,  # evaluation needs torch only (the README's base install)
+            )
+            self.actor.load_state_dict(data["actor"])
+            self.env_config = env_config_from_dict(data["env_config"])
+        except KeyError as exc:
+            raise ValueError(f"{str(path)!r}: the checkpoint has no {exc} entry") from None
+        except (TypeError, ValueError, RuntimeError, AttributeError) as exc:
+            # load_state_dict raises RuntimeError on tensors of other shapes than the dims
+            text = " ".join(str(exc).split())[:240] or type(exc).__name__
+            raise ValueError(f"{str(path)!r}: the checkpoint is inconsistent ({text})") from None
         self.actor.eval()
         self.name = f"torchrl:{Path(path).name}"
-        self.env_config = env_config_from_dict(data["env_config"])
+        self.model_path = str(path)
+        self.model_digest = file_digest(path)
         self.env_overrides = model_env_overrides(self.env_config)
 
     def reset(self, env: Any, seed: int) -> None:

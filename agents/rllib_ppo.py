@@ -189,31 +189,37 @@ class RLlibPolicy:
     every agent, clipped to [-1, 1]; ``env_overrides`` carries the EnvConfig it was trained
     with.
 
+    Loaded by :func:`agents.loading.load_rllib_module`: through the allow-list unless
+    ``trust``.
+
     Raises
     ------
+    agents.loading.UnsafeModelError
+        If a pickle of the module asks for a global outside the allow-list.
     ValueError
         If the directory is not such a checkpoint, or, at :meth:`reset`, if the env's spaces
         differ from the module's.
+    ImportError
+        If RLlib is not installed.
     """
 
     description = "an RLlib PPO module shared by every agent"
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, trust: bool = False) -> None:
         from agents.common import model_env_overrides
+        from agents.loading import load_rllib_module
+        from baselines.model_files import model_digest
         from swarm_cover_env.config import env_config_from_dict
 
         path = Path(path)
-        module_dir = path / "learner_group" / "learner" / "rl_module" / MODULE_ID
-        if not (path / CONFIG_FILE).is_file() or not module_dir.is_dir():
-            raise ValueError(
-                f"{str(path)!r} is not a checkpoint of agents.rllib_ppo "
-                f"(needs {CONFIG_FILE} and learner_group/learner/rl_module/{MODULE_ID})"
-            )
-        from ray.rllib.core.rl_module.rl_module import RLModule
-
-        self.module = RLModule.from_checkpoint(str(module_dir.resolve()))
+        self.module = load_rllib_module(path, trust=trust)
         self.name = f"rllib:{path.name}"
-        self.env_config = env_config_from_dict(json.loads((path / CONFIG_FILE).read_text()))
+        self.model_path = str(path)
+        self.model_digest = model_digest(f"rllib:{path}")
+        try:
+            self.env_config = env_config_from_dict(json.loads((path / CONFIG_FILE).read_text()))
+        except (OSError, TypeError, KeyError, AttributeError, ValueError) as exc:
+            raise ValueError(f"its {CONFIG_FILE} is not a readable EnvConfig ({exc})") from None
         self.env_overrides = model_env_overrides(self.env_config)
 
     def reset(self, env: Any, seed: int) -> None:

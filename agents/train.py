@@ -36,6 +36,13 @@ from agents.common import (
     model_env_overrides,
     write_atomic,
 )
+from agents.loading import (
+    CONFIG_MEMBER,
+    SB3Policy,
+    load_policy,
+    saved_env_config,
+    sb3_custom_objects,
+)
 
 __all__ = [
     "SB3Policy",
@@ -122,9 +129,6 @@ class TrainArgs(RunArgs):
         return self.algo
 
 
-CONFIG_MEMBER = "swarm_cover_env_config.json"  # the EnvConfig inside a saved model archive
-
-
 def embed_env_config(path: str | Path, config: Any) -> None:
     """Write ``config`` (an EnvConfig) into the model archive at ``path``.
 
@@ -138,18 +142,6 @@ def embed_env_config(path: str | Path, config: Any) -> None:
     with zipfile.ZipFile(path, "a") as archive:
         if CONFIG_MEMBER not in archive.namelist():
             archive.writestr(CONFIG_MEMBER, text)
-
-
-def saved_env_config(path: str | Path) -> Any | None:
-    """The EnvConfig saved in a model archive, or None for a model saved without one."""
-    import zipfile
-
-    from swarm_cover_env.config import env_config_from_dict
-
-    with zipfile.ZipFile(path) as archive:
-        if CONFIG_MEMBER not in archive.namelist():
-            return None
-        return env_config_from_dict(json.loads(archive.read(CONFIG_MEMBER)))
 
 
 def _episode_callback() -> Any:
@@ -313,7 +305,8 @@ def train(args: TrainArgs) -> dict[str, Any]:
     logger = None
     try:
         if checkpoint is not None:
-            model = algo.load(checkpoint, env=vec)
+            # Own checkpoints, still read through the allow-list: nothing in them is run.
+            model = algo.load(checkpoint, env=vec, custom_objects=sb3_custom_objects(checkpoint))
         else:
             kwargs: dict[str, Any] = {"seed": args.seed, "verbose": 0}
             if args.algo == "ppo":
@@ -377,95 +370,6 @@ def train(args: TrainArgs) -> dict[str, Any]:
     }
     write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2))
     return summary
-
-
-class SB3Policy:
-    """A saved SB3 model as a :class:`baselines.policies.Policy` (shared per-agent policy).
-
-    Raises
-    ------
-    ValueError
-        If the file does not exist or is not a stable-baselines3 model archive.
-    """
-
-    name = "sb3"
-    description = "a stable-baselines3 policy shared by every controlled agent"
-
-    def __init__(self, path: str | Path) -> None:
-        import zipfile
-
-        from stable_baselines3.common.base_class import BaseAlgorithm
-        from stable_baselines3.common.save_util import load_from_zip_file
-
-        if not Path(path).is_file():
-            raise ValueError(f"no model file {str(path)!r}")
-        if not zipfile.is_zipfile(path):
-            raise ValueError(f"{str(path)!r} is not a stable-baselines3 model (not a zip archive)")
-        try:
-            data, _, _ = load_from_zip_file(str(path))
-        except (OSError, ValueError, KeyError, RuntimeError) as exc:
-            raise ValueError(
-                f"{str(path)!r} is not a readable stable-baselines3 model: {exc}"
-            ) from None
-        algo_name = str(data.get("policy_class", "")) if data else ""
-        from stable_baselines3 import PPO, SAC
-
-        loader: type[BaseAlgorithm] = SAC if "SAC" in algo_name else PPO
-        self.model = loader.load(str(path), device="cpu")
-        self.name = f"sb3:{Path(path).name}"
-        # The world the model was trained in (action mode, observation, rewards, DNN options):
-        # the harness builds the env with these, so a residual model is scored as residual.
-        self.env_config = saved_env_config(path)
-        self.env_overrides = model_env_overrides(self.env_config)
-
-    def reset(self, env: Any, seed: int) -> None:
-        """Remember the env."""
-        self.env = env
-
-    def act(
-        self, observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]
-    ) -> dict[str, np.ndarray]:
-        """Deterministic actions of the controlled agents; others get zeros (ignored)."""
-        names = list(self.env.agents)
-        batch = np.stack([observations[n] for n in names])
-        actions, _ = self.model.predict(batch, deterministic=True)
-        return {n: np.asarray(a, dtype=np.float32) for n, a in zip(names, actions, strict=True)}
-
-
-def load_policy(name: str) -> Any:
-    """A policy by name: a trained model or a scripted baseline.
-
-    ``"sb3:PATH.zip"`` loads a stable-baselines3 model (:class:`SB3Policy`),
-    ``"torchrl:PATH.pt"`` a MAPPO/IPPO checkpoint of :mod:`agents.mappo`
-    (:class:`agents.mappo.TorchRLPolicy`), ``"rllib:DIR"`` an RLlib checkpoint of
-    :mod:`agents.rllib_ppo` (:class:`agents.rllib_ppo.RLlibPolicy`); any other name is a
-    scripted policy of :data:`baselines.policies.POLICIES`.
-
-    Raises
-    ------
-    ValueError
-        If the name is unknown, or the model file is missing or not a model.
-    """
-    if name.startswith(("sb3:", "torchrl:", "rllib:")):
-        kind, path = name.split(":", 1)
-        try:
-            if kind == "sb3":
-                return SB3Policy(path)
-            if kind == "rllib":
-                from agents.rllib_ppo import RLlibPolicy
-
-                return RLlibPolicy(path)
-            from agents.mappo import TorchRLPolicy
-
-            return TorchRLPolicy(path)
-        except ValueError as exc:
-            raise ValueError(f"policy {name!r}: {exc}") from None
-    from baselines.policies import make_policy
-
-    try:
-        return make_policy(name)
-    except ValueError as exc:
-        raise ValueError(f"{exc}, sb3:PATH.zip, torchrl:PATH.pt or rllib:DIR") from None
 
 
 def evaluate_model(path: str | Path, scenario: str, seeds: tuple[int, ...] | list[int]) -> float:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import hashlib
 import io
 import json
 import math
@@ -38,11 +37,18 @@ from typing import Any
 import numpy as np
 import tomllib
 
-from baselines.harness import DETECTION_FIELDS, METRICS, mean_interval
+from baselines.harness import (
+    DETECTION_FIELDS,
+    METRICS,
+    episode_inputs,
+    inputs_text,
+    mean_interval,
+)
+from baselines.model_files import check_model_file, model_digest, split_model_name
 from swarm_cover_env.config import seed_list
 from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
 from swarm_cover_env.core.registry import available_scenarios
-from swarm_cover_env.results import ResultsFile
+from swarm_cover_env.results import INPUTS, ResultsFile, write_atomic
 
 __all__ = [
     "ENGINES",
@@ -55,17 +61,17 @@ __all__ = [
     "check_drawable",
     "estimate",
     "expand",
+    "grid_inputs",
     "load_grid",
     "plot_locality",
     "plot_resilience",
-    "policy_fingerprint",
     "run_grid",
     "run_task",
     "summarize_grid",
     "write_summary",
 ]
 
-PROTOCOL = 2  # bump when a row's meaning changes; part of the results file's experiment
+PROTOCOL = 3  # bump when a row's meaning changes; part of the results file's experiment
 ENGINES = ("local", "ray")
 # Distance from a scored agent's start to the nearest faulty agent's, in formation spacings
 # (median nearest-neighbour distance): bin edges of the locality plot.
@@ -82,7 +88,10 @@ GRID_KEYS = {
     "seeds": "seeds: a list of ints or a range text such as '100-119'",
     "speed": "speed scale of drift, random-walk and adversarial faults in m/s (number)",
     "env": "EnvConfig fields for every episode (table)",
+    "trust_models": "load model files with their frameworks' own loaders, which run code "
+    "from them (bool, default false)",
 }
+MAX_EPISODES = 1_000_000  # episodes one grid may hold: its tasks are expanded in memory
 _REQUIRED = ("scenarios", "policies", "modes", "faulty", "onsets", "awareness", "seeds")
 
 
@@ -105,6 +114,7 @@ class Grid:
     speed: float = 1.0
     env: dict[str, Any] = dataclasses.field(default_factory=dict)
     description: str = ""
+    trust_models: bool = False
 
 
 @dataclass(frozen=True)
@@ -160,6 +170,7 @@ ROW_FIELDS = [
     *DETECTION_FIELDS,
     "locality",
     "detections",
+    INPUTS,  # content digests of the model and scenario files (ResultsFile.check_inputs)
 ]
 
 
@@ -208,6 +219,8 @@ def load_grid(path: str | Path) -> Grid:
         if name not in known and not name.endswith(".toml"):
             raise _fail(path, "scenarios", f"{name!r} is not one of {known} or a .toml path")
     policies = _list_of(path, data, "policies", str)
+    for policy in policies:
+        _check_policy_name(path, policy)
     modes = _list_of(path, data, "modes", str)
     for mode in modes:
         if mode not in FAULT_MODES:
@@ -235,12 +248,35 @@ def load_grid(path: str | Path) -> Grid:
     if min(seeds) < 0 or len(set(seeds)) != len(seeds):
         raise _fail(path, "seeds", f"must be distinct and >= 0, got {raw_seeds!r}")
     speed = data.get("speed", 1.0)
-    if isinstance(speed, bool) or not isinstance(speed, int | float) or not speed >= 0:
-        raise _fail(path, "speed", f"must be a number >= 0 m/s, got {speed!r}")
+    if (
+        isinstance(speed, bool)
+        or not isinstance(speed, int | float)
+        or not math.isfinite(speed)
+        or speed < 0
+    ):
+        raise _fail(path, "speed", f"must be a finite number >= 0 m/s, got {speed!r}")
     env = data.get("env", {})
     if not isinstance(env, dict):
         raise _fail(path, "env", f"must be a table of EnvConfig fields, got {env!r}")
-    _check_env(path, env)
+    mission_time = _check_env(path, env)
+    late = [o for o in onsets if o >= mission_time]
+    if late:
+        raise _fail(
+            path,
+            "onsets",
+            f"{late[0]:g} s is not within the mission (0 to {mission_time:g} s): "
+            "the fault would never fire",
+        )
+    trust = data.get("trust_models", False)
+    if not isinstance(trust, bool):
+        raise _fail(path, "trust_models", f"must be true or false, got {trust!r}")
+    cells = sum(1 for a in faulty if a != 0) * len(modes) * len(onsets) * len(awareness)
+    cells += len(awareness) if any(a == 0 for a in faulty) else 0
+    episodes = len(scenarios) * len(policies) * cells * len(seeds)
+    if episodes > MAX_EPISODES:
+        raise _fail(
+            path, "seeds", f"the grid holds {episodes:,} episodes, more than {MAX_EPISODES:,}"
+        )
     return Grid(
         name=str(data.get("name", path.stem)),
         description=str(data.get("description", "")),
@@ -253,10 +289,30 @@ def load_grid(path: str | Path) -> Grid:
         seeds=tuple(seeds),
         speed=float(speed),
         env=dict(env),
+        trust_models=trust,
     )
 
 
-def _check_env(path: Path, env: dict[str, Any]) -> None:
+def _check_policy_name(path: Path, policy: str) -> None:
+    """A scripted policy's name, or a model path of its kind's layout (nothing is read)."""
+    from baselines.policies import POLICIES
+
+    try:
+        if split_model_name(policy) is not None:
+            check_model_file(policy)
+            return
+    except ValueError as exc:
+        raise _fail(path, "policies", str(exc)) from None
+    if policy not in POLICIES:
+        raise _fail(
+            path,
+            "policies",
+            f"{policy!r} is not one of {sorted(POLICIES)} or sb3:PATH, torchrl:PATH, rllib:DIR",
+        )
+
+
+def _check_env(path: Path, env: dict[str, Any]) -> float:
+    """Check the grid's EnvConfig fields; returns the mission time they give (s)."""
     from swarm_cover_env.config import EnvConfig
 
     names = {f.name for f in dataclasses.fields(EnvConfig)}
@@ -266,7 +322,7 @@ def _check_env(path: Path, env: dict[str, Any]) -> None:
             allowed = sorted(names - reserved)
             raise _fail(path, f"env.{key}", f"is not an EnvConfig field a grid may set: {allowed}")
     try:
-        EnvConfig(**env)
+        return float(EnvConfig(**env).mission_time)
     except (TypeError, ValueError) as exc:
         raise _fail(path, "env", str(exc)) from None
 
@@ -396,6 +452,7 @@ def run_task(task: Task, factory: PolicyFactory | None = None) -> dict[str, Any]
         "detections": json.dumps(
             [[e["agent"], round(e["time"], 6), list(e["observers"])] for e in row["detections"]]
         ),
+        INPUTS: inputs_text(episode_inputs(task.scenario, policy)),
     }
 
 
@@ -409,51 +466,27 @@ def _results(grid: Grid, out: Path) -> ResultsFile:
     return ResultsFile(out / "rows.csv", ROW_FIELDS, KEY_FIELDS, experiment_of(grid))
 
 
-def policy_fingerprint(policy: str) -> str | None:
-    """SHA-256 (16 hex digits) of a file-based policy's model, or None for a named policy.
+def grid_inputs(grid: Grid) -> dict[tuple[str, str], dict[str, tuple[str, str]]]:
+    """The files each (scenario, policy) of the grid is made from, by content.
 
-    ``"sb3:PATH"``, ``"torchrl:PATH"``: the file's bytes; ``"rllib:DIR"``: every file under
-    the directory, with its relative path. A missing path gives None (loading it fails later,
-    with its own message).
-    """
-    if ":" not in policy:
-        return None
-    path = Path(policy.split(":", 1)[1])
-    digest = hashlib.sha256()
-    if path.is_file():
-        digest.update(path.read_bytes())
-    elif path.is_dir():
-        for file in sorted(p for p in path.rglob("*") if p.is_file()):
-            digest.update(str(file.relative_to(path)).encode() + b"\0" + file.read_bytes())
-    else:
-        return None
-    return digest.hexdigest()[:16]
-
-
-def _check_policy_files(grid: Grid, results: ResultsFile, recorded: set[str]) -> None:
-    """Refuse to continue rows of a model whose file changed; record the current files.
-
-    The fingerprints live next to the rows (``rows.csv.policies.json``); a policy with rows
-    but no fingerprint (a file from before fingerprints) is taken as it is now.
+    As :func:`~baselines.harness.episode_inputs`, computed from the names (a model path is
+    checked for its kind's layout before it is hashed).
 
     Raises
     ------
     ValueError
-        Naming the policy whose model file differs from the one its rows were made with.
+        If a model path is missing, of another layout or too large, or a scenario file cannot
+        be read.
     """
-    path = results.path.with_name(results.path.name + ".policies.json")
-    saved = json.loads(path.read_text()) if path.exists() else {}
-    current = {p: f for p in grid.policies if (f := policy_fingerprint(p)) is not None}
-    for policy, fingerprint in current.items():
-        if policy in recorded and saved.get(policy, fingerprint) != fingerprint:
-            raise ValueError(
-                f"{results.path}: the model of policy {policy!r} changed since its rows were "
-                f"recorded (fingerprint {saved[policy]} -> {fingerprint}); remove its rows or "
-                "choose another --out"
-            )
-    merged = {**saved, **current}
-    if merged != saved:
-        _atomic_write(path, json.dumps(merged, indent=2, sort_keys=True) + "\n")
+    models = {p: model_digest(p) for p in grid.policies}
+    out = {}
+    for scenario in grid.scenarios:
+        for policy in grid.policies:
+            inputs = episode_inputs(scenario, None)
+            if models[policy] is not None:
+                inputs["model"] = (str(split_model_name(policy)[1]), models[policy])  # type: ignore[index]
+            out[(scenario, policy)] = inputs
+    return out
 
 
 def _key_text(row: dict[str, Any]) -> tuple[str, ...]:
@@ -487,8 +520,8 @@ def run_grid(
     resume
         Continue a results file, running only the missing episodes; without it a file that
         already records one of the grid's episodes is an error. Either way, the rows of a
-        file-based policy (``sb3:``, ``torchrl:``, ``rllib:``) are only continued with the
-        same model file (:func:`policy_fingerprint`, kept in ``rows.csv.policies.json``).
+        file-based policy (``sb3:``, ``torchrl:``, ``rllib:``) or of a scenario file are only
+        continued with the same file content (:func:`grid_inputs`, the rows' ``inputs``).
     on_row
         Called with each row as it is written (progress bars); skipped episodes are reported
         as ``{"skipped": True, ...}``.
@@ -504,8 +537,9 @@ def run_grid(
     ------
     ValueError
         On an unknown engine, a bad worker count, episodes already recorded without
-        ``resume``, a model file changed under recorded rows, or (:class:`GridError`) a
-        number of faulty agents that cannot be drawn.
+        ``resume``, a model or scenario file changed under recorded rows (or during the
+        run), a results file held by another writer, or (:class:`GridError`) a number of
+        faulty agents that cannot be drawn.
     ImportError
         For ``engine="ray"`` when ray is not installed (``pip install 'swarm-cover-env[ray]'``).
     """
@@ -515,31 +549,40 @@ def run_grid(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a whole number >= 1, got {workers!r}")
     check_drawable(grid)
+    expected = grid_inputs(grid)
+    expected_text = {cell: inputs_text(inputs) for cell, inputs in expected.items()}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    results = _results(grid, out)
-    tasks = expand(grid)
-    done = {_key_text(r) for r in results.records()}
-    wanted = {_key_text(t.key()) for t in tasks}
-    if done & wanted and not resume:
-        raise ValueError(
-            f"{results.path} already records {len(done & wanted)} of this grid's episodes: "
-            "pass resume (--resume) to continue it, or choose another --out"
-        )
-    _check_policy_files(grid, results, {row["policy"] for row in results.rows})
-    todo = [t for t in tasks if _key_text(t.key()) not in done]
-    for task in tasks:
-        if _key_text(task.key()) in done and on_row:
-            on_row({**task.key(), "skipped": True})
-    runner = {"local": _run_local, "ray": _run_ray}[engine]
+    with _results(grid, out) as results:
+        results.check_inputs(lambda row: expected.get((row["scenario"], row["policy"])))
+        tasks = expand(grid)
+        done = {_key_text(r) for r in results.records()}
+        wanted = {_key_text(t.key()) for t in tasks}
+        if done & wanted and not resume:
+            raise ValueError(
+                f"{results.path} already records {len(done & wanted)} of this grid's episodes: "
+                "pass resume (--resume) to continue it, or choose another --out"
+            )
+        todo = [t for t in tasks if _key_text(t.key()) not in done]
+        for task in tasks:
+            if _key_text(task.key()) in done and on_row:
+                on_row({**task.key(), "skipped": True})
+        runner = {"local": _run_local, "ray": _run_ray}[engine]
 
-    def record(row: dict[str, Any]) -> None:
-        results.append(row)
-        if on_row:
-            on_row(row)
+        def record(row: dict[str, Any]) -> None:
+            if row[INPUTS] != expected_text[(row["scenario"], row["policy"])]:
+                raise ValueError(
+                    f"policy {row['policy']!r} on {row['scenario']!r}: a model or scenario file "
+                    f"changed during the run (inputs {row[INPUTS]}, at the start "
+                    f"{expected_text[(row['scenario'], row['policy'])]}); its rows so far are "
+                    "kept, rerun with --resume once the files are final"
+                )
+            results.append(row)
+            if on_row:
+                on_row(row)
 
-    runner(todo, workers, record, address, policy_factory)
-    rows = {_key_text(r): r for r in _results(grid, out).records()}
+        runner(todo, workers, record, address, policy_factory)
+        rows = {_key_text(r): r for r in results.records()}
     return [rows[_key_text(t.key())] for t in tasks if _key_text(t.key()) in rows]
 
 
@@ -770,7 +813,7 @@ def write_summary(rows: Sequence[dict[str, Any]], out: str | Path) -> dict[str, 
     writer.writeheader()
     writer.writerows(summary)
     csv_path = out / "summary.csv"
-    _atomic_write(csv_path, buffer.getvalue())
+    write_atomic(csv_path, buffer.getvalue())
     lines = [
         "| scenario | mode | faulty | onset | awareness | policy | n | rate | H_T/H_0 | "
         "t90 [s] | pairs < 1 m | precision | recall | delay [s] |",
@@ -801,14 +844,8 @@ def write_summary(rows: Sequence[dict[str, Any]], out: str | Path) -> dict[str, 
                 f"{_fmt(g['recovered'], 2)} |"
             )
     md_path = out / "summary.md"
-    _atomic_write(md_path, "\n".join(lines) + "\n")
+    write_atomic(md_path, "\n".join(lines) + "\n")
     return {"csv": csv_path, "markdown": md_path}
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _label(policy: str, awareness: str) -> str:

@@ -10,7 +10,9 @@ skips the episodes already there.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import json
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -24,11 +26,12 @@ from baselines.policies import Policy, make_policy
 from swarm_cover_env.core import metrics
 from swarm_cover_env.core.faults import parse_fault_spec
 from swarm_cover_env.env import SwarmCoverEnv
-from swarm_cover_env.results import ResultsFile
+from swarm_cover_env.results import INPUTS, ResultsFile, file_digest
 
 __all__ = [
     "METRICS",
     "ROW_FIELDS",
+    "episode_inputs",
     "evaluate",
     "experiment_definition",
     "mean_interval",
@@ -198,7 +201,37 @@ DETECTION_FIELDS = [
     "missed_faulty",
     "detection_delay",
 ]
-ROW_FIELDS = ["scenario", "faults", "policy", "seed", *METRICS, *DETECTION_FIELDS]
+ROW_FIELDS = ["scenario", "faults", "policy", "seed", *METRICS, *DETECTION_FIELDS, INPUTS]
+
+
+def episode_inputs(scenario: str, policy: Any) -> dict[str, tuple[str, str]]:
+    """The files an episode is made from, by content: ``{role: (file, digest)}``.
+
+    ``"model"``: a loaded model's file (its ``model_digest`` and ``model_path``);
+    ``"scenario"``: a scenario ``.toml`` file. Results files key rows by these
+    (:meth:`~swarm_cover_env.results.ResultsFile.check_inputs`), so a changed file is a
+    different experiment.
+
+    Raises
+    ------
+    ValueError
+        If the scenario file cannot be read.
+    """
+    inputs: dict[str, tuple[str, str]] = {}
+    digest = getattr(policy, "model_digest", None)
+    if digest is not None:
+        inputs["model"] = (str(getattr(policy, "model_path", policy.name)), str(digest))
+    if str(scenario).endswith(".toml"):
+        try:
+            inputs["scenario"] = (str(scenario), file_digest(scenario))
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"scenario file {str(scenario)!r}: {exc}") from None
+    return inputs
+
+
+def inputs_text(inputs: dict[str, tuple[str, str]]) -> str:
+    """The ``inputs`` column of a row: JSON ``{role: digest}``."""
+    return json.dumps({role: digest for role, (_, digest) in sorted(inputs.items())})
 
 
 def evaluate(
@@ -246,7 +279,9 @@ def evaluate(
     ------
     ValueError
         On an unknown policy, two policies of one name, empty or negative seeds, an episode
-        already recorded without ``resume``, or a results file of another experiment.
+        already recorded without ``resume``, a results file of another experiment, held by
+        another writer, or whose rows were made from another version of a model or scenario
+        file (:func:`episode_inputs`; the file is named).
     """
     if not seeds:
         raise ValueError("seeds must not be empty")
@@ -275,36 +310,52 @@ def evaluate(
         return worlds[key]
 
     fault_text = ";".join(str(f) for f in faults)
-    results = (
-        ResultsFile(
-            csv_path, ROW_FIELDS, ("policy", "seed"), experiment_definition(scenario, faults, env)
-        )
-        if csv_path
-        else None
-    )
-    recorded = {(r["policy"], int(r["seed"])): r for r in results.records()} if results else {}
-    if results and not resume:
-        clash = [(p.name, int(s)) for p in chosen for s in seeds if (p.name, int(s)) in recorded]
-        if clash:
-            raise ValueError(
-                f"{csv_path} already records {clash[0][0]} seed {clash[0][1]}: pass resume "
-                "(--resume) to continue it, or choose another file"
+    inputs = {p.name: episode_inputs(scenario, p) for p in chosen}
+    with contextlib.ExitStack() as stack:
+        results = (
+            stack.enter_context(
+                ResultsFile(
+                    csv_path,
+                    ROW_FIELDS,
+                    ("policy", "seed"),
+                    experiment_definition(scenario, faults, env),
+                )
             )
-    rows = []
-    for policy in chosen:
-        for seed in seeds:
-            if (policy.name, int(seed)) in recorded:
-                rows.append(recorded[(policy.name, int(seed))])
+            if csv_path
+            else None
+        )
+        recorded = {}
+        if results:
+            results.check_inputs(lambda row: inputs.get(row["policy"]))
+            recorded = {(r["policy"], int(r["seed"])): r for r in results.records()}
+        if results and not resume:
+            clash = [
+                (p.name, int(s)) for p in chosen for s in seeds if (p.name, int(s)) in recorded
+            ]
+            if clash:
+                raise ValueError(
+                    f"{csv_path} already records {clash[0][0]} seed {clash[0][1]}: pass resume "
+                    "(--resume) to continue it, or choose another file"
+                )
+        rows = []
+        for policy in chosen:
+            for seed in seeds:
+                if (policy.name, int(seed)) in recorded:
+                    rows.append(recorded[(policy.name, int(seed))])
+                    if on_result:
+                        on_result({"policy": policy.name, "seed": seed, "skipped": True})
+                    continue
+                row = run_episode(world_of(policy), policy, int(seed), faults)
+                row.update(
+                    scenario=str(scenario),
+                    faults=fault_text,
+                    inputs=inputs_text(inputs[policy.name]),
+                )
+                if results:
+                    results.append({k: row[k] for k in ROW_FIELDS})
+                rows.append(row)
                 if on_result:
-                    on_result({"policy": policy.name, "seed": seed, "skipped": True})
-                continue
-            row = run_episode(world_of(policy), policy, int(seed), faults)
-            row.update(scenario=str(scenario), faults=fault_text)
-            if results:
-                results.append({k: row[k] for k in ROW_FIELDS})
-            rows.append(row)
-            if on_result:
-                on_result(row)
+                    on_result(row)
     return rows
 
 

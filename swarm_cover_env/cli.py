@@ -36,6 +36,7 @@ from swarm_cover_env.core.faults import AWARENESS
 from swarm_cover_env.core.registry import available_scenarios, make_scenario
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.transport import EMPTY_RULES, LEADER_RULES, build_network
+from swarm_cover_env.results import write_atomic
 
 __all__ = ["main", "parse_seeds"]
 
@@ -119,9 +120,17 @@ def _check_output(path: str | None, option: str, *, directory: bool = False) -> 
         raise CLIError(
             f"{option} {path!r}: cannot create {str(parent)!r}: {exc.strerror}"
         ) from None
-    writable = os.access(target if target.exists() else parent, os.W_OK)
-    if not writable:
-        raise CLIError(f"{option} {path!r} is not writable")
+    # A probe, not os.access: root passes every access check, and some file systems (/sys,
+    # read-only mounts, full disks) refuse only the real write.
+    probe = target / f".swarm-cover-probe-{os.getpid()}" if directory else target
+    existed = probe.exists()
+    try:
+        with probe.open("ab"):
+            pass
+    except OSError as exc:
+        raise CLIError(f"{option} {path!r} is not writable: {exc.strerror}") from None
+    if not existed:
+        probe.unlink(missing_ok=True)
 
 
 def _console() -> Any:
@@ -151,9 +160,7 @@ def _write_json(path: str | None, payload: dict[str, Any]) -> None:
     if path:
         out = Path(path)
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(json.dumps(_jsonable(payload), indent=2, allow_nan=False))
-        os.replace(tmp, out)
+        write_atomic(out, json.dumps(_jsonable(payload), indent=2, allow_nan=False))
 
 
 def _jsonable(value: Any) -> Any:
@@ -380,21 +387,21 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from rich.progress import Progress
     from rich.table import Table
 
-    from agents.train import load_policy
+    from agents.loading import load_policy
     from baselines.harness import METRICS, evaluate, summarize
     from swarm_cover_env.core.faults import parse_fault_spec
 
     names = [p.strip() for p in args.policies.split(",") if p.strip()]
     if not names:
         raise CLIError("--policies names no policy")
-    policies = [load_policy(name) for name in names]
+    _check_scenario(args)
+    for path, option in ((args.json, "--json"), (args.plot, "--plot"), (args.csv, "--csv")):
+        _check_output(path, option)
+    policies = [load_policy(name, trust=args.trust_model) for name in names]
     try:
         faults = [parse_fault_spec(f) for f in (args.faults or [])]
     except (TypeError, ValueError) as exc:
         raise CLIError(f"--faults: {exc}") from None
-    _check_scenario(args)
-    for path, option in ((args.json, "--json"), (args.plot, "--plot"), (args.csv, "--csv")):
-        _check_output(path, option)
     if args.resume and not args.csv:
         raise CLIError("--resume continues a --csv file: give --csv FILE")
     _check_faults(args, faults)
@@ -596,8 +603,17 @@ def _safety_of(args: argparse.Namespace) -> float:
     return float(args.separation if args.safety is None else args.safety)
 
 
+TRUST_HELP = (
+    "load model files with their frameworks' own loaders, which can run code from the file "
+    "(default: an allow-list loader that runs none; see agents/loading.py)"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``swarm-cover`` argument parser with its subcommands."""
+    from baselines.model_files import MODEL_KINDS
+    from baselines.policies import POLICIES
+
     parser = argparse.ArgumentParser(
         prog="swarm-cover",
         description="DNN transport of UAS teams with cooperative and uncooperative agents.",
@@ -652,7 +668,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--policies",
         default="dnn,lloyd,assignment,hover",
-        help="comma-separated: dnn, dnn-centroid, lloyd, assignment, hover, random",
+        help=f"comma-separated policies: {', '.join(sorted(POLICIES))}; or a model file, "
+        + "; ".join(f"{kind}:{what}" for kind, what in MODEL_KINDS.items()),
     )
     ev.add_argument(
         "--seeds",
@@ -674,6 +691,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue --csv: skip the episodes already in it"
     )
     ev.add_argument("--plot", metavar="FILE", help="rate over time and final metrics")
+    ev.add_argument("--trust-model", action="store_true", help=TRUST_HELP)
     ev.set_defaults(func=_cmd_eval)
 
     tr = sub.add_parser(
@@ -775,18 +793,22 @@ def build_parser() -> argparse.ArgumentParser:
     fb.add_argument(
         "--dry-run", action="store_true", help="print the episodes and estimated CPU time only"
     )
+    fb.add_argument("--trust-model", action="store_true", help=TRUST_HELP)
     fb.set_defaults(func=_cmd_bench_faults)
 
     return parser
 
 
 def _cmd_bench_faults(args: argparse.Namespace) -> int:
+    from functools import partial
+
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from agents.train import load_policy
+    from agents.loading import load_policy
     from baselines import faultbench
 
     grid = faultbench.load_grid(args.grid)
+    load_policy = partial(load_policy, trust=grid.trust_models or args.trust_model)
     console = _console()
     if args.dry_run:
         workers = args.workers or os.cpu_count() or 1
@@ -871,6 +893,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             else (f"{exc.filename}: {exc.strerror}")
         )
         print(f"swarm-cover: error: {message}", file=sys.stderr)
+        return 2
+    except ImportError as exc:  # an optional framework a policy or engine needs
+        print(f"swarm-cover: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("swarm-cover: interrupted (finished episodes are kept)", file=sys.stderr)

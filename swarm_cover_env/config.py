@@ -22,6 +22,8 @@ from swarm_cover_env.core.sim import SimConfig
 
 __all__ = [
     "ACTION_MODES",
+    "MAX_SEEDS",
+    "MAX_STEPS",
     "ActionConfig",
     "EnvConfig",
     "ObservationConfig",
@@ -30,6 +32,9 @@ __all__ = [
     "env_config_from_dict",
     "env_config_to_dict",
 ]
+
+MAX_SEEDS = 1_000_000  # seeds one list may name: a list is expanded in memory
+MAX_STEPS = 1_000_000  # env steps of one episode (28 h at the default 0.1 s period)
 
 ACTION_MODES = ("offset", "residual", "absolute")
 
@@ -230,6 +235,11 @@ class EnvConfig:
             np.isfinite(self.mission_time) and self.mission_time >= self.control_period,
             f"EnvConfig.mission_time must be >= control_period, got {self.mission_time}",
         )
+        _check(
+            self.mission_time / self.control_period <= MAX_STEPS,
+            f"EnvConfig.mission_time {self.mission_time:g} s is more than {MAX_STEPS:,} "
+            f"control periods of {self.control_period:g} s",
+        )
         object.__setattr__(self, "faults", tuple(parse_fault_spec(f) for f in self.faults))
 
     def episode_config(self) -> EpisodeConfig:
@@ -343,9 +353,14 @@ def seed_list(text: str) -> list[int]:
     Raises
     ------
     ValueError
-        If a part is not a whole number >= 0 or a range is reversed (the part is named).
+        If a part is not a whole number >= 0, a range is reversed (the part is named), the
+        list is empty, or it holds more than :data:`MAX_SEEDS` seeds.
+    TypeError
+        If ``text`` is not text (or a whole number).
     """
     seeds: set[int] = set()
+    if not isinstance(text, str | int) or isinstance(text, bool):
+        raise TypeError(f"a seed list is text such as '0-19', got {type(text).__name__}")
     for part in str(text).split(","):
         part = part.strip()
         try:
@@ -354,15 +369,22 @@ def seed_list(text: str) -> list[int]:
                 lo, hi = int(low), int(high)
                 if hi < lo:
                     raise ValueError(f"seed range {part!r} is reversed")
+                if hi - lo + 1 + len(seeds) > MAX_SEEDS:
+                    raise ValueError(
+                        f"seed list {text!r} holds {hi - lo + 1 + len(seeds):,} seeds, more "
+                        f"than {MAX_SEEDS:,}"
+                    )
                 seeds.update(range(lo, hi + 1))
             else:
                 seeds.add(int(part))
         except ValueError as exc:
-            if "reversed" in str(exc):
+            if "reversed" in str(exc) or "more than" in str(exc):
                 raise
             raise ValueError(
                 f"bad seed list {text!r}: {part!r} (seeds are whole numbers >= 0, ranges a-b)"
             ) from None
+    if not seeds:
+        raise ValueError(f"seed list {text!r} names no seed")
     if min(seeds) < 0:
         raise ValueError(f"seeds must be >= 0, got {min(seeds)}")
     return sorted(seeds)

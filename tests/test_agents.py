@@ -34,7 +34,7 @@ def test_train_errors(tmp_path):
         train(TrainArgs(out=str(tmp_path), resume=True, timesteps=10))
     with pytest.raises(ValueError, match="algo"):
         TrainArgs(algo="dqn")
-    with pytest.raises(ValueError, match="no model file"):
+    with pytest.raises(ValueError, match="found nothing there"):
         make_policy("sb3:/nonexistent.zip")
     proc = run_cli("train", "small", "--timesteps", "0", timeout=300)
     assert proc.returncode != 0 and "timesteps" in proc.stderr

@@ -132,7 +132,7 @@ BAD_INPUT = [
     (["run", "nope.toml"], "scenario file 'nope.toml' does not exist"),
     (["eval", "small", "--seeds", "0", "--faults", "freeze:100"], "only 11 are eligible"),
     (["eval", "small", "--seeds", "0", "--faults", "melt:1"], "--faults: FaultSpec.mode"),
-    (["eval", "small", "--policies", "sb3:/nonexistent.zip"], "no model file"),
+    (["eval", "small", "--policies", "sb3:/nonexistent.zip"], "found nothing there"),
     (["eval", "small", "--policies", "teleport"], "unknown policy 'teleport'"),
     (["eval", "small", "--policies", "dnn", "--resume"], "--resume continues a --csv"),
     (["train", "small", "--timesteps", "0"], "--timesteps: must be >= 1"),
@@ -161,7 +161,7 @@ def test_non_zip_model_and_unwritable_outputs_fail_before_computing(tmp_path, ca
     fake = tmp_path / "model.zip"
     fake.write_text("not a zip")
     assert main(["eval", "small", "--seeds", "0", "--policies", f"sb3:{fake}"]) == 2
-    assert "not a stable-baselines3 model" in capsys.readouterr().err
+    assert "is not PATH.zip, a stable-baselines3 model archive" in capsys.readouterr().err
     blocker = tmp_path / "file"
     blocker.write_text("")
     for option in ("--json", "--plot", "--gif"):

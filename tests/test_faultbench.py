@@ -218,21 +218,30 @@ def test_shipped_grids_parse_and_the_full_grid_is_large():
     assert os.path.basename(quick.name) == "faults-quick"
 
 
-def test_policy_fingerprint_of_files_directories_and_names(tmp_path):
+def test_model_digest_of_files_directories_and_names(tmp_path):
+    import zipfile
+
+    from baselines.model_files import model_digest
+
     model = tmp_path / "m.zip"
-    model.write_bytes(b"weights")
-    first = faultbench.policy_fingerprint(f"sb3:{model}")
+    with zipfile.ZipFile(model, "w") as archive:
+        archive.writestr("data", "{}")
+    first = model_digest(f"sb3:{model}")
     assert first is not None and len(first) == 16
-    model.write_bytes(b"other weights")
-    assert faultbench.policy_fingerprint(f"sb3:{model}") != first
+    with zipfile.ZipFile(model, "a") as archive:
+        archive.writestr("policy.pth", b"other weights")
+    assert model_digest(f"sb3:{model}") != first
     checkpoint = tmp_path / "ckpt"
-    (checkpoint / "sub").mkdir(parents=True)
-    (checkpoint / "sub" / "w.bin").write_bytes(b"a")
-    before = faultbench.policy_fingerprint(f"rllib:{checkpoint}")
-    (checkpoint / "sub" / "w.bin").write_bytes(b"b")
-    assert faultbench.policy_fingerprint(f"rllib:{checkpoint}") != before
-    assert faultbench.policy_fingerprint("dnn") is None
-    assert faultbench.policy_fingerprint(f"sb3:{tmp_path / 'missing.zip'}") is None
+    module = checkpoint / "learner_group" / "learner" / "rl_module" / "shared"
+    module.mkdir(parents=True)
+    (checkpoint / "swarm_cover_env_config.json").write_text("{}")
+    (module / "w.bin").write_bytes(b"a")
+    before = model_digest(f"rllib:{checkpoint}")
+    (module / "w.bin").write_bytes(b"b")
+    assert model_digest(f"rllib:{checkpoint}") != before
+    assert model_digest("dnn") is None
+    with pytest.raises(ValueError, match="found nothing"):
+        model_digest(f"sb3:{tmp_path / 'missing.zip'}")
 
 
 def test_resume_refuses_rows_of_a_model_file_that_changed(tmp_path):
@@ -258,6 +267,7 @@ def test_resume_refuses_rows_of_a_model_file_that_changed(tmp_path):
     text = text.replace("faulty = [0, 2]", "faulty = [0]")
     text = text.replace('seeds = "900-901"', 'seeds = "900"')
     text = text.replace("mission_time = 8.0", "mission_time = 2.0")
+    text = text.replace("onsets = [3.0]", "onsets = [1.0]")
     grid = faultbench.load_grid(_grid(tmp_path, text))
     out = tmp_path / "out"
     run = {"workers": 1, "policy_factory": load_policy}
@@ -266,5 +276,5 @@ def test_resume_refuses_rows_of_a_model_file_that_changed(tmp_path):
     again = faultbench.run_grid(grid, out, resume=True, **run)  # same file: fine
     assert [r["coverage"] for r in again] == [r["coverage"] for r in rows]
     save(1)  # another model under the same path
-    with pytest.raises(ValueError, match="changed since its rows were recorded"):
+    with pytest.raises(ValueError, match=r"another model file than .*model.zip.*changed since"):
         faultbench.run_grid(grid, out, resume=True, **run)

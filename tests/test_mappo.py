@@ -139,11 +139,11 @@ def test_resume_refuses_changed_arguments_and_missing_checkpoints(tmp_path):
 
 
 def test_policy_refuses_foreign_files_and_mismatched_envs(tmp_path):
-    with pytest.raises(ValueError, match="no checkpoint file"):
+    with pytest.raises(ValueError, match="found nothing there"):
         load_policy(f"torchrl:{tmp_path / 'missing.pt'}")
     junk = tmp_path / "junk.pt"
     junk.write_text("not a checkpoint")
-    with pytest.raises(ValueError, match="not a readable torch checkpoint"):
+    with pytest.raises(ValueError, match="not a zip archive"):
         load_policy(f"torchrl:{junk}")
     other = tmp_path / "other.pt"
     torch.save({"format": "something-else"}, other)

@@ -30,6 +30,7 @@ from scipy.spatial import ConvexHull, QhullError
 from swarm_cover_env.core.validation import as_finite_array, check_positive
 
 __all__ = [
+    "MAX_SAMPLES",
     "Ball",
     "Box",
     "ConvexPolygon",
@@ -40,6 +41,11 @@ __all__ = [
     "l_shape",
     "star",
 ]
+
+# Samples of D at most (grid points laid over the zone's bounds, or random draws): 2 million
+# 3D points are 48 MB, a grid finer than any coverage cost needs; beyond it a mistyped spacing
+# would exhaust memory instead of failing.
+MAX_SAMPLES = 2_000_000
 
 
 class TargetZone:
@@ -96,7 +102,8 @@ class TargetZone:
         Raises
         ------
         ValueError
-            If ``spacing`` is not positive or the grid holds no point of the zone.
+            If ``spacing`` is not positive, would lay more than :data:`MAX_SAMPLES` grid
+            points over the zone's bounds, or the grid holds no point of the zone.
         """
         step = check_positive(spacing, "spacing")
         low, high = self.bounds()
@@ -104,7 +111,17 @@ class TargetZone:
         for axis in range(self.dim):
             k_low = math.floor((low[axis] - self.center[axis]) / step)
             k_high = math.ceil((high[axis] - self.center[axis]) / step)
-            axes.append(self.center[axis] + step * np.arange(k_low, k_high + 1))
+            axes.append((k_low, k_high))
+        points = math.prod(k_high - k_low + 1 for k_low, k_high in axes)
+        if points > MAX_SAMPLES:
+            raise ValueError(
+                f"spacing={spacing} m would lay {points:.3g} grid points over the zone's bounds, "
+                f"more than {MAX_SAMPLES:,}; use a coarser spacing"
+            )
+        axes = [
+            self.center[axis] + step * np.arange(k_low, k_high + 1)
+            for axis, (k_low, k_high) in enumerate(axes)
+        ]
         grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, self.dim)
         samples = grid[self._contains_unscaled(grid)]
         if len(samples) == 0:
@@ -117,10 +134,12 @@ class TargetZone:
         Raises
         ------
         ValueError
-            If ``count`` < 1.
+            If ``count`` < 1 or above :data:`MAX_SAMPLES`.
         """
         if int(count) < 1:
             raise ValueError(f"count must be >= 1, got {count}")
+        if int(count) > MAX_SAMPLES:
+            raise ValueError(f"count={count} is more than {MAX_SAMPLES:,} samples")
         low, high = self.bounds()
         out: list[np.ndarray] = []
         have = 0
