@@ -54,6 +54,7 @@ import functools
 import io
 import itertools
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -76,7 +77,9 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "swarm-cover-mappo/1"
-_RESUMABLE_FIELDS = ("iterations", "resume")  # may change between a run and its resumption
+# May change between a run and its resumption: the budget, and where the run directory lives
+# (a moved run resumes from its new place).
+_RESUMABLE_FIELDS = ("iterations", "resume", "out")
 FIT_SAMPLES = 50_000  # samples of the first rollout the critic's input statistics are fitted on
 # DAgger warm start: formation seeds 5000 + 1_000_003·seed + ..., clear of every evaluation set
 # and of the MAPPO iterations' seeds; the fit follows agents.dagger's settings.
@@ -513,6 +516,22 @@ def _latest_checkpoint(run_dir: Path) -> Path | None:
     return found[-1] if found else None
 
 
+def newest_readable_checkpoint(run_dir: Path) -> tuple[Path, dict[str, Any], list[str]] | None:
+    """The newest checkpoint of ``run_dir`` that loads, its data, and why newer ones did not.
+
+    A kill while a checkpoint is written leaves the old file (:func:`write_atomic`), but a
+    disk can still damage one: resuming then falls back to the one before, and says so.
+    None if no checkpoint loads (or none exists).
+    """
+    skipped: list[str] = []
+    for path in sorted(run_dir.glob("checkpoint_*.pt"), reverse=True):
+        try:
+            return path, load_checkpoint(path), skipped
+        except ValueError as exc:
+            skipped.append(f"{path.name} ({exc})")
+    return None
+
+
 LOG_FIELDS = (
     "iteration",
     "agent_transitions",
@@ -660,9 +679,25 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
 
     run_dir = args.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint_path = _latest_checkpoint(run_dir) if args.resume else None
-    if args.resume and checkpoint_path is None:
-        raise ValueError(f"resume: no checkpoint in {run_dir}")
+    found = newest_readable_checkpoint(run_dir) if args.resume else None
+    if args.resume and found is None:
+        damaged = sorted(p.name for p in run_dir.glob("checkpoint_*.pt"))
+        why = f" ({len(damaged)} damaged: {', '.join(damaged)})" if damaged else ""
+        raise ValueError(f"resume: no readable checkpoint in {run_dir}{why}")
+    saved: dict[str, Any] | None = None
+    if found is not None:
+        checkpoint_path, saved, skipped = found
+        if skipped:
+            print(
+                f"resume: skipped the damaged {'; '.join(skipped)}; resuming from "
+                f"{checkpoint_path.name}",
+                file=sys.stderr,
+            )
+        if args.iterations < int(saved["iteration"]):
+            raise ValueError(
+                f"resume: {run_dir} has done {saved['iteration']} iterations; iterations "
+                f"{args.iterations} is fewer (give at least {saved['iteration']})"
+            )
     check_args_file(args, run_dir, _RESUMABLE_FIELDS)
     config = args.env_config()
     env = SwarmCoverBatchEnv(args.n_envs, config=config)
@@ -681,8 +716,7 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
     optimizer = torch.optim.Adam([*actor.parameters(), *critic.parameters()], lr=args.lr)
     nets = {"actor": actor, "critic": critic, "optimizer": optimizer}
     start = 0
-    if checkpoint_path is not None:
-        saved = load_checkpoint(checkpoint_path)
+    if saved is not None:
         if saved["dims"] != dims:
             raise ValueError(
                 f"resume: checkpoint dims {saved['dims']} differ from the env's {dims}"
@@ -759,11 +793,11 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
     curve = plot_curve(run_dir)
     summary = {
         "run_dir": str(run_dir),
-        "policy": str(policy_path),
+        "policy": policy_path.name,  # relative to the run directory, which may move
         "critic": args.critic,
         "iterations": args.iterations,
         "agent_transitions": transitions,
-        "learning_curve": None if curve is None else str(curve),
+        "learning_curve": None if curve is None else curve.name,
         **_compare_with_dnn(policy_path, args),
     }
     write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2))

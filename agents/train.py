@@ -224,15 +224,29 @@ def plot_learning_curve(run_dir: Path) -> Path | None:
 
 
 def _latest_checkpoint(run_dir: Path) -> Path | None:
+    """The newest checkpoint archive that is whole; damaged newer ones are skipped, and said."""
+    import sys
+    import zipfile
+
     found = []
     for path in run_dir.glob("model_*_steps.zip"):
         match = re.search(r"model_(\d+)_steps", path.name)
         if match:
             found.append((int(match.group(1)), path))
-    return max(found)[1] if found else None
+    for _, path in sorted(found, reverse=True):
+        try:
+            with zipfile.ZipFile(path) as archive:
+                whole = archive.testzip() is None and "data" in archive.namelist()
+        except (OSError, zipfile.BadZipFile, ValueError):
+            whole = False
+        if whole:
+            return path
+        print(f"resume: skipped the damaged checkpoint {path.name}", file=sys.stderr)
+    return None
 
 
-_RESUMABLE_FIELDS = ("timesteps", "resume")  # may change between a run and its resumption
+# May change between a run and its resumption: the budget, and where the run directory lives.
+_RESUMABLE_FIELDS = ("timesteps", "resume", "out")
 
 
 def _csv_logger(run_dir: Path, resume_at: int | None) -> Any:

@@ -26,7 +26,7 @@ import numpy as np
 from swarm_cover_env.actions import ActionMap
 from swarm_cover_env.config import EnvConfig, config_from_kwargs
 from swarm_cover_env.core.episode import Episode
-from swarm_cover_env.core.faults import FAULT_MODES
+from swarm_cover_env.core.faults import FAULT_MODES, parse_fault_spec
 from swarm_cover_env.core.registry import make_scenario
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.scenarios import Scenario
@@ -120,17 +120,12 @@ class SwarmBatch:
 
         Raises
         ------
-        ValueError
-            On bad fault specs, a negative or non-integer formation seed, a formation of
-            another size, or sequences of the wrong length.
+        ValueError, TypeError
+            As :func:`check_reset_arguments` (checked before anything changes), or on a
+            formation of another size.
         """
         B = self.n_envs
-        seeds = [None] * B if seeds is None else list(seeds)
-        opts = [dict(o or {}) for o in ([None] * B if options is None else options)]
-        if len(seeds) != B or len(opts) != B:
-            raise ValueError(
-                f"seeds and options must have {B} entries, got {len(seeds)}, {len(opts)}"
-            )
+        seeds, opts = check_reset_arguments(seeds, options, B)
         for b, seed in enumerate(seeds):
             if seed is not None:
                 self.rngs[b] = np.random.default_rng(seed)
@@ -380,11 +375,74 @@ def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     return np.clip(arr, -1.0, 1.0)
 
 
+def check_reset_arguments(
+    seeds: Sequence[int | None] | None,
+    options: Sequence[dict[str, Any] | None] | None,
+    n_envs: int,
+) -> tuple[list[int | None], list[dict[str, Any]]]:
+    """Per-swarm seeds and option dicts of a reset, checked whole before any swarm resets.
+
+    Returns
+    -------
+    tuple
+        ``n_envs`` seeds (int or None) and ``n_envs`` option dicts (copies; ``faults``
+        parsed into :class:`~swarm_cover_env.core.faults.FaultSpec`).
+
+    Raises
+    ------
+    TypeError
+        If a seed is not a whole number or None (``True`` included), an option is not a dict,
+        or ``faults`` is not a list of fault specs; the swarm index is named.
+    ValueError
+        If a seed is negative, a fault spec is malformed, or the sequences do not have
+        ``n_envs`` entries.
+    """
+    seed_list = [None] * n_envs if seeds is None else list(seeds)
+    raw = [None] * n_envs if options is None else list(options)
+    if len(seed_list) != n_envs or len(raw) != n_envs:
+        raise ValueError(
+            f"seeds and options must have {n_envs} entries, got {len(seed_list)}, {len(raw)}"
+        )
+    where = (lambda b: f" of swarm {b}") if n_envs > 1 else (lambda b: "")
+    for b, seed in enumerate(seed_list):
+        if seed is None:
+            continue
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+            raise TypeError(f"seed{where(b)} must be a whole number or None, got {seed!r}")
+        if seed < 0:
+            raise ValueError(f"seed{where(b)} must be >= 0, got {seed}")
+    opts: list[dict[str, Any]] = []
+    for b, option in enumerate(raw):
+        if option is None:
+            opts.append({})
+            continue
+        if not isinstance(option, dict):
+            raise TypeError(
+                f"options{where(b)} must be a dict or None, got {type(option).__name__}"
+            )
+        option = dict(option)
+        if "faults" in option:
+            faults = option["faults"]
+            if isinstance(faults, str | bytes | dict) or not isinstance(faults, list | tuple):
+                raise TypeError(
+                    f"options['faults']{where(b)} must be a list of fault specs such as "
+                    f"['static:2@5'], got {faults!r}"
+                )
+            try:
+                option["faults"] = tuple(parse_fault_spec(f) for f in faults)
+            except (TypeError, ValueError) as exc:
+                raise type(exc)(f"options['faults']{where(b)}: {exc}") from None
+        opts.append(option)
+    return seed_list, opts
+
+
 def _seed_list(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
     if seed is None:
         return [None] * n
-    if isinstance(seed, int | np.integer):
+    if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
         return [int(seed) + b for b in range(n)]
+    if isinstance(seed, bool | str | bytes | float) or not hasattr(seed, "__len__"):
+        raise TypeError(f"seed must be a whole number, {n} seeds or None, got {seed!r}")
     seeds = list(seed)
     if len(seeds) != n:
         raise ValueError(f"seed must be an int or {n} seeds, got {len(seeds)}")

@@ -70,7 +70,10 @@ def _nonneg_int(text: str) -> int:
 
 
 def _positive_int(text: str) -> int:
-    value = _nonneg_int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value
@@ -526,7 +529,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         )
         summary = train_mappo(margs, progress=not args.no_progress)
         steps = f"{summary['iterations']} iterations ({summary['agent_transitions']} transitions)"
-        model = summary["policy"]
+        model = str(Path(summary["run_dir"]) / summary["policy"])
     else:
         from agents.train import TrainArgs, train
 

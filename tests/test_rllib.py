@@ -80,6 +80,45 @@ def test_checkpoint_evaluates_in_the_cli(trained, tmp_path):
     assert 0.0 <= row["rate"] <= 1.0
 
 
+def test_safe_loading_builds_the_module_rllib_would_and_refuses_a_planted_payload(
+    trained, tmp_path
+):
+    import pickle
+    import shutil
+
+    import numpy as np
+    import torch
+
+    from agents.loading import UnsafeModelError, load_rllib_module
+
+    _, _, second = trained
+    checkpoint = Path(second["checkpoint"])
+    safe = load_rllib_module(checkpoint)
+    trusted = load_rllib_module(checkpoint, trust=True)  # RLlib's own from_checkpoint
+    obs = torch.as_tensor(
+        np.random.default_rng(0).normal(size=(6, safe.observation_space.shape[0])),
+        dtype=torch.float32,
+    )
+    with torch.no_grad():
+        ours = safe.forward_inference({"obs": obs})["action_dist_inputs"]
+        theirs = trusted.forward_inference({"obs": obs})["action_dist_inputs"]
+    assert torch.equal(ours, theirs)
+
+    class Touch:
+        def __reduce__(self):
+            return (open, (str(tmp_path / "pwned"), "w"))
+
+    copy = tmp_path / "copy"
+    shutil.copytree(checkpoint, copy)
+    module = copy / "learner_group" / "learner" / "rl_module" / "shared"
+    info = pickle.loads((module / "class_and_ctor_args.pkl").read_bytes())
+    info["ctor_args_and_kwargs"][1]["model_config"] = Touch()  # deep inside legitimate data
+    (module / "class_and_ctor_args.pkl").write_bytes(pickle.dumps(info))
+    with pytest.raises(UnsafeModelError, match="not on the allow-list"):
+        load_policy(f"rllib:{copy}")
+    assert not (tmp_path / "pwned").exists()
+
+
 def test_policy_refuses_a_directory_that_is_not_a_checkpoint(tmp_path):
     with pytest.raises(ValueError, match=r"not a checkpoint of agents\.rllib_ppo"):
         RLlibPolicy(tmp_path)
