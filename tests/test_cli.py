@@ -249,3 +249,40 @@ def test_sigint_at_several_points_then_resume_is_lossless(tmp_path):
         assert "Traceback" not in err
     assert run_cli(*argv, "--csv", str(path), "--resume").returncode == 0
     assert rows(path) == rows(reference)
+
+
+CHECKED_BEFORE_WORK = [
+    (["train", "small", "--env", '{"mission_time": 1e308}'], "more than 1,000,000 control"),
+    (["eval", "small", "--seeds", "0-999999999"], "holds 1,000,000,000 seeds"),
+    (["eval", "small", "--seeds", "0", "--json", "/proc/x.json"], "--json '/proc/x.json' is not"),
+    (["train", "small", "--iterations", "-1"], "--iterations: must be >= 1, got -1"),
+    (["train", "small", "--iterations", "0"], "--iterations: must be >= 1, got 0"),
+]
+
+
+@pytest.mark.parametrize("argv,message", CHECKED_BEFORE_WORK, ids=lambda v: " ".join(v)[:40])
+def test_impossible_values_fail_in_one_line_before_any_episode(argv, message, capsys, monkeypatch):
+    from baselines import harness
+    from swarm_cover_env.cli import main
+
+    flown = []
+    monkeypatch.setattr(harness, "run_episode", lambda *a, **k: flown.append(1))
+    try:
+        status = main(argv)
+    except SystemExit as exc:
+        status = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and message in err[-1], err
+    assert not flown and not any("Traceback" in line for line in err)
+
+
+def test_scenario_file_with_a_spacing_that_would_exhaust_memory_is_one_line(tmp_path, capsys):
+    from swarm_cover_env.cli import main
+    from swarm_cover_env.core.scenario_files import example_files
+
+    text = example_files()["hexagon-uncooperative"].read_text()
+    path = tmp_path / "fine.toml"
+    path.write_text(text.replace("spacing = 1.0", "spacing = 1e-6"))
+    assert main(["run", str(path)]) == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "spacing" in line and "more than 2,000,000" in line

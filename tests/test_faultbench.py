@@ -278,3 +278,34 @@ def test_resume_refuses_rows_of_a_model_file_that_changed(tmp_path):
     save(1)  # another model under the same path
     with pytest.raises(ValueError, match=r"another model file than .*model.zip.*changed since"):
         faultbench.run_grid(grid, out, resume=True, **run)
+
+
+@pytest.mark.parametrize(
+    "patch,key,message",
+    [
+        ('seeds = "0-999999999"', "seeds", "1,000,000,000 seeds"),
+        ("speed = inf", "speed", "finite number"),
+        ("onsets = [1e300]", "onsets", "not within the mission"),
+        ('policies = ["rllib:."]', "policies", "not a checkpoint of agents.rllib_ppo"),
+        ('policies = ["torchrl:nope.pt"]', "policies", "found nothing there"),
+        ('policies = ["dnnn"]', "policies", "'dnnn' is not one of"),
+        ('trust_models = "yes"', "trust_models", "true or false"),
+        (
+            'seeds = "0-200000"\nmodes = ["drift", "crash", "static"]',
+            "seeds",
+            "episodes, more than",
+        ),
+    ],
+)
+def test_grid_values_that_would_fail_later_are_refused_by_the_loader(
+    tmp_path, capsys, patch, key, message
+):
+    lines = [line for line in TINY.splitlines() if line.split(" = ")[0] not in patch]
+    text = "\n".join([*lines[:1], patch, *lines[1:]])
+    if "[env]" in patch:
+        text = TINY + patch
+    with pytest.raises(faultbench.GridError, match=rf"key '{key}'.*{message}"):
+        faultbench.load_grid(_grid(tmp_path, text))
+    status = main(["bench", "faults", "--grid", str(tmp_path / "grid.toml"), "--out", "o",
+                   "--dry-run"])  # fmt: skip
+    assert status == 2 and message in capsys.readouterr().err

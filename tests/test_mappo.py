@@ -326,3 +326,32 @@ def test_dagger_warm_start_distils_the_teacher_then_mappo_trains_on(tmp_path):
         loc, _ = actor(torch.as_tensor(np.stack(list(obs.values()))))
     assert float(loc.abs().max()) > 1e-3
     assert 0.0 <= summary["learned_rate"] <= 1.0
+
+
+def test_resume_falls_back_past_a_damaged_checkpoint_moves_and_refuses_fewer_iterations(
+    tmp_path, capsys
+):
+    import shutil
+
+    args = MappoArgs(iterations=2, checkpoint_every=1, out=str(tmp_path / "a"), **TINY)
+    train_mappo(args, progress=False)
+    newest = args.run_dir / "checkpoint_00002.pt"
+    newest.write_bytes(newest.read_bytes()[:100])  # a damaged newest checkpoint
+    shutil.move(tmp_path / "a", tmp_path / "b")  # and the whole run moved elsewhere
+    moved = MappoArgs(iterations=2, checkpoint_every=1, out=str(tmp_path / "b"), resume=True,
+                      **TINY)  # fmt: skip
+    summary = train_mappo(moved, progress=False)
+    assert "skipped the damaged checkpoint_00002.pt" in capsys.readouterr().err
+    assert summary["iterations"] == 2 and summary["policy"] == "policy.pt"
+    assert load_checkpoint(moved.run_dir / "checkpoint_00002.pt")["iteration"] == 2  # redone
+    with pytest.raises(ValueError, match="has done 2 iterations; iterations 1 is fewer"):
+        train_mappo(
+            MappoArgs(
+                iterations=1, checkpoint_every=1, out=str(tmp_path / "b"), resume=True, **TINY
+            ),
+            progress=False,
+        )
+    for path in moved.run_dir.glob("checkpoint_*.pt"):
+        path.write_bytes(b"junk")
+    with pytest.raises(ValueError, match=r"no readable checkpoint .*2 damaged"):
+        train_mappo(moved, progress=False)
