@@ -291,7 +291,7 @@ class ResultsFile:
             start = newline + 1
         good_end = start  # bytes after the last newline are a partial row: cut off
         header = lines[0][2]
-        if header is None or next(csv.reader([header]), []) != self.fields:
+        if header is None or _csv_row(header) != self.fields:
             raise ResultsFileError(
                 f"{self.path}: its columns {(header or '?')[:120]!r} are not this experiment's "
                 f"{header_text[:120]!r}; choose another file"
@@ -299,12 +299,12 @@ class ResultsFile:
         parsed: list[dict[str, str]] = []
         numbers: list[int] = []
         for index, (begin, _, text) in enumerate(lines[1:], start=1):
-            row = next(csv.reader([text]), []) if text is not None else None
+            row = _csv_row(text) if text is not None else None
             if row is None or len(row) != len(self.fields):
                 if index == len(lines) - 1:
                     good_end = begin  # a malformed last row: its write was cut
                     break
-                got = "bytes that are not UTF-8" if row is None else f"{len(row)} fields"
+                got = "no CSV record (bad bytes)" if row is None else f"{len(row)} fields"
                 raise ResultsFileError(
                     f"{self.path}: line {index + 1} has {got}, expected {len(self.fields)} "
                     "fields; the file is damaged before its last row"
@@ -475,6 +475,14 @@ class ResultsFile:
         """Append several rows, each atomically."""
         for row in rows:
             self.append(row)
+
+
+def _csv_row(line: str) -> list[str] | None:
+    """The fields of one line, or None where it is not a CSV record (a stray CR, say)."""
+    try:
+        return next(csv.reader([line]), [])
+    except csv.Error:
+        return None
 
 
 def _parse(text: str) -> Any:

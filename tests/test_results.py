@@ -165,7 +165,7 @@ def test_damage_before_the_last_row_is_refused_and_a_line_break_is_never_written
     with pytest.raises(ResultsFileError, match="line 2 has 2 fields"):
         _file(path)
     path.write_bytes(b"".join([lines[0].encode(), b"\xff\xfe,1,2,3\n", lines[1].encode()]))
-    with pytest.raises(ResultsFileError, match="not UTF-8"):
+    with pytest.raises(ResultsFileError, match="no CSV record"):
         _file(path)
     with (
         _file(tmp_path / "new.csv") as results,

@@ -106,13 +106,13 @@ class FaultSpec:
             or not isinstance(self.count, int | np.integer)
             or self.count < 0
         ):
-            raise ValueError(f"FaultSpec.count must be a whole number >= 0, got {self.count}")
+            raise ValueError(f"FaultSpec.count must be a whole number >= 0, got {self.count!r}")
         if self.fraction is not None and not 0.0 <= self.fraction <= 1.0:
-            raise ValueError(f"FaultSpec.fraction must be in [0, 1], got {self.fraction}")
+            raise ValueError(f"FaultSpec.fraction must be in [0, 1], got {self.fraction!r}")
         if not (np.isfinite(self.onset) and self.onset >= 0):
-            raise ValueError(f"FaultSpec.onset must be finite and >= 0, got {self.onset}")
+            raise ValueError(f"FaultSpec.onset must be finite and >= 0, got {self.onset!r}")
         if not (np.isfinite(self.speed) and self.speed >= 0):
-            raise ValueError(f"FaultSpec.speed must be finite and >= 0, got {self.speed}")
+            raise ValueError(f"FaultSpec.speed must be finite and >= 0, got {self.speed!r}")
 
     def resolve(self, eligible: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """The faulty agents: explicit ones (checked against ``eligible``) or drawn from it.

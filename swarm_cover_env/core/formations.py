@@ -20,6 +20,8 @@ from swarm_cover_env.core.validation import as_finite_array, check_positive
 
 __all__ = ["POLYTOPES", "irregular_formation", "polygon_formation", "polytope_formation"]
 
+MAX_POISSON_CELLS = 1e7  # grid cells of the Poisson-disk sampler: about 100 MB at the most
+
 
 def _fill_interior(
     inside: Callable[[np.ndarray], np.ndarray],
@@ -46,6 +48,14 @@ def _fill_interior(
             have += len(batch)
         return np.concatenate(out)[:count]
     side = float(np.max(high - low))
+    # Bridson's sampler keeps a grid of (side / r)^d cells: bound it before it is allocated.
+    cells = (side / min_separation) ** dim
+    if not cells <= MAX_POISSON_CELLS:
+        raise ValueError(
+            f"min_separation={min_separation} m is too small for a formation {side:.3g} m "
+            f"across ({cells:.3g} sampler cells, at most {MAX_POISSON_CELLS:.0e}); raise it, "
+            "or give 0 for uniform interior agents"
+        )
     engine = qmc.PoissonDisk(d=dim, radius=min_separation / side, rng=rng)
     # Bridson's sampler grows the set sequentially; a modest oversample of the box is enough
     # (filling the whole box is several times slower). Fall back to a full fill if short.

@@ -62,6 +62,11 @@ else:  # pragma: no cover - exercised only on Python 3.10
 
 __all__ = ["ScenarioFileError", "example_files", "load_scenario_file"]
 
+# Bounds of a scenario file's whole numbers: agents (N = 2000 runs; ten times that is the most a
+# file may ask for) and every other count (samples, points, uncooperative agents).
+MAX_AGENTS = 20_000
+MAX_COUNT = 2_000_000
+
 _KEYS: dict[str, set[str]] = {
     "": {"name", "dim", "altitude", "description", "formation", "zone", "samples", "uncooperative"},
     "formation": {
@@ -120,7 +125,9 @@ class _Table:
         return ".".join(part for part in (self.section, key) if part) or "top level"
 
     def fail(self, key: str, message: str) -> None:
-        raise ScenarioFileError(f"scenario file {self.file}: '{self.where(key)}' {message}")
+        # repr keeps a key with a line break (or quotes) on one line
+        where = repr(self.where(key))
+        raise ScenarioFileError(f"scenario file {self.file}: {where} {message}")
 
     def has(self, key: str) -> bool:
         return key in self.data
@@ -132,12 +139,16 @@ class _Table:
             return default
         return self.data[key]
 
-    def integer(self, key: str, default: int | None = None, *, low: int | None = None) -> int:
+    def integer(
+        self, key: str, default: int | None = None, *, low: int | None = None, high: int = MAX_COUNT
+    ) -> int:
         value = self.raw(key, default, required=default is None)
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(key, f"must be a whole number, got {value!r}")
         if low is not None and value < low:
             self.fail(key, f"must be >= {low}, got {value}")
+        if value > high:
+            self.fail(key, f"must be <= {high:,}, got {value:,}")
         return int(value)
 
     def number(self, key: str, default: float | None = None) -> float:
@@ -178,7 +189,10 @@ class _Table:
         except ScenarioFileError:
             raise
         except (TypeError, ValueError) as exc:
-            raise ScenarioFileError(f"scenario file {self.file}: [{self.section}]: {exc}") from None
+            text = " ".join(str(exc).split())  # one line, whatever the library said
+            raise ScenarioFileError(
+                f"scenario file {self.file}: [{self.section}]: {text}"
+            ) from None
 
 
 def _shape_text(shape: tuple[int | None, ...]) -> str:
@@ -246,7 +260,7 @@ def _formation(table: _Table, dim: int, rng: np.random.Generator) -> tuple[np.nd
         n_boundary = table.integer("n_boundary", low=3)
         positions = table.wrap(
             lambda: polygon_formation(
-                table.integer("n_agents", low=1),
+                table.integer("n_agents", low=1, high=MAX_AGENTS),
                 n_boundary,
                 table.number("radius"),
                 rng,
@@ -261,7 +275,7 @@ def _formation(table: _Table, dim: int, rng: np.random.Generator) -> tuple[np.nd
     boundary = table.text("boundary", "icosahedron", choices=tuple(sorted(POLYTOPES)))
     positions = table.wrap(
         lambda: polytope_formation(
-            table.integer("n_agents", low=1),
+            table.integer("n_agents", low=1, high=MAX_AGENTS),
             table.number("radius"),
             rng,
             boundary=boundary,
@@ -350,12 +364,17 @@ def load_scenario_file(path: str | Path, seed: int = 0) -> Scenario:
     try:
         data = tomllib.loads(file.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioFileError(f"scenario file {file}: invalid TOML: {exc}") from None
+        text = " ".join(str(exc).split())
+        raise ScenarioFileError(f"scenario file {file}: invalid TOML: {text}") from None
     top = _Table(data, "", file)
     rng = np.random.default_rng(seed)
     dim = top.integer("dim", 2)
     if dim not in (2, 3):
         top.fail("dim", f"must be 2 or 3, got {dim}")
+    # The cheap keys first: a bad name fails before the formation is filled.
+    name = top.text("name", file.stem)
+    description = top.text("description", f"from {file.name}")
+    altitude = top.number("altitude", DEFAULT_ALTITUDE)
     formation = _Table(top.raw("formation", required=True), "formation", file)
     positions, n_boundary = _formation(formation, dim, rng)
     zone = _zone(_Table(top.raw("zone", required=True), "zone", file), dim)
@@ -363,16 +382,15 @@ def load_scenario_file(path: str | Path, seed: int = 0) -> Scenario:
     targets = _samples(samples, zone, dim, rng)
     unc_table = _Table(top.raw("uncooperative", {}), "uncooperative", file)
     uncooperative = _uncooperative(unc_table, positions, n_boundary, targets, rng)
-    altitude = top.number("altitude", DEFAULT_ALTITUDE)
     return top.wrap(
         lambda: Scenario(
-            name=top.text("name", file.stem),
+            name=name,
             positions=positions,
             targets=targets,
             zone=zone,
             uncooperative=uncooperative,
             altitude=altitude,
-            description=top.text("description", f"from {file.name}"),
+            description=description,
         )
     )
 

@@ -326,7 +326,8 @@ class ConvexPolygon(Polygon):
         try:
             hull = ConvexHull(verts)
         except QhullError as exc:
-            raise ValueError(f"convex polygon vertices are degenerate: {exc}") from None
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else "qhull failed"
+            raise ValueError(f"convex polygon vertices are degenerate: {first}") from None
         if len(hull.vertices) != len(verts):
             raise ValueError("ConvexPolygon vertices are not in convex position; use Polygon")
         object.__setattr__(self, "vertices", verts[hull.vertices])
