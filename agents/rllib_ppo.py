@@ -207,7 +207,7 @@ class RLlibPolicy:
 
     def __init__(self, path: str | Path, *, trust: bool = False) -> None:
         from agents.common import model_env_overrides
-        from agents.loading import load_rllib_module
+        from agents.model_pickles import load_rllib_module
         from baselines.model_files import model_digest
         from swarm_cover_env.config import env_config_from_dict
 

@@ -36,13 +36,8 @@ from agents.common import (
     model_env_overrides,
     write_atomic,
 )
-from agents.loading import (
-    CONFIG_MEMBER,
-    SB3Policy,
-    load_policy,
-    saved_env_config,
-    sb3_custom_objects,
-)
+from agents.loading import CONFIG_MEMBER, SB3Policy, load_policy, saved_env_config
+from agents.model_pickles import sb3_custom_objects
 
 __all__ = [
     "SB3Policy",

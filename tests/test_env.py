@@ -479,3 +479,29 @@ def test_coverage_credit_reward_is_off_by_default_and_pays_each_agent_its_margin
         before = now
     with pytest.raises(ValueError, match="coverage_credit"):
         RewardConfig(coverage_credit=-1.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs,error,message",
+    [
+        ({"seed": True}, TypeError, "seed must be a whole number or None, got True"),
+        ({"seed": -1}, ValueError, "seed must be >= 0"),
+        (
+            {"seed": 0, "options": {"faults": None}},
+            TypeError,
+            r"options\['faults'\] must be a list",
+        ),
+        ({"seed": 0, "options": {"faults": "static:2"}}, TypeError, "must be a list of fault"),
+        ({"seed": 0, "options": {"faults": ["melt:2"]}}, ValueError, r"options\['faults'\]: "),
+        ({"seed": 0, "options": [{}]}, TypeError, "options must be a dict or None, got list"),
+    ],
+)
+def test_reset_arguments_are_checked_whole_before_anything_changes(kwargs, error, message):
+    from swarm_cover_env.env import SwarmCoverEnv
+
+    env = SwarmCoverEnv(scenario="small", mission_time=1.0)
+    before, _ = env.reset(seed=3)
+    with pytest.raises(error, match=message):
+        env.reset(**kwargs)
+    after, _ = env.reset(seed=3)  # the refused reset left the env as it was
+    assert all(np.array_equal(before[a], after[a]) for a in before)

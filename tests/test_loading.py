@@ -16,13 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.loading import (
-    SB3_ALLOWED,
-    SB3Policy,
-    UnsafeModelError,
-    load_policy,
-    restricted_loads,
-)
+from agents.loading import SB3Policy, UnsafeModelError, load_policy
+from agents.model_pickles import SB3_ALLOWED, restricted_loads
 from baselines.model_files import check_model_file, model_digest
 from swarm_cover_env.cli import main
 
@@ -150,6 +145,11 @@ def test_sb3_payload_in_a_needed_entry_is_refused_everywhere(sb3_model, tmp_path
     assert status == 2 and "refused" in line and entry in line
     grid = _grid(tmp_path, f"sb3:{evil}")
     status, line = _cli(["bench", "faults", "--grid", str(grid), "--out", "x", "--dry-run"], capsys)
+    assert status == 2 and "refused" in line
+    out = str(tmp_path / "bench")
+    status, line = _cli(
+        ["bench", "faults", "--grid", str(grid), "--out", out, "--workers", "1"], capsys
+    )
     assert status == 2 and "refused" in line
     assert not marker.exists()
     # The payload is real: SB3's own loader (trust) runs it.

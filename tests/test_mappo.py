@@ -128,7 +128,7 @@ def test_resume_repeats_the_uninterrupted_run_exactly(tmp_path):
 
 
 def test_resume_refuses_changed_arguments_and_missing_checkpoints(tmp_path):
-    with pytest.raises(ValueError, match="no checkpoint"):
+    with pytest.raises(ValueError, match="no readable checkpoint"):
         train_mappo(MappoArgs(resume=True, out=str(tmp_path), **TINY), progress=False)
     train_mappo(MappoArgs(iterations=1, out=str(tmp_path), **TINY), progress=False)
     changed = {**TINY, "minibatch_size": 32}

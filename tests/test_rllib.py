@@ -89,7 +89,7 @@ def test_safe_loading_builds_the_module_rllib_would_and_refuses_a_planted_payloa
     import numpy as np
     import torch
 
-    from agents.loading import UnsafeModelError, load_rllib_module
+    from agents.model_pickles import UnsafeModelError, load_rllib_module
 
     _, _, second = trained
     checkpoint = Path(second["checkpoint"])

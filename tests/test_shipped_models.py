@@ -42,6 +42,14 @@ def test_shipped_model_loads_in_the_world_it_was_trained_in(entry):
     assert world.obs_dim == 40 + 4 * policy.env_config.observation.reference
 
 
+# The DNN's episodes are float64 numpy and reproduce to the last digits on any machine. The
+# learned policy's float32 MLP does not: torch picks its vectorized kernels by CPU (AVX2 here,
+# AVX-512 where the cards were made), and the last-bit differences of its actions move the
+# trajectory by up to 1e-5 relative (measured: min separation, W2) after 250 steps. A different
+# model, or a changed world, moves every figure by far more than 1e-4.
+TOLERANCE = {"model": 1e-4, "dnn": 1e-6, "dnn_default": 1e-6}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("entry", ENTRIES, ids=lambda e: e["name"])
 def test_card_figures_match_a_fresh_evaluation(entry):
@@ -59,7 +67,10 @@ def test_card_figures_match_a_fresh_evaluation(entry):
         for episode in fresh[who]["episodes"]:
             for metric in CARD_METRICS:
                 then, now = saved[episode["seed"]][metric], episode[metric]
-                assert math.isclose(now, then, rel_tol=1e-6, abs_tol=1e-9), (who, metric)
+                assert math.isclose(now, then, rel_tol=TOLERANCE[who], abs_tol=1e-9), (
+                    who,
+                    metric,
+                )
         # and the card's summary is the summary of its episodes
         for metric in CARD_METRICS:
             values = [e[metric] for e in card[who]["episodes"]]
@@ -90,5 +101,7 @@ def test_cli_evaluates_a_shipped_model(tmp_path):
     # The CLI's episode is the card's episode on the same held-out formation.
     card = next(e for e in CARDS[entry["name"]]["model"]["episodes"] if e["seed"] == seed)
     for metric in ("rate", "coverage", "collisions"):
-        assert math.isclose(rows[name][metric], card[metric], rel_tol=1e-6, abs_tol=1e-9), metric
+        assert math.isclose(
+            rows[name][metric], card[metric], rel_tol=TOLERANCE["model"], abs_tol=1e-9
+        ), metric
     assert rows[name]["coverage"] < rows["dnn"]["coverage"]  # it covers better than the DNN

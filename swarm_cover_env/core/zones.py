@@ -107,6 +107,12 @@ class TargetZone:
         """
         step = check_positive(spacing, "spacing")
         low, high = self.bounds()
+        extent = float(np.max(high - low))
+        if step > 1e3 * extent:
+            # a grid a thousand times coarser than the zone is a typo, and its points overflow
+            raise ValueError(
+                f"spacing={spacing} m is coarser than the zone ({extent:.3g} m across) allows"
+            )
         axes = []
         for axis in range(self.dim):
             k_low = math.floor((low[axis] - self.center[axis]) / step)
