@@ -426,9 +426,10 @@ def run_task(task: Task, factory: PolicyFactory | None = None) -> dict[str, Any]
     """Run one episode of the grid and return its row (every :data:`ROW_FIELDS` column).
 
     ``factory`` makes a policy from its name (default
-    :func:`~baselines.policies.make_policy`; the CLI passes ``agents.train.load_policy``,
-    which also loads ``sb3:PATH`` models); it must be a module-level function so that worker
-    processes can receive it.
+    :func:`~baselines.policies.make_policy`; the CLI passes ``agents.loading.load_policy``,
+    which also loads ``sb3:``, ``torchrl:`` and ``rllib:`` models); it must be picklable (a
+    module-level function, or a :func:`functools.partial` of one) so that worker processes can
+    receive it.
 
     Raises
     ------

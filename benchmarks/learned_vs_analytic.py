@@ -303,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run the grid (resuming), write its summary files, print the table."""
     from tqdm import tqdm
 
-    from agents.train import load_policy
+    from agents.loading import load_policy
     from baselines import faultbench
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])

@@ -54,9 +54,9 @@ def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dic
     Raises
     ------
     ValueError
-        If the model file is missing or not a policy (as :func:`agents.train.load_policy`).
+        If the model file is missing or not a policy (as :func:`agents.loading.load_policy`).
     """
-    from agents.train import load_policy
+    from agents.loading import load_policy
     from baselines.harness import evaluate, mean_interval
 
     policy = load_policy(f"torchrl:{MODELS / entry['file']}")

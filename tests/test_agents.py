@@ -7,8 +7,8 @@ import json
 import pytest
 from conftest import run_cli, small_train_args
 
+from agents.loading import load_policy as make_policy
 from agents.train import TrainArgs, train
-from agents.train import load_policy as make_policy
 
 
 def test_train_checkpoints_and_resume(tmp_path):

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 import tomllib
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 EXAMPLES = int(
@@ -30,6 +30,7 @@ FUZZ = settings(
     deadline=10_000,  # ms: an input that takes this long is a hang, not a slow machine
     suppress_health_check=list(HealthCheck),
     database=None,  # 10,000 inputs per surface: no example database to write them to
+    phases=[Phase.explicit, Phase.generate, Phase.shrink],  # no slow "explain" tracing
 )
 EXPECTED = (ValueError, TypeError)
 WORKDIR = Path(tempfile.mkdtemp(prefix="swarm-cover-fuzz-"))
@@ -119,8 +120,16 @@ def _mutate(data: dict[str, Any], draw: Any) -> dict[str, Any]:
         elif action == "remove":
             del target[draw(st.sampled_from(keys))]
         else:
-            target[draw(st.sampled_from(keys))] = draw(VALUES)
+            key = draw(st.sampled_from(keys))
+            target[key] = draw(CHEAP.get(key, VALUES))
     return out
+
+
+# Keys whose valid values make the work itself slow (a Poisson-disk fill takes seconds in 3D):
+# drawn from values that reach every check but not the slow valid range.
+CHEAP = {
+    "min_separation": st.sampled_from([0, 0.0, -1.0, 1e-9, 1e300, math.nan, math.inf, "3", True])
+}
 
 
 def _write(name: str, text: str | bytes) -> Path:

@@ -13,6 +13,7 @@ pytest.importorskip("torchrl", reason="torchrl is not installed: pip install -e 
 
 import torch
 
+from agents.loading import load_policy
 from agents.mappo import (
     MappoArgs,
     TorchRLPolicy,
@@ -22,7 +23,6 @@ from agents.mappo import (
     load_checkpoint,
     train_mappo,
 )
-from agents.train import load_policy
 from baselines.harness import run_episode
 from swarm_cover_env.env import SwarmCoverEnv
 from tests.conftest import run_cli

@@ -16,8 +16,8 @@ import pytest
 
 pytest.importorskip("ray.rllib", reason="RLlib is not installed: pip install -e '.[rllib]'")
 
+from agents.loading import load_policy
 from agents.rllib_ppo import RLlibPolicy, train_rllib
-from agents.train import load_policy
 from tests.conftest import run_cli
 
 TINY = {

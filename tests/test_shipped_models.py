@@ -30,7 +30,7 @@ def test_every_model_has_a_small_file_a_card_and_figures():
 
 @pytest.mark.parametrize("entry", ENTRIES, ids=lambda e: e["name"])
 def test_shipped_model_loads_in_the_world_it_was_trained_in(entry):
-    from agents.train import load_policy
+    from agents.loading import load_policy
 
     policy = load_policy(f"torchrl:{MODELS / entry['file']}")
     from swarm_cover_env.env import SwarmCoverEnv

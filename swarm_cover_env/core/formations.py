@@ -20,7 +20,11 @@ from swarm_cover_env.core.validation import as_finite_array, check_positive
 
 __all__ = ["POLYTOPES", "irregular_formation", "polygon_formation", "polytope_formation"]
 
-MAX_POISSON_CELLS = 1e7  # grid cells of the Poisson-disk sampler: about 100 MB at the most
+# Grid cells of the Poisson-disk sampler. SciPy's Bridson sampler places about one point per
+# two cells at roughly a millisecond each, so 1e5 cells take about a minute; the registered
+# scenarios need at most 2.4e3 (paper-3d), a 2000-agent swarm about 1e4. Beyond it, uniform
+# interior agents (min_separation 0) scale to 1e5 agents in a second.
+MAX_POISSON_CELLS = 1e5
 
 
 def _fill_interior(
@@ -38,7 +42,12 @@ def _fill_interior(
     dim = len(low)
     if count == 0:
         return np.zeros((0, dim))
-    if min_separation == 0:
+    if count > 1 and min_separation > float(np.max(high - low)):
+        raise ValueError(
+            f"min_separation={min_separation} m is wider than the formation "
+            f"({float(np.max(high - low)):.3g} m): no two interior agents fit"
+        )
+    if min_separation == 0 or count == 1:  # one agent needs no spacing
         out: list[np.ndarray] = []
         have = 0
         while have < count:
@@ -49,8 +58,10 @@ def _fill_interior(
         return np.concatenate(out)[:count]
     side = float(np.max(high - low))
     # Bridson's sampler keeps a grid of (side / r)^d cells: bound it before it is allocated.
-    cells = (side / min_separation) ** dim
-    if not cells <= MAX_POISSON_CELLS:
+    # in logarithms: (side / min_separation) ** dim over- or underflows for extreme values
+    log_cells = dim * (math.log10(side) - math.log10(min_separation)) if side > 0 else -math.inf
+    cells = 10.0 ** min(log_cells, 300.0)
+    if not log_cells <= math.log10(MAX_POISSON_CELLS):
         raise ValueError(
             f"min_separation={min_separation} m is too small for a formation {side:.3g} m "
             f"across ({cells:.3g} sampler cells, at most {MAX_POISSON_CELLS:.0e}); raise it, "

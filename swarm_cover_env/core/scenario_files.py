@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, QhullError
 
 from swarm_cover_env.core.formations import POLYTOPES, polygon_formation, polytope_formation
 from swarm_cover_env.core.scenarios import DEFAULT_ALTITUDE, Scenario, pick_uncooperative
@@ -66,6 +66,9 @@ __all__ = ["ScenarioFileError", "example_files", "load_scenario_file"]
 # file may ask for) and every other count (samples, points, uncooperative agents).
 MAX_AGENTS = 20_000
 MAX_COUNT = 2_000_000
+# Every number (metres, radians): a thousand kilometres is past any swarm, and beyond some
+# 1e150 the geometry (hulls, grids) overflows.
+MAX_MAGNITUDE = 1e6
 
 _KEYS: dict[str, set[str]] = {
     "": {"name", "dim", "altitude", "description", "formation", "zone", "samples", "uncooperative"},
@@ -155,6 +158,8 @@ class _Table:
         value = self.raw(key, default, required=default is None)
         if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
             self.fail(key, f"must be a finite number, got {value!r}")
+        if abs(value) > MAX_MAGNITUDE:
+            self.fail(key, f"must be within ±{MAX_MAGNITUDE:g}, got {value!r}")
         return float(value)
 
     def text(self, key: str, default: str | None = None, choices: tuple[str, ...] = ()) -> str:
@@ -180,15 +185,20 @@ class _Table:
             self.fail(key, f"must have shape {_shape_text(shape)}, got {arr.shape}")
         if not np.all(np.isfinite(arr)):
             self.fail(key, "must be finite")
+        if arr.size and float(np.max(np.abs(arr))) > MAX_MAGNITUDE:
+            self.fail(key, f"must be within ±{MAX_MAGNITUDE:g}")
         return arr
 
     def wrap(self, build: Callable[[], Any]) -> Any:
-        """Run a constructor; its ValueError/TypeError becomes one error naming this table."""
+        """Run a constructor; its errors become one ScenarioFileError naming this table.
+
+        ValueError, TypeError and qhull's error on a degenerate hull are caught.
+        """
         try:
             return build()
         except ScenarioFileError:
             raise
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, QhullError) as exc:
             text = " ".join(str(exc).split())  # one line, whatever the library said
             raise ScenarioFileError(
                 f"scenario file {self.file}: [{self.section}]: {text}"

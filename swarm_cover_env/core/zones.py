@@ -108,6 +108,8 @@ class TargetZone:
         step = check_positive(spacing, "spacing")
         low, high = self.bounds()
         extent = float(np.max(high - low))
+        if not math.isfinite(extent / step):
+            raise ValueError(f"spacing={spacing} m is too fine to lay a grid over the zone")
         if step > 1e3 * extent:
             # a grid a thousand times coarser than the zone is a typo, and its points overflow
             raise ValueError(
@@ -121,7 +123,8 @@ class TargetZone:
         points = math.prod(k_high - k_low + 1 for k_low, k_high in axes)
         if points > MAX_SAMPLES:
             raise ValueError(
-                f"spacing={spacing} m would lay {points:.3g} grid points over the zone's bounds, "
+                f"spacing={spacing} m would lay about 1e{len(str(points)) - 1} grid points over "
+                "the zone's bounds, "
                 f"more than {MAX_SAMPLES:,}; use a coarser spacing"
             )
         axes = [
