@@ -294,12 +294,19 @@ def load_grid(path: str | Path) -> Grid:
 
 
 def _check_policy_name(path: Path, policy: str) -> None:
-    """A scripted policy's name, or a model path of its kind's layout (nothing is read)."""
+    """A scripted policy's name, or a model path of its kind's layout (nothing is read).
+
+    A model path that does not exist yet passes: a script may train the model before it runs
+    the grid (benchmarks/learned_vs_analytic.py). :func:`run_grid` and :func:`estimate` refuse
+    it before any episode.
+    """
     from baselines.policies import POLICIES
 
     try:
-        if split_model_name(policy) is not None:
-            check_model_file(policy)
+        parsed = split_model_name(policy)
+        if parsed is not None:
+            if parsed[1].exists():
+                check_model_file(policy)
             return
     except ValueError as exc:
         raise _fail(path, "policies", str(exc)) from None
@@ -704,6 +711,7 @@ def estimate(
         ``cpu_seconds`` and ``probe_seconds`` (per "scenario/policy").
     """
     check_drawable(grid)
+    grid_inputs(grid)  # every model file exists and is of its kind, before any probe
     tasks = expand(grid)
     out: dict[str, Any] = {
         "episodes": len(tasks),

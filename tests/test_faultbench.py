@@ -287,7 +287,6 @@ def test_resume_refuses_rows_of_a_model_file_that_changed(tmp_path):
         ("speed = inf", "speed", "finite number"),
         ("onsets = [1e300]", "onsets", "not within the mission"),
         ('policies = ["rllib:."]', "policies", "not a checkpoint of agents.rllib_ppo"),
-        ('policies = ["torchrl:nope.pt"]', "policies", "found nothing there"),
         ('policies = ["dnnn"]', "policies", "'dnnn' is not one of"),
         ('trust_models = "yes"', "trust_models", "true or false"),
         (
@@ -309,3 +308,15 @@ def test_grid_values_that_would_fail_later_are_refused_by_the_loader(
     status = main(["bench", "faults", "--grid", str(tmp_path / "grid.toml"), "--out", "o",
                    "--dry-run"])  # fmt: skip
     assert status == 2 and message in capsys.readouterr().err
+
+
+def test_a_model_file_that_does_not_exist_yet_is_refused_before_any_episode(tmp_path, capsys):
+    text = TINY.replace('policies = ["dnn", "hover"]', 'policies = ["dnn", "torchrl:later.pt"]')
+    grid = faultbench.load_grid(_grid(tmp_path, text))  # a script may train it first
+    for argv in (["--dry-run"], ["--workers", "1"]):
+        status = main(["bench", "faults", "--grid", str(tmp_path / "grid.toml"), "--out",
+                       str(tmp_path / "out"), *argv])  # fmt: skip
+        assert status == 2 and "later.pt" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="found nothing there"):
+        faultbench.run_grid(grid, tmp_path / "out", workers=1)
+    assert not (tmp_path / "out" / "rows.csv").exists()
