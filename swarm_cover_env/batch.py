@@ -188,6 +188,7 @@ class SwarmBatch:
             self.config.reward.margin,
             self.targets,
             self.coverage,
+            plan=(self.config.observation.k_neighbors, (self.config.reward.safety_distance,)),
         )
 
     # State -------------------------------------------------------------------------------
@@ -200,9 +201,16 @@ class SwarmBatch:
     def roles(self) -> np.ndarray:
         """``(B, N)`` current role codes (active faulty agents count as uncooperative)."""
         episode = self.running()
-        key = (episode.t, tuple(map(id, episode.networks)), self._fault_count())
-        if key != self._roles_key:
-            self._roles, self._roles_key = episode.roles(), key
+        key = (episode.t, self._fault_count())
+        held = self._roles_key
+        if (
+            held is None
+            or held[0] != key
+            or any(a is not b for a, b in zip(held[1], episode.networks, strict=True))
+        ):
+            # the networks are compared by identity (held references, so no id is reused)
+            self._roles = episode.roles()
+            self._roles_key = (key, list(episode.networks))
         return self._roles
 
     def _fault_count(self) -> tuple[int, ...]:

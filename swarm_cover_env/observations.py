@@ -22,9 +22,9 @@ numbers, bit for bit:
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import cached_property
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -32,6 +32,13 @@ from scipy.spatial import cKDTree
 from swarm_cover_env.config import ObservationConfig
 from swarm_cover_env.core.control import chain_state
 from swarm_cover_env.core.dynamics import QuadParams
+from swarm_cover_env.core.kernels import (
+    field_read_kernel,
+    nearest_two_kernel,
+    neighbours_kernel,
+    observe_kernel,
+    sample_tiles,
+)
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.zones import TargetZone
 
@@ -57,6 +64,9 @@ SENSING_GRID = 0.25
 # A swarm whose every sample must be re-queried anyway is re-anchored when more than this share
 # of its samples failed the nearest-agent bound (a fresh anchor makes the bound tight again).
 REANCHOR_SHARE = 0.25
+# Relative gap under which the k-th and (k+1)-th neighbour count as tied (a k-d tree's rounding
+# may order them either way; such rows are settled exhaustively).
+NEAR_TIE = 1e-9
 
 
 def _swarm_gap(*extents: float) -> float:
@@ -92,6 +102,11 @@ class TargetSet:
         self.swarm = np.repeat(np.arange(len(self.per_swarm)), self.counts)
         self.starts = np.concatenate([[0], np.cumsum(self.counts)[:-1]])
         self.extent = float(np.abs(self.points).max())
+
+    @cached_property
+    def tiles(self) -> tuple[np.ndarray, ...]:
+        """The samples' tiles for the compiled nearest-agent search (:func:`sample_tiles`)."""
+        return sample_tiles(self.points, self.starts, self.counts)
 
     def swarm_mean(self, values: np.ndarray) -> np.ndarray:
         """``(B,)`` mean of per-sample ``values (M,)`` over each swarm's samples."""
@@ -173,10 +188,18 @@ class CoverageTracker:
         self.anchor: np.ndarray | None = None
 
     def squared_distances(
-        self, positions: np.ndarray, alive: np.ndarray, index: SwarmIndex
+        self, positions: np.ndarray, alive: np.ndarray, index: SwarmIndex | Callable[[], SwarmIndex]
     ) -> np.ndarray:
-        """``(M,)`` squared distance of each sample to its nearest live agent (inf if none)."""
+        """``(M,)`` squared distance of each sample to its nearest live agent (inf if none).
+
+        ``index`` is the k-d tree of the live agents, or a function that builds it (the
+        compiled path needs none).
+        """
         pts, swarm = self.targets.points, self.targets.swarm
+        kernel = nearest_two_kernel()
+        if kernel is not None:
+            d2, _ = self.nearest_two(positions, alive, need_second=False)
+            return d2
         n = positions.shape[-1]
         flat = positions.reshape(-1, n)
         if self.anchor is None:
@@ -195,6 +218,8 @@ class CoverageTracker:
                 drift[fresh] = 0.0
                 stale |= fresh[swarm]
             rows = np.flatnonzero(stale)
+            if callable(index):
+                index = index()
             dist, who = index.query(pts[rows], swarm[rows], 2)
             self.nearest[rows] = who[:, 0]
             self.bound[rows] = dist[:, 1] - drift[swarm[rows]]
@@ -203,7 +228,39 @@ class CoverageTracker:
             d2[rows] = np.where(ok, np.einsum("md,md->m", diff, diff), np.inf)
         return d2
 
-    def cost(self, positions: np.ndarray, alive: np.ndarray, index: SwarmIndex) -> np.ndarray:
+    def nearest_two(
+        self, positions: np.ndarray, alive: np.ndarray, *, need_second: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Compiled exact search: squared distances ``(M,)`` to the nearest and second agent.
+
+        The second is exact with ``need_second`` (inf where none), an upper bound without.
+        ``nearest`` is updated to the flat index of each sample's nearest agent (see
+        :func:`~swarm_cover_env.core.kernels.nearest_two_kernel`). Only on the numba backend.
+        """
+        kernel = nearest_two_kernel()
+        targets = self.targets
+        m = len(targets.points)
+        best, second = np.empty(m), np.empty(m)
+        local = np.empty(m, dtype=np.int64)
+        kernel(
+            *targets.tiles,
+            np.ascontiguousarray(positions, dtype=np.float64),
+            np.ascontiguousarray(alive),
+            need_second,
+            best,
+            second,
+            local,
+        )
+        self.nearest = np.where(local >= 0, local + targets.swarm * self.n_agents, -1)
+        self.bound.fill(-np.inf)  # the numpy path's bounds no longer hold: it re-queries all
+        return best, second
+
+    def cost(
+        self,
+        positions: np.ndarray,
+        alive: np.ndarray,
+        index: SwarmIndex | Callable[[], SwarmIndex],
+    ) -> np.ndarray:
         """``(B,)`` Lloyd cost (m²): mean squared distance of a swarm's samples to its agents.
 
         NaN for a swarm with no live agent.
@@ -283,6 +340,23 @@ class SensingField:
     def read(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Interpolated ``(count (B, N), moment (B, N, n))`` at ``(B, N, n)`` positions."""
         n = self.dim
+        kernel = field_read_kernel()
+        if kernel is not None:
+            count, moment = np.empty(positions.shape[:2]), np.empty(positions.shape)
+            kernel(
+                np.ascontiguousarray(positions, dtype=np.float64),
+                self.origin,
+                self.shape,
+                self.strides,
+                self.offset,
+                self.spacing,
+                self.corners,
+                self.count,
+                self.moment,
+                count,
+                moment,
+            )
+            return count, moment
         u = (positions - self.origin[:, None, :]) / self.spacing
         top = (self.shape - 1)[:, None, :]
         u = np.clip(u, 0.0, top)
@@ -317,6 +391,10 @@ class StepFrame:
         The swarms' target samples.
     coverage
         The episode's :class:`CoverageTracker` (it keeps state between steps).
+    plan
+        ``(k, distances)``: the neighbour count and close-count distances this step will ask
+        for, computed together in one compiled pass when first needed (others are computed
+        on request).
     """
 
     def __init__(
@@ -328,8 +406,10 @@ class StepFrame:
         margin: float,
         targets: TargetSet,
         coverage: CoverageTracker,
+        plan: tuple[int, Sequence[float]] = (1, ()),
     ) -> None:
         self.positions = positions
+        self._plan_k, self._plan_distances = int(plan[0]), [float(d) for d in plan[1]]
         self.planar = np.ascontiguousarray(positions[..., :dim])
         self.alive = alive
         self.dim = dim
@@ -357,7 +437,7 @@ class StepFrame:
 
         NaN for a swarm with no live agent.
         """
-        return self._coverage.cost(self.planar, self.alive, self.index)
+        return self._coverage.cost(self.planar, self.alive, lambda: self.index)
 
     @cached_property
     def coverage_credit(self) -> np.ndarray:
@@ -370,11 +450,17 @@ class StepFrame:
         ``−ΔH``. Zeros for lost agents, and for a lone agent (its cell is everything).
         """
         targets = self._targets
-        dist, who = self.index.query(targets.points, targets.swarm, 2)
-        pair = np.isfinite(dist[:, 1])
-        gain = np.where(pair, dist[:, 1] ** 2 - dist[:, 0] ** 2, 0.0)
+        if nearest_two_kernel() is not None:
+            best, second = self._coverage.nearest_two(self.planar, self.alive, need_second=True)
+            gain = np.where(np.isfinite(second), second - best, 0.0)
+            who = self._coverage.nearest
+        else:
+            dist, found = self.index.query(targets.points, targets.swarm, 2)
+            pair = np.isfinite(dist[:, 1])
+            gain = np.where(pair, dist[:, 1] ** 2 - dist[:, 0] ** 2, 0.0)
+            who = found[:, 0]
         credit = np.bincount(
-            np.maximum(who[:, 0], 0), weights=gain, minlength=self.n_swarms * self.n_agents
+            np.maximum(who, 0), weights=gain, minlength=self.n_swarms * self.n_agents
         ).reshape(self.n_swarms, self.n_agents)
         return credit / targets.counts[:, None]
 
@@ -387,32 +473,42 @@ class StepFrame:
         does not depend on the tree's layout (B = 1 and B swarms give the same neighbours).
         """
         B, N = self.n_swarms, self.n_agents
+        if neighbours_kernel(N) is not None:
+            if k <= max(1, self._plan_k):
+                dist, who, _ = self._planned_pairs
+                return dist[..., :k], who[..., :k]
+            return self._pair_pass(k, [])[:2]
         flat_pos = self.planar.reshape(B * N, -1)
         swarm = np.repeat(np.arange(B), N)
-        dist, who = self.index.query(flat_pos, swarm, k + 2)
+        _, who = self.index.query(flat_pos, swarm, k + 2)
         own = np.arange(B * N)[:, None]
+        # distances recomputed in one formula (the compiled pass's), so that near-ties order
+        # the same on both paths
+        dist = np.where(who >= 0, pair_squared_distances(flat_pos, own, np.maximum(who, 0)), np.inf)
         dist = np.where(who == own, np.inf, dist)
         who = np.where(who == own, -1, who)
         order = np.lexsort((np.where(who < 0, B * N, who), dist), axis=-1)
         dist = np.take_along_axis(dist, order, axis=1)
         who = np.take_along_axis(who, order, axis=1)
         # After dropping self there are k + 1 candidates; the k-th kept is unambiguous unless it
-        # ties with the (k+1)-th, and then more agents may tie beyond what was fetched.
-        tie = (
-            np.isfinite(dist[:, k]) & (dist[:, k - 1] == dist[:, k]) if k else np.zeros(B * N, bool)
-        )
+        # (nearly) ties with the (k+1)-th: the tree's own rounding may then have left out an
+        # agent that ties, so such rows are resolved over their whole swarm.
+        tie = np.zeros(B * N, bool)
+        if k:
+            finite = np.isfinite(dist[:, k])  # then the k-th is finite too (sorted)
+            gap = np.subtract(dist[:, k], dist[:, k - 1], out=np.full(B * N, np.inf), where=finite)
+            tie = finite & (gap <= NEAR_TIE * np.maximum(dist[:, k], 1.0))
         rows = np.flatnonzero(tie & self.alive.ravel())
-        if len(rows):  # exact ties only: rare, resolved over each row's whole swarm
+        if len(rows):  # near-ties only: rare, resolved over each row's whole swarm
             mates = (rows // N)[:, None] * N + np.arange(N)[None, :]
-            diff = flat_pos[mates] - flat_pos[rows][:, None, :]
-            d = np.sqrt(np.einsum("rkd,rkd->rk", diff, diff))
+            d = pair_squared_distances(flat_pos, rows[:, None], mates)
             d = np.where(self.alive.ravel()[mates] & (mates != rows[:, None]), d, np.inf)
             pick = np.lexsort((mates, d), axis=-1)[:, :k]
             dist[rows, :k] = np.take_along_axis(d, pick, axis=1)
             who[rows, :k] = np.where(
                 np.isfinite(dist[rows, :k]), np.take_along_axis(mates, pick, axis=1), -1
             )
-        dist, who = dist[:, :k], who[:, :k]
+        dist, who = np.sqrt(dist[:, :k]), who[:, :k]
         dead = ~self.alive.ravel()
         dist[dead], who[dead] = np.inf, -1
         return dist.reshape(B, N, k), who.reshape(B, N, k)
@@ -428,8 +524,26 @@ class StepFrame:
         """``neighbours_k(1)``, shared by the minimum separation."""
         return self.neighbours_k(1)
 
+    def _pair_pass(self, k: int, distances: Sequence[float]) -> tuple[np.ndarray, ...]:
+        """The compiled all-pairs pass: ``(dist (B, N, k), flat (B, N, k), close (D, B, N))``."""
+        B, N = self.n_swarms, self.n_agents
+        dist, who = np.empty((B * N, k)), np.empty((B * N, k), dtype=np.int64)
+        limits = np.array(distances, dtype=np.float64).reshape(-1)
+        close = np.empty((len(limits), B * N))
+        kernel = neighbours_kernel(N)
+        kernel(self.planar, np.ascontiguousarray(self.alive), k, limits, dist, who, close)
+        return dist.reshape(B, N, k), who.reshape(B, N, k), close.reshape(-1, B, N)
+
+    @cached_property
+    def _planned_pairs(self) -> tuple[np.ndarray, ...]:
+        return self._pair_pass(max(1, self._plan_k), self._plan_distances)
+
     def close_counts(self, distance: float) -> np.ndarray:
         """``(B, N)`` number of live agents of its swarm within ``distance`` of each agent."""
+        if neighbours_kernel(self.n_agents) is not None:
+            if distance in self._plan_distances:
+                return self._planned_pairs[2][self._plan_distances.index(distance)]
+            return self._pair_pass(0, [distance])[2][0]
         close = np.zeros(self.n_swarms * self.n_agents)
         index = self.index
         if index.tree is not None and distance < index.gap:
@@ -439,6 +553,19 @@ class StepFrame:
                     index.live[pairs.ravel()], minlength=self.n_swarms * self.n_agents
                 ).astype(np.float64)
         return close.reshape(self.n_swarms, self.n_agents)
+
+
+def pair_squared_distances(flat: np.ndarray, rows: np.ndarray, mates: np.ndarray) -> np.ndarray:
+    """Squared distances ``‖p_mate − p_row‖²`` (m²) for broadcastable indices into ``flat (K, n)``.
+
+    The sum of squares runs coordinate by coordinate, as the compiled neighbour pass does, so
+    both give the same floating-point value (and order near-ties alike).
+    """
+    total = np.zeros(np.broadcast_shapes(rows.shape, mates.shape))
+    for c in range(flat.shape[1]):
+        diff = flat[mates, c] - flat[rows, c]
+        total += diff * diff
+    return total
 
 
 def zone_groups(zones: Sequence[TargetZone]) -> list[tuple[TargetZone, np.ndarray]]:
@@ -555,6 +682,11 @@ class Observer:
         cfg, n, k = self.config, self.dim, self.config.k_neighbors
         B, N = roles.shape
         lam, scale = self.lam, self.scale
+        kernel = observe_kernel()
+        if kernel is not None:
+            return self._observe_compiled(
+                kernel, frame, state, params, mentors, roles, t, beta, reference
+            )
         r, v, a, j = (x[..., :n] for x in chain_state(state, params))
         vel_scale = 0.25 * lam * scale  # peak speed of a move of size L (docs/model.md)
         parts = [
@@ -591,6 +723,59 @@ class Observer:
             parts += self._reference_features(r, reference)
         obs = np.clip(np.concatenate(parts, axis=2), -OBS_BOUND, OBS_BOUND).astype(np.float32)
         obs[~frame.alive] = 0.0
+        return obs
+
+    def _observe_compiled(
+        self,
+        kernel: Any,
+        frame: StepFrame,
+        state: np.ndarray,
+        params: QuadParams,
+        mentors: np.ndarray,
+        roles: np.ndarray,
+        t: float,
+        beta: np.ndarray,
+        reference: np.ndarray | None,
+    ) -> np.ndarray:
+        """:meth:`observe` on the compiled builder (same features, same values)."""
+        cfg, n, k = self.config, self.dim, self.config.k_neighbors
+        B, N = roles.shape
+        lam, scale = self.lam, self.scale
+        scales = np.stack(
+            [scale, 0.25 * lam * scale, 0.15 * lam**2 * scale, 0.2 * lam**3 * scale], axis=1
+        ).reshape(B, 4)
+        who = frame.neighbours_k(k)[1] if k else np.zeros((B, N, 0), dtype=np.int64)
+        positions = np.ascontiguousarray(state[..., :n])
+        count, moment = self.field.read(positions)
+        # the kernel leaves the reference block alone: it is filled below
+        out = (np.zeros if cfg.reference else np.empty)((B, N, self.size))
+        kernel(
+            np.ascontiguousarray(state, dtype=np.float64),
+            n,
+            params.thrust_scale,
+            params.g,
+            np.ascontiguousarray(mentors, dtype=np.int64),
+            np.ascontiguousarray(who, dtype=np.int64),
+            count,
+            np.ascontiguousarray(moment),
+            np.ascontiguousarray(roles, dtype=np.int64),
+            np.ascontiguousarray(frame.alive),
+            np.ascontiguousarray(self.center[:, 0, :]),
+            scales,
+            float(cfg.sensing_radius),
+            self.field.max_count,
+            min(1.0, t / self.mission_time),
+            np.ascontiguousarray(beta, dtype=np.float64),
+            N_ROLES,
+            OBS_BOUND,
+            out,
+        )
+        obs = out.astype(np.float32)
+        if cfg.reference:
+            tail = np.concatenate(self._reference_features(positions, reference), axis=2)
+            tail = np.clip(tail, -OBS_BOUND, OBS_BOUND).astype(np.float32)
+            tail[~frame.alive] = 0.0
+            obs[..., self.size - 2 * n :] = tail
         return obs
 
     def _reference_features(self, r: np.ndarray, reference: np.ndarray | None) -> list[np.ndarray]:

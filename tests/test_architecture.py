@@ -70,6 +70,9 @@ def test_importing_the_package_registers_without_loading_frameworks_until_used()
 @pytest.mark.parametrize("path", sorted(CORE.glob("*.py")), ids=lambda p: p.stem)
 def test_core_module_imports_only_core_numpy_scipy_and_stdlib(path):
     allowed_third_party = {"numpy", "scipy", "tomli"}
+    if path.name == "kernels.py":
+        # numba compiles numpy code there, each kernel beside its numpy twin (tests/test_kernels.py)
+        allowed_third_party.add("numba")
     for name in _imports(path):
         top = name.split(".")[0]
         assert top not in FORBIDDEN, f"{path.name} imports {name}"

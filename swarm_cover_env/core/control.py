@@ -17,7 +17,7 @@ agents with ``p <= eps`` or ``|cos φ| <= eps`` are flagged and get u = 0, or a
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -32,6 +32,7 @@ from swarm_cover_env.core.dynamics import (
     YAW_RATE,
     QuadParams,
 )
+from swarm_cover_env.core.kernels import closed_loop_kernel
 
 __all__ = [
     "Gains",
@@ -209,6 +210,9 @@ def closed_loop_rates(
     SingularControlError
         If ``singular="raise"`` and M1 is singular for some agent.
     """
+    kernel = closed_loop_kernel() if out is not None and x.ndim == 2 else None
+    if kernel is not None:
+        return _closed_loop_compiled(kernel, x, desired, gains, params, singular, eps, out)
     sin, cos = np.sin(x[6:9]), np.cos(x[6:9])
     sphi, stheta, spsi = sin[0], sin[1], sin[2]
     cphi, ctheta, cpsi = cos[0], cos[1], cos[2]
@@ -295,6 +299,48 @@ def closed_loop_rates(
         if u is None:
             u = out[[13, 9, 10, 11]]
     return u, bad, saturated, out
+
+
+def _closed_loop_compiled(
+    kernel: Any,
+    x: np.ndarray,
+    desired: np.ndarray,
+    gains: Gains,
+    params: QuadParams,
+    singular: Literal["raise", "flag"],
+    eps: float,
+    out: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """:func:`closed_loop_rates` on the compiled kernel (``(14, K)`` states, ``out`` given)."""
+    count = x.shape[1]
+    bad = np.empty(count, dtype=bool)
+    saturated = np.empty(count, dtype=bool)
+    limits = np.array(
+        [
+            np.inf if params.max_thrust_snap is None else params.max_thrust_snap,
+            np.inf if params.max_angular_accel is None else params.max_angular_accel,
+        ]
+    )
+    kernel(
+        np.asarray(x, dtype=np.float64),
+        np.asarray(desired, dtype=np.float64),
+        gains.k1,
+        gains.k2,
+        gains.k3,
+        gains.k4,
+        gains.k5,
+        gains.k6,
+        params.g,
+        params.thrust_scale,
+        eps,
+        limits,
+        out,
+        bad,
+        saturated,
+    )
+    if singular == "raise" and bad.any():
+        raise SingularControlError(np.flatnonzero(bad))
+    return out[[13, 9, 10, 11]], bad, saturated if params.has_limits else None, out
 
 
 def control_input(

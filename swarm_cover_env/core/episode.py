@@ -292,9 +292,20 @@ class Episode:
 
     def roles(self) -> np.ndarray:
         """``(B, N)`` int8 roles now: the networks' roles, active faulty agents uncooperative."""
-        roles = np.stack([net.graph.roles for net in self.networks])
+        networks = self.networks
+        cached = getattr(self, "_network_roles", None)
+        if (
+            cached is None
+            or len(cached[0]) != len(networks)
+            or any(a is not b for a, b in zip(cached[0], networks, strict=True))
+        ):
+            # the graphs' roles change only when a network is replaced (re-planning)
+            cached = (list(networks), np.stack([net.graph.roles for net in networks]))
+            self._network_roles = cached
+        roles = cached[1].copy()
         for k, sched in enumerate(self.schedules):
-            roles[k, sched.agents[sched.active]] = Role.UNCOOPERATIVE
+            if len(sched.agents):
+                roles[k, sched.agents[sched.active]] = Role.UNCOOPERATIVE
         return roles
 
     def active_faulty(self, k: int = 0) -> np.ndarray:

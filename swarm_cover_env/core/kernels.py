@@ -1,0 +1,651 @@
+"""Compiled kernels for the hot loops, each with the numpy code it replaces kept as the reference.
+
+Two loops dominate a step: the closed-loop rates of every agent at every RK4 stage (about 150
+numpy calls per stage, which at N = 100 cost far more than the arithmetic), and the exact
+nearest-agent search behind the Lloyd coverage cost. Here each is one pass in numba over the
+agents (and samples), written in the same operation order as its numpy twin, so the two agree to
+rounding (the tests hold them equal to 1e-12).
+
+The backend is chosen once per process, from the environment variable ``SWARM_COVER_KERNELS``
+(``numba``, ``numpy``, or ``auto``, the default: numba when it imports); :func:`use_backend`
+switches it in a ``with`` block (the tests run both paths through it). Without numba
+everything runs on the numpy paths, with identical results to rounding.
+
+Compiled functions are cached on disk (numba's ``cache=True``), so a process pays the
+compilation (a few seconds) only once per machine and numba version.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "BACKENDS",
+    "backend",
+    "closed_loop_kernel",
+    "nearest_two_kernel",
+    "numba_available",
+    "sample_tiles",
+    "use_backend",
+]
+
+BACKENDS = ("auto", "numba", "numpy")
+ENV_VAR = "SWARM_COVER_KERNELS"
+
+try:  # numba is a normal dependency; the numpy paths keep the package usable without it
+    import numba
+
+    _HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    numba = None
+    _HAVE_NUMBA = False
+
+
+def numba_available() -> bool:
+    """Whether numba imports in this process."""
+    return _HAVE_NUMBA
+
+
+def _resolve(name: str) -> str:
+    if name not in BACKENDS:
+        raise ValueError(f"{ENV_VAR} must be one of {', '.join(BACKENDS)}, got {name!r}")
+    if name == "auto":
+        return "numba" if _HAVE_NUMBA else "numpy"
+    if name == "numba" and not _HAVE_NUMBA:
+        raise ValueError(f"{ENV_VAR}=numba but numba does not import; pip install numba")
+    return name
+
+
+_backend = _resolve(os.environ.get(ENV_VAR, "auto").strip().lower() or "auto")
+
+
+def backend() -> str:
+    """The active backend, ``"numba"`` or ``"numpy"``."""
+    return _backend
+
+
+@contextmanager
+def use_backend(name: str) -> Iterator[str]:
+    """Run a block with the kernels of ``name`` (``auto``, ``numba`` or ``numpy``).
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not a backend, or is ``numba`` where numba does not import.
+    """
+    global _backend
+    previous, _backend = _backend, _resolve(name)
+    try:
+        yield _backend
+    finally:
+        _backend = previous
+
+
+def _jit(func: Any) -> Any:
+    if not _HAVE_NUMBA:
+        return None
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+
+
+# Closed-loop rates ------------------------------------------------------------------------------
+def _closed_loop_rates(
+    x: np.ndarray,
+    desired: np.ndarray,
+    k1: float,
+    k2: float,
+    k3: float,
+    k4: float,
+    k5: float,
+    k6: float,
+    g: float,
+    scale: float,
+    eps: float,
+    limits: np.ndarray,
+    out: np.ndarray,
+    bad: np.ndarray,
+    saturated: np.ndarray,
+) -> None:
+    # Mirrors control.closed_loop_rates term by term (same grouping of every product and sum)
+    # so that both give the same rates to rounding; see that function for the derivation.
+    n = x.shape[1]
+    for i in range(n):
+        phi, theta, psi = x[6, i], x[7, i], x[8, i]
+        sphi, stheta, spsi = np.sin(phi), np.sin(theta), np.sin(psi)
+        cphi, ctheta, cpsi = np.cos(phi), np.cos(theta), np.cos(psi)
+        phid, thetad, psid = x[9, i], x[10, i], x[11, i]
+        p = x[12, i] * scale if scale != 1.0 else x[12, i]
+        pd = x[13, i] * scale if scale != 1.0 else x[13, i]
+        bx, by, bz = stheta * cphi, -sphi, ctheta * cphi
+        wx, wz = ctheta * phid, psid - stheta * phid
+        cx = thetad * bz - wz * by
+        cy = wz * bx - wx * bz
+        cz = wx * by - thetad * bx
+        e0 = (desired[0, i] - x[0, i]) * k4 - k3 * x[3, i]
+        e1 = (desired[1, i] - x[1, i]) * k4 - k3 * x[4, i]
+        e2 = (desired[2, i] - x[2, i]) * k4 - k3 * x[5, i]
+        ex = cpsi * e0 + spsi * e1
+        ey = cpsi * e1 - spsi * e0
+        alpha = k2 * p + k1 * pd
+        gamma = k1 * p + 2.0 * pd
+        u4 = -k5 * psid - k6 * x[8, i]
+        ptd = phid * thetad
+        qx = -stheta * ptd - thetad * psid
+        qy = ctheta * phid * psid
+        qz = -ctheta * ptd
+        qzu = qz + u4
+        hx = qy * bz - qzu * by + thetad * cz - wz * cy
+        hy = qzu * bx - qx * bz + wz * cx - wx * cz
+        hz = qx * by - qy * bx + wx * cy - thetad * cx
+        c_x = ex - alpha * bx - gamma * cx - p * hx
+        c_y = ey - alpha * by - gamma * cy - p * hy
+        c_z = e2 + g * k2 - alpha * bz - gamma * cz - p * hz
+        is_bad = (p <= eps) or (abs(cphi) <= eps)
+        bad[i] = is_bad
+        if is_bad:
+            u1 = u2 = u3 = u4 = 0.0
+        else:
+            u1 = bx * c_x + by * c_y + bz * c_z
+            if scale != 1.0:
+                u1 /= scale
+            u2 = -sphi * (stheta * c_x + ctheta * c_z)
+            u2 -= cphi * c_y
+            u2 /= p
+            u3 = ctheta * c_x - stheta * c_z
+            u3 /= p * cphi
+        clipped = False
+        lim = limits[0]
+        if u1 > lim or u1 < -lim:
+            u1 = min(max(u1, -lim), lim)
+            clipped = True
+        lim = limits[1]
+        if u2 > lim or u2 < -lim:
+            u2 = min(max(u2, -lim), lim)
+            clipped = True
+        if u3 > lim or u3 < -lim:
+            u3 = min(max(u3, -lim), lim)
+            clipped = True
+        if u4 > lim or u4 < -lim:
+            u4 = min(max(u4, -lim), lim)
+            clipped = True
+        saturated[i] = clipped
+        out[0, i] = x[3, i]
+        out[1, i] = x[4, i]
+        out[2, i] = x[5, i]
+        pbx, pby = p * bx, p * by
+        out[3, i] = cpsi * pbx - spsi * pby
+        out[4, i] = spsi * pbx + cpsi * pby
+        out[5, i] = p * bz - g
+        out[6, i] = x[9, i]
+        out[7, i] = x[10, i]
+        out[8, i] = x[11, i]
+        out[9, i] = u2
+        out[10, i] = u3
+        out[11, i] = u4
+        out[12, i] = x[13, i]
+        out[13, i] = u1
+
+
+_closed_loop_compiled = _jit(_closed_loop_rates)
+
+
+def closed_loop_kernel() -> Any:
+    """The compiled closed-loop rates, or None on the numpy backend.
+
+    Signature ``(x (14, K), desired (3, K), k1..k6, g, thrust_scale, eps, limits (2,),
+    out (14, K), bad (K,) bool, saturated (K,) bool) -> None``; ``limits`` holds the bounds on
+    ``|u1|`` and on ``|u2|, |u3|, |u4|`` (inf for none). Used by
+    :func:`swarm_cover_env.core.control.closed_loop_rates`.
+    """
+    return _closed_loop_compiled if _backend == "numba" else None
+
+
+# Nearest agents of each sample -------------------------------------------------------------------
+TILE_SAMPLES = 64  # samples per tile of the nearest-agent search (measured fastest at N ~ 100)
+
+
+def sample_tiles(
+    points: np.ndarray, starts: np.ndarray, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Tiles of the samples for :func:`nearest_two_kernel`: nearby samples of one swarm.
+
+    Each swarm's samples are binned on a grid whose cells hold about ``TILE_SAMPLES`` samples.
+
+    Parameters
+    ----------
+    points
+        ``(M, n)`` samples, swarm after swarm.
+    starts, counts
+        ``(B,)`` first row and number of rows of each swarm.
+
+    Returns
+    -------
+    coords
+        ``(3, M)`` the samples' coordinates in tile order (z = 0 for planar samples).
+    tile_start
+        ``(T + 1,)`` offsets into ``members``.
+    members
+        ``(M,)`` sample rows, tile after tile.
+    lower, upper
+        ``(T, 3)`` bounding box of each tile's samples (m; z = 0 for planar samples).
+    swarm
+        ``(T,)`` the swarm of each tile.
+    """
+    dim = points.shape[1]
+    bounds, member_rows, lows, highs, swarms = [0], [], [], [], []
+    for b, (first, count) in enumerate(zip(starts, counts, strict=True)):
+        rows = np.arange(first, first + count)
+        pts = points[rows]
+        low, high = pts.min(axis=0), pts.max(axis=0)
+        span = np.maximum(high - low, 1e-9)
+        cells = max(1.0, count / TILE_SAMPLES)
+        side = float(np.prod(span)) ** (1.0 / dim) / cells ** (1.0 / dim)
+        shape = np.maximum(1, np.ceil(span / side)).astype(np.int64)
+        cell = np.minimum(((pts - low) / side).astype(np.int64), shape - 1)
+        key = np.ravel_multi_index(tuple(cell.T), tuple(shape))
+        order = np.argsort(key, kind="stable")
+        key, rows, pts = key[order], rows[order], pts[order]
+        cuts = np.flatnonzero(np.diff(key)) + 1
+        for part_rows, part in zip(np.split(rows, cuts), np.split(pts, cuts), strict=True):
+            member_rows.append(part_rows)
+            lows.append(part.min(axis=0))
+            highs.append(part.max(axis=0))
+            swarms.append(b)
+            bounds.append(bounds[-1] + len(part_rows))
+    members = np.concatenate(member_rows).astype(np.int64)
+    coords = np.zeros((3, len(points)))  # planar samples get z = 0 (adding 0.0 is exact)
+    coords[:dim] = points[members].T
+    lower = np.zeros((len(swarms), 3))
+    upper = np.zeros((len(swarms), 3))
+    lower[:, :dim], upper[:, :dim] = lows, highs
+    return (
+        coords,
+        np.array(bounds, dtype=np.int64),
+        members,
+        lower,
+        upper,
+        np.array(swarms, dtype=np.int64),
+    )
+
+
+def _box_bounds(
+    low: float, high: float, a: float, lower: float, upper: float
+) -> tuple[float, float]:
+    below, above = low - a, a - high
+    gap = below if below > above else above
+    gap = gap if gap > 0.0 else 0.0
+    below, above = abs(below), abs(above)
+    reach = below if below > above else above
+    return lower + gap * gap, upper + reach * reach
+
+
+def _nearest_two(
+    coords: np.ndarray,
+    tile_start: np.ndarray,
+    members: np.ndarray,
+    tile_lower: np.ndarray,
+    tile_upper: np.ndarray,
+    tile_swarm: np.ndarray,
+    agents: np.ndarray,
+    alive: np.ndarray,
+    need_second: bool,
+    best_d2: np.ndarray,
+    second_d2: np.ndarray,
+    nearest: np.ndarray,
+) -> None:
+    # Per tile, every live agent gets a lower and an upper bound on its distance to any sample
+    # in the tile's box. No sample can have as nearest (second-nearest) an agent whose lower
+    # bound exceeds the smallest (second-smallest) upper bound, so only the agents under it are
+    # searched, in index order: exact, with the lowest index winning a tie. Planar missions
+    # run with a zero third coordinate (adding 0.0 is exact) so that no loop runs over the
+    # dimension; the candidate loop is outside the sample loop, whose element-wise selects
+    # over a tile's contiguous samples vectorize.
+    _, n_agents, dim = agents.shape
+    ax, ay, az = np.empty(n_agents), np.empty(n_agents), np.zeros(n_agents)
+    lower = np.empty(n_agents)
+    candidates = np.empty(n_agents, dtype=np.int64)
+    size = 0
+    for t in range(len(tile_swarm)):
+        size = max(size, tile_start[t + 1] - tile_start[t])
+    d1 = np.empty(size)
+    d2 = np.empty(size)
+    who = np.empty(size, dtype=np.int64)
+    current = -1
+    for t in range(len(tile_swarm)):
+        b = tile_swarm[t]
+        if b != current:
+            current = b
+            for j in range(n_agents):
+                ax[j], ay[j] = agents[b, j, 0], agents[b, j, 1]
+                if dim == 3:
+                    az[j] = agents[b, j, 2]
+        lx, ly, lz = tile_lower[t, 0], tile_lower[t, 1], tile_lower[t, 2]
+        hx, hy, hz = tile_upper[t, 0], tile_upper[t, 1], tile_upper[t, 2]
+        u1, u2 = np.inf, np.inf
+        for j in range(n_agents):
+            lo, hi = _box_bounds(lx, hx, ax[j], 0.0, 0.0)
+            lo, hi = _box_bounds(ly, hy, ay[j], lo, hi)
+            lo, hi = _box_bounds(lz, hz, az[j], lo, hi)
+            lower[j] = lo
+            value = hi if alive[b, j] else np.inf
+            above = value if value > u1 else u1
+            u2 = above if above < u2 else u2
+            u1 = value if value < u1 else u1
+        threshold = u2 if need_second else u1
+        k = 0
+        for j in range(n_agents):
+            candidates[k] = j
+            k += alive[b, j] & (lower[j] <= threshold)
+        first, count = tile_start[t], tile_start[t + 1] - tile_start[t]
+        px = coords[0, first : first + count]
+        py = coords[1, first : first + count]
+        pz = coords[2, first : first + count]
+        d1[:count] = np.inf
+        d2[:count] = np.inf
+        who[:count] = -1
+        for r in range(k):
+            j = candidates[r]
+            qx, qy, qz = ax[j], ay[j], az[j]
+            for q in range(count):
+                dx, dy, dz = px[q] - qx, py[q] - qy, pz[q] - qz
+                s = dx * dx + dy * dy + dz * dz
+                old = d1[q]
+                closer = s < old
+                above = s if s > old else old
+                d2[q] = above if above < d2[q] else d2[q]
+                who[q] = j if closer else who[q]
+                d1[q] = s if closer else old
+        for q in range(count):
+            m = members[first + q]
+            best_d2[m], second_d2[m], nearest[m] = d1[q], d2[q], who[q]
+
+
+if _HAVE_NUMBA:
+    _box_bounds = numba.njit(cache=True, inline="always")(_box_bounds)
+_nearest_two_compiled = _jit(_nearest_two)
+
+
+def nearest_two_kernel() -> Any:
+    """The compiled two-nearest-agents search, or None on the numpy backend.
+
+    Signature ``(coords, tile_start, members, tile_lower, tile_upper, tile_swarm`` (the tiles of
+    :func:`sample_tiles`) ``, agents (B, N, n), alive (B, N), need_second, best_d2 (M,),
+    second_d2 (M,), nearest (M,) int64) -> None``: for each sample, the squared distance to its
+    nearest live agent of its swarm (inf where none) and that agent's index within the swarm
+    (-1 where none; the lowest index among equal distances), and, when ``need_second``, the
+    squared distance to the second-nearest (inf where there is none; without ``need_second``
+    only an upper bound).
+    """
+    return _nearest_two_compiled if _backend == "numba" else None
+
+
+# Neighbours of each agent -----------------------------------------------------------------------
+BRUTE_FORCE_AGENTS = 512  # up to this N, all pairs in one compiled pass beat a k-d tree query
+
+
+def _neighbours(
+    agents: np.ndarray,
+    alive: np.ndarray,
+    k: int,
+    close_distances: np.ndarray,
+    dist: np.ndarray,
+    who: np.ndarray,
+    close: np.ndarray,
+) -> None:
+    # Per live agent, the squared distances to its whole swarm in one branch-free loop (it
+    # vectorizes; lost agents and itself at inf), then the close counts and a k-best selection
+    # in index order. The insertion shifts only past strictly larger values, so equal
+    # distances stay in index order (the tie rule of StepFrame.neighbours_k); the square root
+    # is taken of the k kept. Planar missions use a zero third coordinate (adding 0.0 is
+    # exact).
+    n_swarms, n_agents, dim = agents.shape
+    limits = close_distances * close_distances
+    n_limits = len(limits)
+    ax, ay, az = np.empty(n_agents), np.empty(n_agents), np.zeros(n_agents)
+    barrier = np.empty(n_agents)  # 0 for live agents, inf for lost ones
+    squared = np.empty(n_agents)
+    best = np.empty(max(k, 1))
+    best_who = np.empty(max(k, 1), dtype=np.int64)
+    for b in range(n_swarms):
+        base = b * n_agents
+        for i in range(n_agents):
+            ax[i], ay[i] = agents[b, i, 0], agents[b, i, 1]
+            if dim == 3:
+                az[i] = agents[b, i, 2]
+            barrier[i] = 0.0 if alive[b, i] else np.inf
+        for i in range(n_agents):
+            row = base + i
+            for d in range(n_limits):
+                close[d, row] = 0.0
+            if not alive[b, i]:
+                for slot in range(k):
+                    dist[row, slot] = np.inf
+                    who[row, slot] = -1
+                continue
+            xi, yi, zi = ax[i], ay[i], az[i]
+            for j in range(n_agents):
+                dx, dy, dz = ax[j] - xi, ay[j] - yi, az[j] - zi
+                squared[j] = dx * dx + dy * dy + dz * dz + barrier[j]
+            squared[i] = np.inf
+            for d in range(n_limits):
+                limit, total = limits[d], 0.0
+                for j in range(n_agents):
+                    total += 1.0 if squared[j] <= limit else 0.0
+                close[d, row] = total
+            if k == 0:
+                continue
+            for slot in range(k):
+                best[slot] = np.inf
+                best_who[slot] = -1
+            kth = np.inf
+            for j in range(n_agents):
+                value = squared[j]
+                if value < kth:
+                    slot = k - 1
+                    while slot > 0 and best[slot - 1] > value:
+                        best[slot] = best[slot - 1]
+                        best_who[slot] = best_who[slot - 1]
+                        slot -= 1
+                    best[slot] = value
+                    best_who[slot] = base + j
+                    kth = best[k - 1]
+            for slot in range(k):
+                dist[row, slot] = np.sqrt(best[slot])
+                who[row, slot] = best_who[slot] if best[slot] < np.inf else -1
+
+
+_neighbours_compiled = _jit(_neighbours)
+
+
+def neighbours_kernel(n_agents: int) -> Any:
+    """The compiled all-pairs neighbour pass for swarms of ``n_agents``, or None.
+
+    None on the numpy backend and above :data:`BRUTE_FORCE_AGENTS` agents (a k-d tree is faster
+    there). Signature ``(agents (B, N, n), alive (B, N), k, close_distances (D,), dist (B·N, k),
+    who (B·N, k) int64, close (D, B·N)) -> None``: each live agent's k nearest other live agents
+    of its swarm, by squared distance and then index (distances in m, inf where fewer exist;
+    flat indices ``b·N + j``, -1 there), and for each distance the number of them within it
+    (inclusive). Rows of lost agents are inf, -1 and 0.
+    """
+    if _backend != "numba" or n_agents > BRUTE_FORCE_AGENTS:
+        return None
+    return _neighbours_compiled
+
+
+# Observations -----------------------------------------------------------------------------------
+def _observe(
+    state: np.ndarray,
+    dim: int,
+    thrust_scale: float,
+    g: float,
+    mentors: np.ndarray,
+    neighbours: np.ndarray,
+    count: np.ndarray,
+    moment: np.ndarray,
+    roles: np.ndarray,
+    alive: np.ndarray,
+    center: np.ndarray,
+    scales: np.ndarray,
+    radius: float,
+    max_count: np.ndarray,
+    tau: float,
+    beta: np.ndarray,
+    n_roles: int,
+    bound: float,
+    out: np.ndarray,
+) -> None:
+    # Mirrors Observer.observe feature by feature, every value formed by the same operations
+    # in the same order (see that method for what each block means); the layout is the
+    # Observer's. ``scales`` holds per swarm L and the velocity, acceleration and jerk scales.
+    n_swarms, n_agents, _ = state.shape
+    n_mentors = mentors.shape[2]
+    k = neighbours.shape[2]
+    chain = np.empty((n_agents, 4, 3))
+    for b in range(n_swarms):
+        scale, vel_scale, acc_scale, jerk_scale = (
+            scales[b, 0],
+            scales[b, 1],
+            scales[b, 2],
+            scales[b, 3],
+        )
+        for i in range(n_agents):
+            x = state[b, i]
+            sphi, stheta, spsi = np.sin(x[6]), np.sin(x[7]), np.sin(x[8])
+            cphi, ctheta, cpsi = np.cos(x[6]), np.cos(x[7]), np.cos(x[8])
+            p = x[12] * thrust_scale
+            pd = x[13] * thrust_scale
+            bx, by, bz = stheta * cphi, -sphi, ctheta * cphi
+            wx, wy, wz = ctheta * x[9], x[10], x[11] - stheta * x[9]
+            cx = wy * bz - wz * by
+            cy = wz * bx - wx * bz
+            cz = wx * by - wy * bx
+            for c in range(3):
+                chain[i, 0, c] = x[c]
+                chain[i, 1, c] = x[3 + c]
+            ux, uy = p * bx, p * by
+            chain[i, 2, 0] = cpsi * ux - spsi * uy
+            chain[i, 2, 1] = spsi * ux + cpsi * uy
+            chain[i, 2, 2] = p * bz - g
+            ux, uy = pd * bx + p * cx, pd * by + p * cy
+            chain[i, 3, 0] = cpsi * ux - spsi * uy
+            chain[i, 3, 1] = spsi * ux + cpsi * uy
+            chain[i, 3, 2] = pd * bz + p * cz
+        for i in range(n_agents):
+            row = out[b, i]
+            if not alive[b, i]:
+                row[:] = 0.0
+                continue
+            for c in range(dim):
+                row[c] = (chain[i, 0, c] - center[b, c]) / scale
+                row[c + dim] = chain[i, 1, c] / vel_scale
+                row[c + 2 * dim] = chain[i, 2, c] / acc_scale
+                row[c + 3 * dim] = chain[i, 3, c] / jerk_scale
+            f = 4 * dim
+            has = mentors[b, i, 0] >= 0
+            for q in range(n_mentors):
+                j = mentors[b, i, q]
+                j = j if j >= 0 else i
+                for c in range(dim):
+                    row[f] = (chain[j, 0, c] - chain[i, 0, c]) / scale if has else 0.0
+                    f += 1
+            row[f] = 1.0 if has else 0.0
+            f += 1
+            for q in range(k):
+                flat = neighbours[b, i, q]
+                found = 1.0 if flat >= 0 else 0.0
+                # a missing neighbour reads agent 0 of swarm 0 times zero, as the numpy path
+                mate_b, mate_j = (b, flat - b * n_agents) if flat >= 0 else (0, 0)
+                for c in range(dim):
+                    rel = (state[mate_b, mate_j, c] - chain[i, 0, c]) / scale
+                    row[f + c] = rel * found
+                    rel = (state[mate_b, mate_j, 3 + c] - chain[i, 1, c]) / vel_scale
+                    row[f + dim + c] = rel * found
+                f += 2 * dim
+            sensed = count[b, i] > 1e-9
+            weight = max(count[b, i], 1e-9)
+            for c in range(dim):
+                centroid = moment[b, i, c] / weight if sensed else chain[i, 0, c]
+                row[f] = (centroid - chain[i, 0, c]) / radius
+                f += 1
+            row[f] = count[b, i] / max_count[b]
+            row[f + 1] = tau
+            row[f + 2] = beta[b]
+            f += 3
+            for q in range(n_roles):
+                row[f + q] = 1.0 if roles[b, i] == q else 0.0
+            f += n_roles
+            for c in range(f):
+                value = row[c]
+                row[c] = bound if value > bound else (-bound if value < -bound else value)
+
+
+_observe_compiled = _jit(_observe)
+
+
+def observe_kernel() -> Any:
+    """The compiled observation builder, or None on the numpy backend.
+
+    Used by :meth:`swarm_cover_env.observations.Observer.observe`, which documents the
+    features; it writes every feature but the optional reference block into ``out (B, N, D)``
+    (float64; the caller casts), clipped to ``±bound``, rows of lost agents zero.
+    """
+    return _observe_compiled if _backend == "numba" else None
+
+
+# Sensing field ----------------------------------------------------------------------------------
+def _field_read(
+    positions: np.ndarray,
+    origin: np.ndarray,
+    shape: np.ndarray,
+    strides: np.ndarray,
+    offset: np.ndarray,
+    spacing: float,
+    corners: np.ndarray,
+    node_count: np.ndarray,
+    node_moment: np.ndarray,
+    count: np.ndarray,
+    moment: np.ndarray,
+) -> None:
+    # Mirrors SensingField.read (multilinear interpolation), corner by corner in its order.
+    n_swarms, n_agents, dim = positions.shape
+    cell = np.empty(dim, dtype=np.int64)
+    frac = np.empty(dim)
+    for b in range(n_swarms):
+        for i in range(n_agents):
+            for d in range(dim):
+                u = (positions[b, i, d] - origin[b, d]) / spacing
+                top = shape[b, d] - 1
+                u = min(max(u, 0.0), float(top))
+                c = min(np.floor(u), float(top - 1))
+                cell[d] = int(c)
+                frac[d] = u - c
+            total = 0.0
+            for d in range(dim):
+                moment[b, i, d] = 0.0
+            for q in range(corners.shape[0]):
+                weight = frac[0] if corners[q, 0] else 1.0 - frac[0]
+                node = (cell[0] + corners[q, 0]) * strides[b, 0]
+                for d in range(1, dim):
+                    weight *= frac[d] if corners[q, d] else 1.0 - frac[d]
+                    node += (cell[d] + corners[q, d]) * strides[b, d]
+                node += offset[b]
+                total += weight * node_count[node]
+                for d in range(dim):
+                    moment[b, i, d] += weight * node_moment[node, d]
+            count[b, i] = total
+
+
+_field_read_compiled = _jit(_field_read)
+
+
+def field_read_kernel() -> Any:
+    """The compiled sensing-field interpolation, or None on the numpy backend.
+
+    Used by :meth:`swarm_cover_env.observations.SensingField.read` (same arguments as its
+    attributes; writes ``count (B, N)`` and ``moment (B, N, n)``).
+    """
+    return _field_read_compiled if _backend == "numba" else None

@@ -1,0 +1,240 @@
+"""Compiled kernels: each equals the numpy code it replaces, and both equal brute force."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarm_cover_env.batch import SwarmCoverBatchEnv
+from swarm_cover_env.config import ObservationConfig, RewardConfig
+from swarm_cover_env.core import kernels
+from swarm_cover_env.core.control import Gains, closed_loop_rates
+from swarm_cover_env.core.dynamics import QuadParams
+from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
+
+pytestmark = pytest.mark.skipif(not kernels.numba_available(), reason="numba is not installed")
+
+TOLERANCE = 1e-12
+
+
+def _random_states(rng: np.random.Generator, count: int) -> np.ndarray:
+    x = np.empty((14, count))
+    x[0:6] = rng.normal(0, 10, (6, count))
+    x[6:8] = rng.uniform(-1.2, 1.2, (2, count))
+    x[8] = rng.uniform(-np.pi, np.pi, count)
+    x[9:12] = rng.normal(0, 2, (3, count))
+    x[12] = rng.uniform(0.5, 20, count)
+    x[13] = rng.normal(0, 3, count)
+    return x
+
+
+@pytest.mark.parametrize(
+    "params",
+    [QuadParams(), QuadParams(mass=1.3), QuadParams(max_thrust_snap=50.0, max_angular_accel=4.0)],
+    ids=["specific-thrust", "mass", "limits"],
+)
+def test_closed_loop_kernel_equals_numpy(params):
+    rng = np.random.default_rng(3)
+    x = _random_states(rng, 500)
+    x[12, :5] = 0.0  # singular thrust
+    x[6, 5:8] = np.pi / 2  # singular roll
+    desired = rng.normal(0, 20, (3, 500))
+    gains = Gains.from_poles(1.7, 2.3)
+    results = {}
+    for name in ("numpy", "numba"):
+        with kernels.use_backend(name):
+            out = np.empty((14, 500))
+            u, bad, saturated, _ = closed_loop_rates(
+                x.copy(), desired, gains, params, singular="flag", out=out
+            )
+            results[name] = (u, bad, saturated, out)
+    (u0, bad0, sat0, out0), (u1, bad1, sat1, out1) = results["numpy"], results["numba"]
+    np.testing.assert_array_equal(bad0, bad1)
+    assert bad0[:8].all()
+    np.testing.assert_allclose(out1, out0, rtol=TOLERANCE, atol=TOLERANCE)
+    np.testing.assert_allclose(u1, u0, rtol=TOLERANCE, atol=TOLERANCE)
+    if params.has_limits:
+        np.testing.assert_array_equal(sat0, sat1)
+        assert sat0.any()
+    else:
+        assert sat0 is None and sat1 is None
+
+
+def test_closed_loop_kernel_raises_on_singular_agents_like_numpy():
+    x = _random_states(np.random.default_rng(0), 10)
+    x[12, 4] = 0.0
+    for name in ("numpy", "numba"):
+        with kernels.use_backend(name), pytest.raises(RuntimeError, match=r"indices \[4\]"):
+            closed_loop_rates(x, np.zeros((3, 10)), Gains.from_poles(), QuadParams(), out=x * 0)
+
+
+def _brute_two(points, swarm, agents, alive):
+    d = ((points[:, None, :] - agents[swarm]) ** 2).sum(-1)
+    d = np.where(alive[swarm], d, np.inf)
+    d = np.concatenate([d, np.full((len(d), 1), np.inf)], axis=1)  # a second even for N = 1
+    order = np.argsort(d, axis=1, kind="stable")
+    best = np.take_along_axis(d, order[:, :2], axis=1)
+    who = np.where(np.isfinite(best[:, 0]), order[:, 0], -1)
+    return best[:, 0], best[:, 1], who
+
+
+@settings(max_examples=60)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.sampled_from([2, 3]),
+    n_swarms=st.integers(1, 4),
+    n_agents=st.integers(1, 40),
+    lattice=st.booleans(),
+)
+def test_nearest_two_equals_brute_force(seed, dim, n_swarms, n_agents, lattice):
+    rng = np.random.default_rng(seed)
+    if lattice:  # exact ties everywhere: agents and samples on one integer grid
+        agents = rng.integers(-4, 5, (n_swarms, n_agents, dim)).astype(float)
+        per = [rng.integers(-6, 7, (int(rng.integers(1, 300)), dim)).astype(float)]
+        per += [per[0]] * (n_swarms - 1)
+    else:
+        agents = rng.normal(0, 10, (n_swarms, n_agents, dim))
+        per = [rng.uniform(-15, 15, (int(rng.integers(1, 300)), dim)) for _ in range(n_swarms)]
+    alive = rng.random((n_swarms, n_agents)) > 0.3
+    targets = TargetSet(per)
+    m = len(targets.points)
+    best, second = np.empty(m), np.empty(m)
+    who = np.empty(m, dtype=np.int64)
+    with kernels.use_backend("numba"):
+        kernels.nearest_two_kernel()(*targets.tiles, agents, alive, True, best, second, who)
+    want_best, want_second, want_who = _brute_two(targets.points, targets.swarm, agents, alive)
+    np.testing.assert_array_equal(best, want_best)
+    np.testing.assert_array_equal(second, want_second)
+    np.testing.assert_array_equal(who, want_who)  # lowest index among equal distances
+
+
+@settings(max_examples=40)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.sampled_from([2, 3]),
+    n_swarms=st.integers(1, 3),
+    n_agents=st.integers(2, 60),
+    k=st.integers(0, 6),
+    lattice=st.booleans(),
+)
+def test_neighbours_kernel_equals_numpy_path(seed, dim, n_swarms, n_agents, k, lattice):
+    rng = np.random.default_rng(seed)
+    pos = np.zeros((n_swarms, n_agents, 3))
+    if lattice:
+        pos[..., :dim] = rng.integers(-3, 4, (n_swarms, n_agents, dim))
+    else:
+        pos[..., :dim] = rng.normal(0, 8, (n_swarms, n_agents, dim))
+    alive = rng.random((n_swarms, n_agents)) > 0.2
+    targets = TargetSet([rng.uniform(-5, 5, (20, dim))] * n_swarms)
+    distances = (0.0, 1.0, 1.5)
+
+    def frame():
+        return StepFrame(
+            pos, alive, dim, [], 0.1, targets, CoverageTracker(targets, n_agents), plan=(k, ())
+        )
+
+    results = {}
+    for name in ("numpy", "numba"):
+        with kernels.use_backend(name):
+            f = frame()
+            results[name] = (
+                f.neighbours_k(k) if k else None,
+                [f.close_counts(d) for d in distances],
+                f.min_separation,
+            )
+    (nb0, close0, sep0), (nb1, close1, sep1) = results["numpy"], results["numba"]
+    if k:
+        np.testing.assert_array_equal(nb1[1], nb0[1])
+        np.testing.assert_allclose(nb1[0], nb0[0], rtol=TOLERANCE, atol=0)
+    for c0, c1 in zip(close0, close1, strict=True):
+        np.testing.assert_array_equal(c1, c0)
+    np.testing.assert_allclose(sep1, sep0, rtol=TOLERANCE, atol=0)
+
+
+def test_neighbours_above_the_brute_force_size_use_the_tree():
+    assert kernels.neighbours_kernel(kernels.BRUTE_FORCE_AGENTS + 1) is None
+    with kernels.use_backend("numba"):
+        assert kernels.neighbours_kernel(kernels.BRUTE_FORCE_AGENTS) is not None
+    with kernels.use_backend("numpy"):
+        assert kernels.neighbours_kernel(10) is None
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        {"scenario": "small", "faults": ("crash:2@0.5", "drift:2@0.3"), "mission_time": 3.0},
+        {"scenario": "paper-s1", "reward": RewardConfig(coverage_credit=5.0)},
+        {"scenario": "paper-3d", "observation": ObservationConfig(reference=True)},
+        {"scenario": "irregular-u"},
+    ],
+    ids=["faults", "credit", "3d-reference", "irregular"],
+)
+def test_episodes_equal_on_both_backends(fields):
+    """Observations, rewards, terminations and costs of whole batched episodes."""
+    results = {}
+    for name in ("numpy", "numba"):
+        with kernels.use_backend(name):
+            env = SwarmCoverBatchEnv(4, **fields)
+            obs, _ = env.reset(seed=11)
+            rng = np.random.default_rng(5)
+            rows = [(obs, None, None, env.batch.coverage_costs())]
+            for _ in range(25):
+                obs, rew, term, _, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
+                rows.append((obs, rew, term, env.batch.coverage_costs()))
+            results[name] = rows
+    for row0, row1 in zip(results["numpy"], results["numba"], strict=True):
+        np.testing.assert_array_equal(row1[0], row0[0])
+        if row0[1] is not None:
+            np.testing.assert_allclose(row1[1], row0[1], rtol=0, atol=TOLERANCE)
+            np.testing.assert_array_equal(row1[2], row0[2])
+        np.testing.assert_allclose(row1[3], row0[3], rtol=TOLERANCE, atol=0)
+
+
+def test_backend_switch_restores_and_refuses_unknown_names():
+    before = kernels.backend()
+    with kernels.use_backend("numpy"):
+        assert kernels.backend() == "numpy"
+        assert kernels.closed_loop_kernel() is None
+    assert kernels.backend() == before
+    with (
+        pytest.raises(ValueError, match="must be one of auto, numba, numpy"),
+        kernels.use_backend("fortran"),
+    ):
+        pass
+
+
+def test_environment_variable_selects_the_backend():
+    code = "from swarm_cover_env.core import kernels; print(kernels.backend())"
+    for value, want in (("numpy", "numpy"), ("auto", "numba"), ("NUMBA", "numba")):
+        env = {**os.environ, kernels.ENV_VAR: value}
+        out = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        )
+        assert out.stdout.strip() == want
+    env = {**os.environ, kernels.ENV_VAR: "gpu"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode != 0 and "SWARM_COVER_KERNELS must be one of" in out.stderr
+
+
+def test_package_runs_without_numba():
+    code = (
+        "import sys; sys.modules['numba'] = None\n"  # makes `import numba` raise ImportError
+        "import numpy as np\n"
+        "from swarm_cover_env.core import kernels\n"
+        "from swarm_cover_env.batch import SwarmCoverBatchEnv\n"
+        "assert kernels.backend() == 'numpy' and not kernels.numba_available()\n"
+        "env = SwarmCoverBatchEnv(2, scenario='small'); env.reset(seed=0)\n"
+        "obs, *_ = env.step(np.zeros(env.action_space.shape))\n"
+        "print(obs.shape)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != kernels.ENV_VAR}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip().startswith("(2, 20,")
