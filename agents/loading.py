@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ import numpy as np
 from agents.common import model_env_overrides
 from agents.model_pickles import UnsafeModelError, load_sb3_model
 from baselines.model_files import MAX_MODEL_BYTES, MODEL_KINDS, check_model_file, split_model_name
+from baselines.policies import PerAgentFront
 from swarm_cover_env.results import file_digest
 
 __all__ = [
@@ -59,8 +61,8 @@ def saved_env_config(path: str | Path) -> Any | None:
         raise ValueError(f"its {CONFIG_MEMBER} is not an EnvConfig ({exc})") from None
 
 
-class SB3Policy:
-    """A saved SB3 model as a :class:`baselines.policies.Policy` (shared per-agent policy).
+class SB3Policy(PerAgentFront):
+    """A saved SB3 model as an :class:`baselines.policies.ArrayPolicy` (shared by the agents).
 
     Loaded through the allow-list unless ``trust`` (module docstring).
 
@@ -85,18 +87,20 @@ class SB3Policy:
         self.env_config = saved_env_config(path)
         self.env_overrides = model_env_overrides(self.env_config)
 
-    def reset(self, env: Any, seed: int) -> None:
-        """Remember the env."""
-        self.env = env
+    def reset_batch(self, batch: Any, seeds: Sequence[int]) -> None:
+        """Check the engine's observation and action sizes against the model's spaces."""
+        want = (self.model.observation_space.shape, self.model.action_space.shape)
+        got = ((batch.obs_dim,), (batch.dim,))
+        if got != want:
+            raise ValueError(f"{self.name}: env spaces {got} differ from the model's {want}")
 
-    def act(
-        self, observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]
-    ) -> dict[str, np.ndarray]:
-        """Deterministic actions of the controlled agents; others get zeros (ignored)."""
-        names = list(self.env.agents)
-        batch = np.stack([observations[n] for n in names])
-        actions, _ = self.model.predict(batch, deterministic=True)
-        return {n: np.asarray(a, dtype=np.float32) for n, a in zip(names, actions, strict=True)}
+    def act_batch(self, observations: np.ndarray, infos: dict[str, np.ndarray]) -> np.ndarray:
+        """``(B, N, n)`` deterministic actions (rows of agents not controlled are ignored).
+
+        One prediction per swarm, so that a swarm's actions do not depend on its batch.
+        """
+        blocks = [self.model.predict(block, deterministic=True)[0] for block in observations]
+        return np.asarray(blocks, dtype=np.float32)
 
 
 # --- every policy by name ---------------------------------------------------------------------

@@ -56,6 +56,7 @@ import itertools
 import json
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -63,6 +64,7 @@ from typing import Any
 import numpy as np
 
 from agents.common import RunArgs, check_args_file, check_teacher, write_atomic
+from baselines.policies import PerAgentFront
 from swarm_cover_env.results import file_digest
 
 __all__ = [
@@ -897,8 +899,8 @@ def _compare_with_dnn(policy_path: Path, args: MappoArgs) -> dict[str, Any]:
 # --- the trained policy in the evaluation harness -------------------------------------------
 
 
-class TorchRLPolicy:
-    """A :func:`train_mappo` checkpoint as a :class:`baselines.policies.Policy`.
+class TorchRLPolicy(PerAgentFront):
+    """A :func:`train_mappo` checkpoint as an :class:`baselines.policies.ArrayPolicy`.
 
     The shared actor's mean action is applied to every agent of the env (the env uses the
     controlled ones); ``env_overrides`` carries the EnvConfig the policy was trained with, so
@@ -942,28 +944,28 @@ class TorchRLPolicy:
         self.model_digest = file_digest(path)
         self.env_overrides = model_env_overrides(self.env_config)
 
-    def reset(self, env: Any, seed: int) -> None:
-        """Remember the env and check that its spaces are the policy's."""
-        agent = env.possible_agents[0]
-        got = (env.observation_space(agent).shape[0], env.action_space(agent).shape[0])
+    def reset_batch(self, batch: Any, seeds: Sequence[int]) -> None:
+        """Check that the engine's observation and action sizes are the policy's."""
+        got = (batch.obs_dim, batch.dim)
         if got != (self.dims["obs"], self.dims["act"]):
             raise ValueError(
                 f"{self.name}: env has observation/action sizes {got}, the policy "
                 f"{(self.dims['obs'], self.dims['act'])}"
             )
-        self.env = env
 
-    def act(
-        self, observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]
-    ) -> dict[str, np.ndarray]:
-        """The mean actions, clipped to [-1, 1], of the agents in ``env.agents``."""
+    def act_batch(self, observations: np.ndarray, infos: dict[str, np.ndarray]) -> np.ndarray:
+        """``(B, N, n)`` mean actions, clipped to [-1, 1].
+
+        One forward pass per swarm, so that a swarm's actions do not depend on which others
+        share its batch (float32 matrix products may round differently with the row count).
+        """
         torch = _torch()
-        names = list(self.env.agents)
-        batch = torch.as_tensor(np.stack([observations[n] for n in names]))
         with torch.no_grad():
-            loc, _ = self.actor(batch)
-        actions = loc.clamp(-1.0, 1.0).numpy().astype(np.float32)
-        return dict(zip(names, actions, strict=True))
+            blocks = [
+                self.actor(torch.as_tensor(np.ascontiguousarray(block)))[0].clamp(-1.0, 1.0)
+                for block in observations
+            ]
+        return torch.stack(blocks).numpy().astype(np.float32)
 
 
 # --- command line ---------------------------------------------------------------------------

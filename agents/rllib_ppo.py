@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from agents.common import build_env_config, write_atomic
+from baselines.policies import PerAgentFront
 
 __all__ = ["ENV_NAME", "RLlibPolicy", "build_config", "main", "train_rllib"]
 
@@ -182,8 +184,8 @@ def train_rllib(
     return {"checkpoint": str(checkpoint), "iterations": iterations, "agent_steps": steps}
 
 
-class RLlibPolicy:
-    """An RLlib checkpoint of :func:`train_rllib` as a :class:`baselines.policies.Policy`.
+class RLlibPolicy(PerAgentFront):
+    """An RLlib checkpoint of :func:`train_rllib` as an :class:`baselines.policies.ArrayPolicy`.
 
     The shared RLModule's mean action (deterministic: the mean of its diagonal Gaussian) for
     every agent, clipped to [-1, 1]; ``env_overrides`` carries the EnvConfig it was trained
@@ -222,28 +224,24 @@ class RLlibPolicy:
             raise ValueError(f"its {CONFIG_FILE} is not a readable EnvConfig ({exc})") from None
         self.env_overrides = model_env_overrides(self.env_config)
 
-    def reset(self, env: Any, seed: int) -> None:
-        """Remember the env and check its spaces against the module's."""
-        agent = env.possible_agents[0]
+    def reset_batch(self, batch: Any, seeds: Sequence[int]) -> None:
+        """Check the engine's observation and action sizes against the module's spaces."""
         ours = (self.module.observation_space.shape, self.module.action_space.shape)
-        got = (env.observation_space(agent).shape, env.action_space(agent).shape)
+        got = ((batch.obs_dim,), (batch.dim,))
         if got != ours:
             raise ValueError(f"{self.name}: env spaces {got} differ from the module's {ours}")
-        self.env = env
 
-    def act(
-        self, observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]
-    ) -> dict[str, np.ndarray]:
-        """Mean actions of the agents in ``env.agents``."""
+    def act_batch(self, observations: np.ndarray, infos: dict[str, np.ndarray]) -> np.ndarray:
+        """``(B, N, n)`` mean actions, clipped to [-1, 1], one forward pass per swarm."""
         import torch
 
-        names = list(self.env.agents)
-        obs = torch.as_tensor(np.stack([observations[n] for n in names]))
-        with torch.no_grad():
-            out = self.module.forward_inference({"obs": obs})
         n = self.module.action_space.shape[0]
-        mean = out["action_dist_inputs"][:, :n].clamp(-1.0, 1.0).numpy().astype(np.float32)
-        return dict(zip(names, mean, strict=True))
+        blocks = []
+        with torch.no_grad():
+            for block in observations:
+                out = self.module.forward_inference({"obs": torch.as_tensor(block)})
+                blocks.append(out["action_dist_inputs"][:, :n].clamp(-1.0, 1.0))
+        return torch.stack(blocks).numpy().astype(np.float32)
 
 
 def main(argv: list[str] | None = None) -> int:

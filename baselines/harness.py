@@ -22,9 +22,12 @@ import numpy as np
 from scipy import stats
 from scipy.spatial import cKDTree
 
-from baselines.policies import Policy, make_policy
+from baselines.policies import Policy, is_array_policy, make_policy
+from swarm_cover_env.batch import SwarmBatch, batch_infos
+from swarm_cover_env.config import EnvConfig
 from swarm_cover_env.core import metrics
 from swarm_cover_env.core.faults import parse_fault_spec
+from swarm_cover_env.core.roles import Role
 from swarm_cover_env.env import SwarmCoverEnv
 from swarm_cover_env.results import INPUTS, ResultsFile, file_digest
 
@@ -35,6 +38,7 @@ __all__ = [
     "evaluate",
     "experiment_definition",
     "mean_interval",
+    "run_batch",
     "run_episode",
     "summarize",
 ]
@@ -161,6 +165,150 @@ def run_episode(
     }
 
 
+class _SwarmView:
+    """Swarm b of a batch, with the per-episode API :func:`run_episode` reads at the end."""
+
+    def __init__(self, batch: SwarmBatch, b: int) -> None:
+        self._episode, self._b = batch.running(), b
+        self.scenario = batch.scenarios[b]
+        self.alive = batch.alive[b].copy()
+        self.faults = self._episode.schedules[b]
+
+    def detections(self) -> list[dict[str, Any]]:
+        return [
+            {k: v for k, v in e.as_dict().items() if k != "env"}
+            for e in self._episode.detections
+            if e.env == self._b
+        ]
+
+    def watched_faulty(self) -> list[int]:
+        return self._episode.watched_faulty(self._b).tolist()
+
+    def scored_agents(self) -> np.ndarray:
+        return self._episode.scored_agents(self._b)
+
+
+def _batch_rates(batch: SwarmBatch) -> np.ndarray:
+    """``(B,)`` :func:`_rate` of every swarm: scored agents inside the zone ⊕ 10 %."""
+    episode = batch.running()
+    scored = episode.nominal_roles == Role.COOPERATIVE
+    for b, sched in enumerate(episode.schedules):  # only swarms with faults
+        if len(sched.agents):
+            scored[b, sched.agents[sched.active]] = False
+    positions = batch.positions()
+    rates = np.empty(batch.n_envs)
+    for zone, swarms in batch.zone_groups:  # distinct zones, usually one
+        rates[swarms] = metrics.convergence_rate(
+            positions[swarms], zone, scored[swarms], EVAL_MARGIN
+        )
+    return rates
+
+
+def run_batch(
+    config: EnvConfig, policy: Any, seeds: Sequence[int], faults: Sequence[Any] = ()
+) -> list[dict[str, Any]]:
+    """Episodes of an array policy on every seed at once, as one batch of swarms.
+
+    Swarm b is reset with ``seeds[b]`` (formation seed too) and the same ``faults``; the
+    engine flies all of them in one call per step, and each swarm's row is what
+    :func:`run_episode` gives for its seed on a single env (its curves stop where that
+    episode ends, when its agents are all gone). ``policy_ms`` is the policy's wall time per
+    step divided among the swarms.
+
+    Parameters
+    ----------
+    config
+        The env's configuration (with the policy's ``env_overrides`` applied).
+    policy
+        An :class:`~baselines.policies.ArrayPolicy`.
+    seeds
+        One seed per swarm, >= 0.
+    faults
+        Fault specs of every episode.
+
+    Returns
+    -------
+    list of dict
+        One row per seed, in order, with the keys of :func:`run_episode`.
+
+    Raises
+    ------
+    ValueError
+        If the policy returns actions of another shape, or non-finite ones for live agents.
+    """
+    seeds = [int(s) for s in seeds]
+    batch = SwarmBatch(config, len(seeds))
+    options = [{"formation_seed": s, "faults": list(faults)} for s in seeds]
+    obs = batch.reset(seeds, options)
+    infos = batch_infos(batch)
+    policy.reset_batch(batch, seeds)
+    controlled = batch.controlled.copy()
+    frames, times, rates = [batch.positions()], [batch.time], [_batch_rates(batch)]
+    coverage0 = batch.coverage_costs().copy()
+    running = batch.alive.any(axis=1)
+    steps = np.zeros(len(seeds), dtype=np.int64)
+    shape = (batch.n_envs, batch.n_agents, batch.dim)
+    spent = 0.0
+    while running.any():
+        start = time.perf_counter()
+        actions = np.asarray(policy.act_batch(obs, infos))
+        spent += time.perf_counter() - start
+        if actions.shape != shape:
+            raise ValueError(f"{policy.name}: actions must have shape {shape}, got {actions.shape}")
+        # as the single env: only live agents' actions are read, then clipped to [-1, 1]
+        actions = np.where(batch.alive[..., None], actions.astype(np.float64), 0.0)
+        if not np.all(np.isfinite(actions)):
+            b, i = np.argwhere(~np.isfinite(actions).all(axis=2))[0]
+            raise ValueError(f"{policy.name}: action of agent {i} of seed {seeds[b]} is not finite")
+        obs, _, _, done = batch.step(np.clip(actions, -1.0, 1.0))
+        steps[running] += 1
+        frames.append(batch.positions())
+        times.append(batch.time)
+        rates.append(_batch_rates(batch))
+        running &= batch.alive.any(axis=1) & (not done)
+        infos = batch_infos(batch)
+    all_frames, all_rates = np.stack(frames), np.stack(rates)
+    share = 1e3 * spent / max(int(steps.max()), 1) / len(seeds)
+    rows = []
+    for b, seed in enumerate(seeds):
+        end = int(steps[b]) + 1
+        view = _SwarmView(batch, b)
+        traj = all_frames[:end, b]
+        final = traj[-1]
+        ctrl = np.flatnonzero(controlled[b])
+        alive_coop = ctrl[view.alive[ctrl]]
+        targets = view.scenario.targets
+        w2 = (
+            metrics.wasserstein2(final[alive_coop], targets, np.random.default_rng(seed))
+            if len(alive_coop)
+            else float("nan")
+        )
+        curve_times, curve_rates = times[:end], all_rates[:end, b].tolist()
+        rows.append(
+            {
+                "policy": policy.name,
+                "seed": seed,
+                "rate": curve_rates[-1],
+                "time_to_90": float(
+                    metrics.time_to_rate(np.array(curve_times), np.array(curve_rates), 0.9)
+                ),
+                "coverage": metrics.coverage_cost(final[view.alive], targets) / float(coverage0[b]),
+                "w2": w2,
+                "min_separation": float(metrics.min_separation(traj).min()),
+                "collisions": metrics.collision_pairs(traj, EVAL_SAFETY_DISTANCE),
+                "path_length": float(metrics.path_length(traj)[ctrl].mean()) if len(ctrl) else 0.0,
+                "policy_ms": share,
+                "times": curve_times,
+                "rates": curve_rates,
+                "faulty": view.faults.agents.tolist(),
+                "detections": (events := view.detections()),
+                **detection_stats(view, events),  # type: ignore[arg-type]
+                **_locality(view, final),  # type: ignore[arg-type]
+            }
+        )
+    return rows
+
+
 def _locality(env: SwarmCoverEnv, final: np.ndarray) -> dict[str, Any]:
     """Which scored agents missed, and how far (in formation spacings) each began from a fault."""
     scored = env.scored_agents()
@@ -244,8 +392,14 @@ def evaluate(
     csv_path: str | Path | None = None,
     resume: bool = False,
     on_result: Callable[[dict[str, Any]], None] | None = None,
+    batch_size: int = 32,
 ) -> list[dict[str, Any]]:
     """Run every policy on every seed of ``scenario`` with the same faults.
+
+    Array policies (:class:`~baselines.policies.ArrayPolicy`: every scripted and learned
+    policy of the project) fly their seeds ``batch_size`` at a time as one batch of swarms
+    (:func:`run_batch`); policies that only speak the per-agent protocol fly one seed at a
+    time on the PettingZoo env (:func:`run_episode`). The rows are the same either way.
 
     Parameters
     ----------
@@ -268,6 +422,9 @@ def evaluate(
     on_result
         Called after each episode (progress bars); skipped episodes are reported with
         ``"skipped": True``.
+    batch_size
+        Seeds per batch of an array policy (>= 1); rows are written when their batch ends,
+        so a killed run loses at most one batch.
 
     Returns
     -------
@@ -285,6 +442,8 @@ def evaluate(
     """
     if not seeds:
         raise ValueError("seeds must not be empty")
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size must be a whole number >= 1, got {batch_size!r}")
     if min(int(s) for s in seeds) < 0:
         raise ValueError(f"seeds must be >= 0, got {min(int(s) for s in seeds)}")
     chosen = [make_policy(p) if isinstance(p, str) else p for p in policies]
@@ -337,26 +496,36 @@ def evaluate(
                     f"{csv_path} already records {clash[0][0]} seed {clash[0][1]}: pass resume "
                     "(--resume) to continue it, or choose another file"
                 )
-        rows = []
+        done: dict[tuple[str, int], dict[str, Any]] = {}
+
+        def finish(policy: Any, row: dict[str, Any]) -> None:
+            row.update(
+                scenario=str(scenario), faults=fault_text, inputs=inputs_text(inputs[policy.name])
+            )
+            if results:
+                results.append({k: row[k] for k in ROW_FIELDS})
+            done[(policy.name, int(row["seed"]))] = row
+            if on_result:
+                on_result(row)
+
         for policy in chosen:
+            todo = []
             for seed in seeds:
                 if (policy.name, int(seed)) in recorded:
-                    rows.append(recorded[(policy.name, int(seed))])
+                    done[(policy.name, int(seed))] = recorded[(policy.name, int(seed))]
                     if on_result:
                         on_result({"policy": policy.name, "seed": seed, "skipped": True})
-                    continue
-                row = run_episode(world_of(policy), policy, int(seed), faults)
-                row.update(
-                    scenario=str(scenario),
-                    faults=fault_text,
-                    inputs=inputs_text(inputs[policy.name]),
-                )
-                if results:
-                    results.append({k: row[k] for k in ROW_FIELDS})
-                rows.append(row)
-                if on_result:
-                    on_result(row)
-    return rows
+                else:
+                    todo.append(int(seed))
+            if not is_array_policy(policy):
+                for seed in todo:
+                    finish(policy, run_episode(world_of(policy), policy, seed, faults))
+                continue
+            config = world_of(policy).config
+            for first in range(0, len(todo), batch_size):
+                for row in run_batch(config, policy, todo[first : first + batch_size], faults):
+                    finish(policy, row)
+    return [done[(p.name, int(s))] for p in chosen for s in seeds]
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:

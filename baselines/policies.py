@@ -1,13 +1,22 @@
-"""Scripted policies behind one protocol, driving :class:`~swarm_cover_env.env.SwarmCoverEnv`.
+"""Scripted policies on the array front: B swarms at once, and the PettingZoo env through them.
+
+Every policy here implements the array protocol :class:`ArrayPolicy`: ``reset_batch(batch,
+seeds)`` with a :class:`~swarm_cover_env.batch.SwarmBatch` already reset, and
+``act_batch(observations (B, N, D), infos) -> actions (B, N, n)`` with ``infos`` the engine's
+arrays (:func:`~swarm_cover_env.batch.batch_infos`: the ``controlled`` and ``alive`` masks,
+roles, faults, flags and the DNN's ``reference_action``). Nothing loops over agents. The same
+objects also implement the per-agent :class:`Policy` protocol of the PettingZoo env
+(``reset(env, seed)``, ``act(obs_dict, infos_dict)``) through :class:`PerAgentFront`, which runs
+the array code with B = 1; user policies that only speak dicts keep working there (the harness
+flies them one seed at a time).
 
 A policy may carry ``env_overrides``: EnvConfig fields the world it acts in must have (the
 DNN variants below change how the world drives the leaders and filters desired positions); the
 harness builds the env with them, on the same formations, seeds and faults. Every policy uses
-only the env's public API: ``reset`` gives it the env (for the scenario's
-target samples, roles, :meth:`~swarm_cover_env.env.SwarmCoverEnv.agent_positions` and
-:meth:`~swarm_cover_env.env.SwarmCoverEnv.action_for_desired`); ``act`` maps observations
-and infos to actions of the controlled agents. Positions are commanded through the env's
-action mode, so the same policy works with ``offset``, ``residual`` and ``absolute`` actions.
+only the engine's public API (scenarios, positions, masks,
+:meth:`~swarm_cover_env.batch.SwarmBatch.action_for_desired`); positions are commanded
+through the env's action mode, so the same policy works with ``offset``, ``residual`` and
+``absolute`` actions.
 
 =============  ================================================================================
 name           policy
@@ -31,7 +40,7 @@ random         uniform random actions (seeded)
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -39,11 +48,13 @@ from scipy.cluster.vq import kmeans2
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
+from swarm_cover_env.batch import SwarmBatch, batch_infos
 from swarm_cover_env.core.transport import TransportNetwork, build_network, quintic
 from swarm_cover_env.env import SwarmCoverEnv
 
 __all__ = [
     "POLICIES",
+    "ArrayPolicy",
     "AssignmentPolicy",
     "DNNCentroidPolicy",
     "DNNLloydPolicy",
@@ -54,8 +65,10 @@ __all__ = [
     "DNNZoneSafePolicy",
     "HoverPolicy",
     "LloydPolicy",
+    "PerAgentFront",
     "Policy",
     "RandomPolicy",
+    "is_array_policy",
     "make_policy",
 ]
 
@@ -64,7 +77,7 @@ Actions = dict[str, np.ndarray]
 
 @runtime_checkable
 class Policy(Protocol):
-    """What the evaluation harness needs of a policy."""
+    """The per-agent protocol of the PettingZoo env (the harness flies it one seed at a time)."""
 
     name: str
     description: str
@@ -76,38 +89,100 @@ class Policy(Protocol):
         """Actions of the agents in ``env.agents`` (controlled ones at least)."""
 
 
-class _DesiredPolicy:
-    """Base class: a policy that computes desired positions ``(N, n)`` for the whole team."""
+@runtime_checkable
+class ArrayPolicy(Protocol):
+    """The array protocol: one call acts for B swarms of N agents.
+
+    ``reset_batch(batch, seeds)`` prepares for the episode that ``batch`` (a reset
+    :class:`~swarm_cover_env.batch.SwarmBatch`) has just started, swarm b with ``seeds[b]``.
+    ``act_batch(observations, infos)`` maps ``(B, N, D)`` float32 observations and the
+    engine's info arrays to ``(B, N, n)`` actions in [-1, 1]; rows of agents that are not
+    ``infos["controlled"]`` are ignored by the engine.
+    """
+
+    name: str
+    description: str
+
+    def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
+        """Prepare for the episode ``batch`` has started (``seeds``: one per swarm)."""
+
+    def act_batch(self, observations: np.ndarray, infos: dict[str, np.ndarray]) -> np.ndarray:
+        """``(B, N, n)`` actions for ``(B, N, D)`` observations."""
+
+
+def is_array_policy(policy: Any) -> bool:
+    """Whether ``policy`` implements :class:`ArrayPolicy` (else only the per-agent protocol)."""
+    return callable(getattr(policy, "reset_batch", None)) and callable(
+        getattr(policy, "act_batch", None)
+    )
+
+
+class PerAgentFront:
+    """The per-agent :class:`Policy` protocol from the array methods, with B = 1.
+
+    ``reset(env, seed)`` resets the array policy on the PettingZoo env's engine
+    (:attr:`SwarmCoverEnv.batch <swarm_cover_env.env.SwarmCoverEnv.batch>`); ``act`` stacks
+    the observations (zeros for agents that left), reads the engine's info arrays, and returns
+    the actions of the agents in ``env.agents``.
+    """
 
     name = ""
     description = ""
 
+    def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:  # pragma: no cover
+        """The array policy's reset (subclasses)."""
+        raise NotImplementedError
+
+    def act_batch(
+        self, observations: np.ndarray, infos: dict[str, np.ndarray]
+    ) -> np.ndarray:  # pragma: no cover
+        """The array policy's actions (subclasses)."""
+        raise NotImplementedError
+
     def reset(self, env: SwarmCoverEnv, seed: int) -> None:
-        self.env = env
-        self.rng = np.random.default_rng(seed)
+        """Reset on ``env``'s engine (B = 1) with ``seed``."""
+        self._env = env
+        self.reset_batch(env.batch, [int(seed)])
+
+    def act(self, observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]) -> Actions:
+        """Actions of the agents in ``env.agents``."""
+        env = self._env
+        stacked = np.zeros((1, env.n_agents, env.obs_dim), dtype=np.float32)
+        index = env.agent_index
+        for name, row in observations.items():  # the per-agent front: a dict in, a dict out
+            stacked[0, index[name]] = row
+        actions = self.act_batch(stacked, batch_infos(env.batch))[0]
+        return {a: actions[index[a]] for a in env.agents}
+
+
+class _DesiredPolicy(PerAgentFront):
+    """Base class: desired positions ``(B, N, n)`` for every swarm, commanded as actions."""
+
+    def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
+        """Remember the engine; one generator per swarm, seeded with its seed."""
+        self.batch = batch
+        self.rngs = [np.random.default_rng(int(s)) for s in seeds]
 
     def desired(self) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def act(self, observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]) -> Actions:
-        actions = self.env.action_for_desired(self.desired())
-        index = self.env.agent_index
-        return {a: actions[index[a]] for a in self.env.agents}
+    def act_batch(self, observations: np.ndarray, infos: dict[str, np.ndarray]) -> np.ndarray:
+        """The actions that command :meth:`desired`."""
+        return self.batch.action_for_desired(self.desired())
 
 
-class DNNPolicy:
-    """The paper's DNN transport, read from the env's ``reference_action`` info."""
+class DNNPolicy(PerAgentFront):
+    """The paper's DNN transport, read from the engine's ``reference_action`` info."""
 
     name = "dnn"
     description = "DNN transport (Zahed & Rastgoftar), empty D_i -> nearest point to D"
 
-    def reset(self, env: SwarmCoverEnv, seed: int) -> None:
-        """Remember the env."""
-        self.env = env
+    def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
+        """Nothing to prepare."""
 
-    def act(self, observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]) -> Actions:
-        """The reference action of every live agent."""
-        return {a: infos[a]["reference_action"] for a in self.env.agents}
+    def act_batch(self, observations: np.ndarray, infos: dict[str, np.ndarray]) -> np.ndarray:
+        """The reference actions."""
+        return infos["reference_action"]
 
 
 SEPARATION = 1.0  # m: d_min of the "-safe" variants (the evaluation's safety distance)
@@ -145,47 +220,60 @@ class DNNZoneSafePolicy(DNNPolicy):
 
 
 class DNNCentroidPolicy(_DesiredPolicy):
-    """The DNN transport with ``empty="centroid"``: its own network, the env's known V_u."""
+    """The DNN transport with ``empty="centroid"``: its own networks, the engine's known V_u."""
 
     name = "dnn-centroid"
     description = "DNN transport, empty D_i -> centroid of the mentors' final simplex"
 
-    def reset(self, env: SwarmCoverEnv, seed: int) -> None:
-        """Build the centroid-rule network for the env's formation and known faults."""
-        super().reset(env, seed)
-        self._unc: tuple[int, ...] | None = None
-        self.net: TransportNetwork | None = None
+    def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
+        """Forget the networks of the previous episode."""
+        super().reset_batch(batch, seeds)
+        self._known: list[tuple[int, ...] | None] = [None] * batch.n_envs
+        self.nets: list[TransportNetwork | None] = [None] * batch.n_envs
 
-    def desired(self) -> np.ndarray:
-        """Σ_j w_ij(t) r_j from the actual positions with the centroid-rule weights."""
-        unc = tuple(self.env.network.uncooperative.tolist())
-        if unc != self._unc:
-            scen = self.env.scenario
-            self.net = build_network(
+    def _network(self, b: int) -> TransportNetwork:
+        """Swarm b's centroid-rule network, rebuilt when its known V_u changes."""
+        unc = tuple(self.batch.running().networks[b].uncooperative.tolist())
+        if unc != self._known[b]:
+            scen, cfg = self.batch.scenarios[b], self.batch.config
+            self.nets[b] = build_network(
                 scen.positions,
                 scen.targets,
                 unc,
                 empty="centroid",
-                mode=self.env.config.mode,
-                tf=self.env.config.tf,
-                leaders=self.env.config.leaders,  # type: ignore[arg-type]
-                separation=self.env.config.separation,
+                mode=cfg.mode,
+                tf=cfg.tf,
+                leaders=cfg.leaders,  # type: ignore[arg-type]
+                separation=cfg.separation,
             )
-            self._unc = unc
-        net: TransportNetwork = self.net  # type: ignore[assignment]
-        return net.reference(self.env.agent_positions(), self.env.time)
+            self._known[b] = unc
+        return self.nets[b]  # type: ignore[return-value]
+
+    def desired(self) -> np.ndarray:
+        """Σ_j w_ij(t) r_j from the actual positions with the centroid-rule weights."""
+        pos, t = self.batch.positions(), self.batch.time
+        return np.stack(  # one network per swarm (not per agent)
+            [self._network(b).reference(pos[b], t) for b in range(self.batch.n_envs)]
+        )
 
 
-def _voronoi_centroids(
-    positions: np.ndarray, live: np.ndarray, targets: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(N, n)`` centroid of each live agent's Voronoi cell of the samples, ``(N,)`` counts."""
-    _, owner = cKDTree(positions[live]).query(targets)
-    owner = live[owner]
-    counts = np.bincount(owner, minlength=len(positions))
-    sums = np.zeros_like(positions)
-    np.add.at(sums, owner, targets)
-    centroid = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], positions)
+def _voronoi_centroids(batch: SwarmBatch) -> tuple[np.ndarray, np.ndarray]:
+    """Voronoi cells of every swarm's samples: ``(B, N, n)`` centroids and ``(B, N)`` sizes.
+
+    Cells come from the live agents of the sample's swarm; an empty cell's centroid is the
+    agent's position.
+    """
+    frame, targets = batch.frame, batch.targets
+    B, N = batch.n_envs, batch.n_agents
+    pos = frame.planar
+    _, owner = frame.index.query(targets.points, targets.swarm, 1)
+    owner = owner[:, 0]
+    found = owner >= 0
+    counts = np.bincount(owner[found], minlength=B * N).reshape(B, N)
+    sums = np.zeros((B * N, batch.dim))
+    np.add.at(sums, owner[found], targets.points[found])
+    sums = sums.reshape(B, N, batch.dim)
+    centroid = np.where(counts[..., None] > 0, sums / np.maximum(counts, 1)[..., None], pos)
     return centroid, counts
 
 
@@ -206,12 +294,12 @@ class DNNLloydPolicy(_DesiredPolicy):
 
     def desired(self) -> np.ndarray:
         """The DNN's desired positions, shifted by the clipped Lloyd step for controlled agents."""
-        env = self.env
-        pos = env.agent_positions()
-        ref = env.reference_positions()
-        centroid, counts = _voronoi_centroids(pos, np.flatnonzero(env.alive), env.scenario.targets)
+        batch = self.batch
+        pos = batch.frame.planar
+        ref = batch.reference()[..., : batch.dim]
+        centroid, counts = _voronoi_centroids(batch)
         step = np.clip(centroid - pos, -LLOYD_STEP, LLOYD_STEP)
-        shift = np.where((counts > 0)[:, None] & env.controlled[:, None], step, 0.0)
+        shift = np.where((counts > 0)[..., None] & batch.controlled[..., None], step, 0.0)
         return ref + shift
 
 
@@ -238,27 +326,34 @@ class DNNLloydRejoinPolicy(DNNLloydPolicy):
     name = "dnn-lloyd-rejoin"
     description = "dnn-lloyd; after t_f, agents the DNN leaves outside the zone fly to D (4 m/s)"
 
-    def reset(self, env: SwarmCoverEnv, seed: int) -> None:
-        """Index the target samples for the nearest-point queries."""
-        super().reset(env, seed)
-        self.samples = cKDTree(env.scenario.targets)
+    def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
+        """Index each swarm's target samples for the nearest-point queries (on first use)."""
+        super().reset_batch(batch, seeds)
+        self._trees: dict[int, cKDTree] = {}
 
     def desired(self) -> np.ndarray:
         """``dnn-lloyd``'s desired positions, stranded agents' moved toward D after t_f."""
-        env = self.env
+        batch = self.batch
         desired = super().desired()
-        late = env.time - env.network.tf
-        if late <= 0:
+        tf = np.array([net.tf for net in batch.running().networks])
+        late = batch.time - tf
+        if not np.any(late > 0):
             return desired
-        ref = env.reference_positions()
-        stranded = env.controlled & ~env.scenario.zone.contains(ref)  # controlled: alive too
-        if not stranded.any():
-            return desired
-        _, nearest = self.samples.query(ref[stranded])
-        gap = env.scenario.targets[nearest] - ref[stranded]
-        distance = np.linalg.norm(gap, axis=1, keepdims=True)
-        travel = np.minimum(distance, REJOIN_SPEED * late)
-        desired[stranded] = ref[stranded] + gap * (travel / np.maximum(distance, 1e-12))
+        ref = batch.reference()[..., : batch.dim]
+        inside = np.zeros(batch.alive.shape, dtype=bool)
+        for zone, swarms in batch.zone_groups:  # distinct zones, usually one
+            inside[swarms] = zone.contains(ref[swarms])
+        stranded = batch.controlled & ~inside & (late > 0)[:, None]  # controlled: alive too
+        for b in np.flatnonzero(stranded.any(axis=1)):  # swarms with stranded agents, rare
+            rows = stranded[b]
+            samples = batch.scenarios[b].targets
+            if b not in self._trees:
+                self._trees[b] = cKDTree(samples)
+            _, nearest = self._trees[b].query(ref[b, rows])
+            gap = samples[nearest] - ref[b, rows]
+            distance = np.linalg.norm(gap, axis=1, keepdims=True)
+            travel = np.minimum(distance, REJOIN_SPEED * late[b])
+            desired[b, rows] = ref[b, rows] + gap * (travel / np.maximum(distance, 1e-12))
         return desired
 
 
@@ -269,7 +364,7 @@ class LloydPolicy(_DesiredPolicy):
     cells come from every live agent (leaders included, which hold their positions). An agent
     whose cell holds no sample stays put, as in the canonical algorithm. Decentralization:
     an agent needs its Voronoi neighbours' positions and the samples of its own cell; this
-    implementation computes all cells centrally (a k-d tree per step).
+    implementation computes all cells centrally (one k-d tree query for every swarm).
     """
 
     name = "lloyd"
@@ -277,17 +372,16 @@ class LloydPolicy(_DesiredPolicy):
 
     def desired(self) -> np.ndarray:
         """Cell centroids for controlled agents, current positions for the rest."""
-        env = self.env
-        pos = env.agent_positions()
-        centroid, _ = _voronoi_centroids(pos, np.flatnonzero(env.alive), env.scenario.targets)
-        return np.where(env.controlled[:, None], centroid, pos)
+        batch = self.batch
+        centroid, _ = _voronoi_centroids(batch)
+        return np.where(batch.controlled[..., None], centroid, batch.frame.planar)
 
 
 class AssignmentPolicy(_DesiredPolicy):
     """Optimal-transport style baseline: k-means goals, optimal assignment, minimum-jerk paths.
 
-    At reset, the target samples are clustered into as many goals as there are controlled
-    agents (k-means, seeded: a discrete CVT of the samples); goals are assigned by
+    At reset, each swarm's target samples are clustered into as many goals as it has
+    controlled agents (k-means, seeded: a discrete CVT of the samples); goals are assigned by
     ``scipy.optimize.linear_sum_assignment`` on squared distance from the initial positions;
     each agent then follows the straight minimum-jerk path ``a + β(t) (g − a)`` with the
     env's schedule ``[t0, tf]``. Centralized (one assignment at t0).
@@ -296,24 +390,29 @@ class AssignmentPolicy(_DesiredPolicy):
     name = "assignment"
     description = "k-means goals + optimal assignment (Hungarian) + minimum-jerk paths"
 
-    def reset(self, env: SwarmCoverEnv, seed: int) -> None:
-        """Cluster, assign and store the paths."""
-        super().reset(env, seed)
-        start = env.agent_positions()
+    def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
+        """Cluster, assign and store the paths (one assignment per swarm)."""
+        super().reset_batch(batch, seeds)
+        start = batch.positions()
         self.start = start
         self.goal = start.copy()
-        agents = np.flatnonzero(env.controlled)
-        if len(agents):
-            goals = _kmeans(env.scenario.targets, len(agents), self.rng)
-            cost = np.sum((start[agents, None, :] - goals[None, :, :]) ** 2, axis=2)
-            rows, cols = linear_sum_assignment(cost)
-            self.goal[agents[rows]] = goals[cols]
-        self.t0, self.tf = env.network.t0, env.network.tf
+        controlled = batch.controlled
+        for b in range(batch.n_envs):
+            agents = np.flatnonzero(controlled[b])
+            if len(agents):
+                goals = _kmeans(batch.scenarios[b].targets, len(agents), self.rngs[b])
+                cost = np.sum((start[b, agents, None, :] - goals[None, :, :]) ** 2, axis=2)
+                rows, cols = linear_sum_assignment(cost)
+                self.goal[b, agents[rows]] = goals[cols]
+        networks = batch.running().networks
+        self.t0 = np.array([net.t0 for net in networks])
+        self.tf = np.array([net.tf for net in networks])
 
     def desired(self) -> np.ndarray:
-        """Positions on the minimum-jerk paths at the env's time."""
-        beta = float(quintic(self.env.time, self.t0, self.tf))
-        return self.start + beta * (self.goal - self.start)
+        """Positions on the minimum-jerk paths at the engine's time."""
+        t = self.batch.time
+        beta = np.array([float(quintic(t, a, b)) for a, b in zip(self.t0, self.tf, strict=True)])
+        return self.start + beta[:, None, None] * (self.goal - self.start)
 
 
 def _kmeans(samples: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -331,34 +430,41 @@ class HoverPolicy(_DesiredPolicy):
     name = "hover"
     description = "hold the initial position"
 
-    def reset(self, env: SwarmCoverEnv, seed: int) -> None:
+    def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
         """Remember the initial positions."""
-        super().reset(env, seed)
-        self.start = env.agent_positions()
+        super().reset_batch(batch, seeds)
+        self.start = batch.positions()
 
     def desired(self) -> np.ndarray:
         """The initial positions."""
         return self.start
 
 
-class RandomPolicy:
-    """Uniform random actions in [-1, 1], from a generator seeded at reset."""
+class RandomPolicy(PerAgentFront):
+    """Uniform random actions in [-1, 1], from one generator per swarm seeded at reset.
+
+    Swarm b draws one action per live agent, in agent order, from its generator: the stream
+    of a single env seeded alike.
+    """
 
     name = "random"
     description = "uniform random actions (seeded)"
 
-    def reset(self, env: SwarmCoverEnv, seed: int) -> None:
-        """Seed the generator."""
-        self.env = env
-        self.rng = np.random.default_rng(seed)
+    def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
+        """Seed the generators."""
+        self.batch = batch
+        self.rngs = [np.random.default_rng(int(s)) for s in seeds]
 
-    def act(self, observations: dict[str, np.ndarray], infos: dict[str, dict[str, Any]]) -> Actions:
-        """One random action per live agent."""
-        n = self.env.dim
-        return {a: self.rng.uniform(-1, 1, n).astype(np.float32) for a in self.env.agents}
+    def act_batch(self, observations: np.ndarray, infos: dict[str, np.ndarray]) -> np.ndarray:
+        """Random actions of the live agents (zeros for the others)."""
+        alive = infos["alive"]
+        out = np.zeros((*alive.shape, self.batch.dim), dtype=np.float32)
+        for b, rng in enumerate(self.rngs):  # one draw per swarm
+            out[b, alive[b]] = rng.uniform(-1, 1, (int(alive[b].sum()), self.batch.dim))
+        return out
 
 
-POLICIES: dict[str, Callable[[], Policy]] = {
+POLICIES: dict[str, Callable[[], Any]] = {
     "dnn": DNNPolicy,
     "dnn-zone": DNNZonePolicy,
     "dnn-safe": DNNSafePolicy,
@@ -373,11 +479,11 @@ POLICIES: dict[str, Callable[[], Policy]] = {
 }
 
 
-def make_policy(name: str) -> Policy:
-    """A scripted policy by name (see :data:`POLICIES`).
+def make_policy(name: str) -> Any:
+    """A scripted policy by name (see :data:`POLICIES`); it speaks both protocols.
 
-    Learned policies (``sb3:PATH.zip``) live above this layer, in :mod:`agents`; the CLI
-    composes the two.
+    Learned policies (``sb3:``, ``torchrl:``, ``rllib:``) live above this layer, in
+    :mod:`agents.loading`; the CLI composes the two.
 
     Raises
     ------

@@ -173,6 +173,11 @@ class SwarmBatch:
             )
         return scenario
 
+    @property
+    def zone_groups(self) -> list[tuple[Any, np.ndarray]]:
+        """``[(zone, swarm indices), ...]``: the swarms of this episode grouped by zone."""
+        return self._zone_groups
+
     def running(self) -> Episode:
         """The episode; raises ValueError before the first reset."""
         if self.episode is None:

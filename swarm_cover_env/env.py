@@ -219,6 +219,11 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         return out, infos
 
     @property
+    def batch(self) -> SwarmBatch:
+        """The engine this env adapts (B = 1): what array policies act on."""
+        return self._batch
+
+    @property
     def episode(self) -> Episode | None:
         """The running :class:`~swarm_cover_env.core.episode.Episode` (B = 1), None before reset."""
         return self._batch.episode

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import run_cli
 
-from baselines.harness import evaluate, run_episode, summarize
+from baselines.harness import DETECTION_FIELDS, METRICS, evaluate, run_episode, summarize
 from baselines.policies import POLICIES, AssignmentPolicy, LloydPolicy, Policy, make_policy
 from swarm_cover_env.config import RewardConfig
 from swarm_cover_env.core import metrics
@@ -80,7 +80,7 @@ def test_rejoin_teacher_moves_only_stranded_agents_after_tf():
     lloyd.reset(env, 10)
     moved_after_tf = 0
     while env.agents:
-        want, base = rejoin.desired(), lloyd.desired()
+        want, base = rejoin.desired()[0], lloyd.desired()[0]  # swarm 0 of the B = 1 engine
         late = env.time - env.network.tf
         if late <= 0:
             np.testing.assert_array_equal(want, base)
@@ -133,7 +133,7 @@ def test_assignment_policy_goals_are_an_optimal_matching():
     policy = AssignmentPolicy()
     policy.reset(env, 1)
     agents = np.flatnonzero(env.controlled)
-    start, goal = policy.start[agents], policy.goal[agents]
+    start, goal = policy.start[0, agents], policy.goal[0, agents]
     chosen = np.sum((start - goal) ** 2)
     # No pairwise swap of goals lowers the total squared distance (2-opt optimality).
     for i, j in itertools.combinations(range(len(agents)), 2):
@@ -143,7 +143,7 @@ def test_assignment_policy_goals_are_an_optimal_matching():
             + np.sum((start[[i, j]] - goal[[j, i]]) ** 2)
         )
         assert swapped >= chosen - 1e-9
-    np.testing.assert_allclose(policy.desired()[agents], start)  # β(0) = 0
+    np.testing.assert_allclose(policy.desired()[0, agents], start)  # β(0) = 0
 
 
 def test_harness_matches_formations_and_faults():
@@ -273,3 +273,161 @@ def test_evaluation_metrics_do_not_follow_the_reward_settings():
 def test_two_policies_of_one_name_are_refused_not_merged():
     with pytest.raises(ValueError, match="two policies are named 'dnn'"):
         evaluate("small", ["dnn", make_policy("dnn")], [0])
+
+
+# --- the array front ----------------------------------------------------------------------------
+
+ROW_METRICS = [m for m in (*METRICS, *DETECTION_FIELDS) if m != "policy_ms"]  # timing varies
+
+
+def _same_rows(one, many, tolerance):
+    assert [(r["policy"], r["seed"]) for r in one] == [(r["policy"], r["seed"]) for r in many]
+    for a, b in zip(one, many, strict=True):
+        for key in ROW_METRICS:
+            x, y = float(a[key]), float(b[key])
+            assert (np.isnan(x) and np.isnan(y)) or abs(x - y) <= tolerance, (a["policy"], key)
+        for key in ("times", "faulty", "detections", "missed_agents"):
+            if key in a and key in b:
+                assert a[key] == b[key], (a["policy"], key)
+        if "rates" in a and "rates" in b:
+            np.testing.assert_allclose(a["rates"], b["rates"], rtol=0, atol=tolerance)
+
+
+@pytest.mark.parametrize("name", sorted(POLICIES))
+def test_array_protocol_contract(name):
+    """Every scripted policy acts for B swarms at once: shape, dtype, range, and B = 1 agrees."""
+    from baselines.policies import ArrayPolicy, is_array_policy
+    from swarm_cover_env.batch import SwarmBatch, batch_infos
+
+    policy = make_policy(name)
+    assert isinstance(policy, ArrayPolicy) and is_array_policy(policy)
+    env = SwarmCoverEnv(scenario="small", **getattr(policy, "env_overrides", {}))
+    batch = SwarmBatch(env.config, 3)
+    seeds = [5, 6, 7]
+    opts = [{"formation_seed": s, "faults": ["crash:2@0.2", "static:1"]} for s in seeds]
+    obs = batch.reset(seeds, opts)
+    policy.reset_batch(batch, seeds)
+    for _ in range(8):
+        infos = batch_infos(batch)
+        actions = np.asarray(policy.act_batch(obs, infos))
+        assert actions.shape == (3, batch.n_agents, batch.dim)
+        assert actions.dtype.kind == "f" and np.all(np.isfinite(actions))
+        assert np.all(np.abs(actions[infos["controlled"]]) <= 1.0 + 1e-6)
+        obs, *_ = batch.step(np.clip(actions, -1, 1))
+    # the per-agent front of the same object, on the PettingZoo env: the live agents' actions
+    obs_d, infos_d = env.reset(seed=5, options={"formation_seed": 5})
+    policy.reset(env, 5)
+    acts = policy.act(obs_d, infos_d)
+    assert set(acts) == set(env.agents)
+    assert all(a.shape == (env.dim,) for a in acts.values())
+
+
+@pytest.mark.parametrize(
+    "faults", [(), ("crash:2@1.0", "drift:2@0.5"), ("static:0.1",)], ids=["none", "mixed", "static"]
+)
+def test_batched_evaluation_equals_one_seed_episodes(faults):
+    names = ["dnn", "dnn-lloyd-rejoin", "lloyd", "assignment", "random", "dnn-zone-safe"]
+    seeds = [21, 22, 23, 24]
+    batched = evaluate("small", names, seeds, faults=faults, env_kwargs={"mission_time": 6.0})
+    singles = []
+    for name in names:
+        policy = make_policy(name)
+        env = SwarmCoverEnv(
+            scenario="small", mission_time=6.0, **getattr(policy, "env_overrides", {})
+        )
+        singles += [run_episode(env, policy, s, faults) for s in seeds]
+    _same_rows(singles, batched, 1e-9)
+    # the batch size changes nothing either
+    chunked = evaluate(
+        "small", names, seeds, faults=faults, env_kwargs={"mission_time": 6.0}, batch_size=3
+    )
+    _same_rows(batched, chunked, 0.0)
+
+
+class _DictOnlyPolicy:
+    """A user policy that speaks only the per-agent protocol (the DNN's action, halved)."""
+
+    name = "half-dnn"
+    description = "half the DNN's action"
+
+    def reset(self, env, seed):
+        self.env = env
+
+    def act(self, observations, infos):
+        return {a: 0.5 * infos[a]["reference_action"] for a in self.env.agents}
+
+
+def test_dict_only_user_policies_still_evaluate():
+    rows = evaluate("small", [_DictOnlyPolicy(), "dnn"], [0, 1], env_kwargs={"mission_time": 4.0})
+    assert [(r["policy"], r["seed"]) for r in rows] == [
+        ("half-dnn", 0),
+        ("half-dnn", 1),
+        ("dnn", 0),
+        ("dnn", 1),
+    ]
+    half, dnn = rows[0], rows[2]
+    assert half["path_length"] < dnn["path_length"]
+
+
+def test_learned_policy_speaks_the_array_protocol():
+    from agents.loading import load_policy
+    from baselines.policies import is_array_policy
+    from swarm_cover_env.batch import SwarmBatch, batch_infos
+    from swarm_cover_env.config import config_from_kwargs
+
+    policy = load_policy("torchrl:agents/models/mappo-small.pt")
+    assert is_array_policy(policy)
+    config = config_from_kwargs(None, {"scenario": "small", **policy.env_overrides})
+    batch = SwarmBatch(config, 2)
+    obs = batch.reset([1, 2], [{"formation_seed": 1}, {"formation_seed": 2}])
+    policy.reset_batch(batch, [1, 2])
+    actions = policy.act_batch(obs, batch_infos(batch))
+    assert actions.shape == (2, batch.n_agents, batch.dim) and actions.dtype == np.float32
+    # a swarm's actions do not depend on the others in its batch
+    single = SwarmBatch(config, 1)
+    obs1 = single.reset([2], [{"formation_seed": 2}])
+    np.testing.assert_array_equal(policy.act_batch(obs1, batch_infos(single))[0], actions[1])
+    wrong = SwarmBatch(config_from_kwargs(None, {"scenario": "paper-3d"}), 1)
+    wrong.reset([0])
+    with pytest.raises(ValueError, match="observation/action sizes"):
+        policy.reset_batch(wrong, [0])
+
+
+KILL_SCRIPT = """
+import sys
+from baselines.harness import evaluate
+evaluate("small", ["dnn", "lloyd"], list(range(6)), csv_path=sys.argv[1], resume=True,
+         env_kwargs={"mission_time": 4.0}, batch_size=2)
+"""
+
+
+def test_resume_after_sigkill_mid_batch_gives_the_uninterrupted_rows(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    full = tmp_path / "full.csv"
+    subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(full)], check=True, timeout=600)
+    cut = tmp_path / "cut.csv"
+    proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(cut)])
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline:  # the first batch of two episodes has landed
+        if cut.exists() and len(cut.read_text().splitlines()) >= 4:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    landed = len(cut.read_text().splitlines())
+    assert landed < len(full.read_text().splitlines()), "the run finished before the kill"
+    subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(cut)], check=True, timeout=600)
+
+    def rows(path):
+        with open(path, newline="") as fh:
+            lines = [line for line in fh if not line.startswith("#")]
+        return {
+            (r["policy"], r["seed"]): {k: v for k, v in r.items() if k != "policy_ms"}
+            for r in csv.DictReader(lines)
+        }
+
+    assert rows(cut) == rows(full)
