@@ -1,1 +1,4 @@
-"""Learned policies (stable-baselines3): training, loading, residual and imitation variants."""
+"""Learned policies: MAPPO/IPPO (TorchRL), PPO/SAC (stable-baselines3), PPO (RLlib), DAgger.
+
+Training, loading (allow-list readers), residual and imitation variants.
+"""

@@ -10,9 +10,11 @@ Subcommands:
 * ``eval SCENARIO --policies dnn,lloyd,assignment,hover --seeds 0-19 [--faults SPEC]``:
   every policy on the same seeds and faults; table with 95 % intervals, CSV/JSON, plots.
   ``sb3:PATH.zip`` evaluates a trained SB3 model, ``torchrl:PATH.pt`` a MAPPO/IPPO checkpoint
-  of ``python -m agents.mappo``.
-* ``train SCENARIO [--timesteps N] [--resume]``: train a shared SB3 policy (checkpoints,
-  CSV log, progress bar), then compare it with the DNN on held-out seeds.
+  of ``python -m agents.mappo``, ``rllib:DIR`` an RLlib checkpoint; array policies fly their
+  seeds as one batch of swarms.
+* ``train SCENARIO [--algo mappo|ippo|ppo|sac] [--resume]``: train a shared policy, MAPPO on
+  TorchRL by default or SB3's PPO/SAC (checkpoints, CSV log, progress bar), then compare it
+  with the DNN on held-out seeds.
 * ``bench faults --grid FILE --out DIR [--workers K] [--engine local|ray] [--resume]
   [--dry-run]``: the fault-injection benchmark (baselines/faultbench.py): rows as episodes
   end, then summary table (markdown, CSV), resilience curves and the locality plot.
@@ -32,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from swarm_cover_env.config import ACTION_MODES, seed_list
-from swarm_cover_env.core.faults import AWARENESS
+from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
 from swarm_cover_env.core.registry import available_scenarios, make_scenario
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.transport import EMPTY_RULES, LEADER_RULES, build_network
@@ -423,6 +425,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             csv_path=args.csv,
             resume=args.resume,
             on_result=advance,
+            batch_size=args.batch_size,
         )
     summary = summarize(rows)
     title = (
@@ -612,6 +615,17 @@ TRUST_HELP = (
 )
 
 
+EVAL_BATCH = 32  # seeds per batch in eval: the engine's step cost per swarm levels off near it
+FAULT_HELP = (
+    "fault spec mode:count[@onset][:awareness], repeatable; modes "
+    + ", ".join(FAULT_MODES)
+    + "; awareness "
+    + ", ".join(AWARENESS)
+    + f" (default {AWARENESS[0]}); a count with a decimal point is a fraction of the eligible "
+    "agents, e.g. static:5, drift:0.1@5:detected"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``swarm-cover`` argument parser with its subcommands."""
     from baselines.model_files import MODEL_KINDS
@@ -684,7 +698,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--faults",
         action="append",
         metavar="SPEC",
-        help="fault spec mode:count[@onset][:unknown], e.g. static:5; repeatable",
+        help=FAULT_HELP,
     )
     ev.add_argument("--json", metavar="FILE", help="write summary and episodes as JSON")
     ev.add_argument(
@@ -694,6 +708,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue --csv: skip the episodes already in it"
     )
     ev.add_argument("--plot", metavar="FILE", help="rate over time and final metrics")
+    ev.add_argument(
+        "--batch-size",
+        type=_positive_int,
+        default=EVAL_BATCH,
+        help=f"seeds of one policy flown together as one batch (default {EVAL_BATCH}); rows "
+        "land per batch, the same whatever its size",
+    )
     ev.add_argument("--trust-model", action="store_true", help=TRUST_HELP)
     ev.set_defaults(func=_cmd_eval)
 

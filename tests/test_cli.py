@@ -286,3 +286,36 @@ def test_scenario_file_with_a_spacing_that_would_exhaust_memory_is_one_line(tmp_
     assert main(["run", str(path)]) == 2
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert "spacing" in line and "more than 2,000,000" in line
+
+
+def test_help_lists_every_registered_choice():
+    """Policies, model kinds, fault modes, awareness and scenarios come from the registries."""
+    import os
+    import subprocess
+    import sys
+
+    from baselines.model_files import MODEL_KINDS
+    from baselines.policies import POLICIES
+    from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
+    from swarm_cover_env.core.registry import available_scenarios
+
+    env = {**os.environ, "COLUMNS": "10000"}  # no wrapping inside hyphenated names
+    text = subprocess.run(
+        [sys.executable, "-m", "swarm_cover_env.cli", "eval", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
+    ).stdout
+    for name in (*POLICIES, *(f"{kind}:" for kind in MODEL_KINDS), *FAULT_MODES, *AWARENESS):
+        assert name in text, name
+    for name in available_scenarios():
+        assert name in text, name
+    top = subprocess.run(
+        [sys.executable, "-m", "swarm_cover_env.cli", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
+    ).stdout
+    assert "MAPPO" in top
