@@ -59,12 +59,14 @@ __all__ = [
     "GridError",
     "Task",
     "check_drawable",
+    "chunk_tasks",
     "estimate",
     "expand",
     "grid_inputs",
     "load_grid",
     "plot_locality",
     "plot_resilience",
+    "run_chunk",
     "run_grid",
     "run_task",
     "summarize_grid",
@@ -404,8 +406,9 @@ PolicyFactory = Callable[[str], Any]
 
 
 def _world(task: Task, factory: PolicyFactory | None) -> tuple[Any, Any]:
+    """The task's world ``(EnvConfig, policy)``, built once per process and kind of task."""
     from baselines.policies import make_policy
-    from swarm_cover_env.env import SwarmCoverEnv
+    from swarm_cover_env.config import config_from_kwargs
 
     aware = task.awareness if task.awareness in AWARENESS else "known"
     key = (task.scenario, task.policy, task.env, aware)
@@ -413,8 +416,29 @@ def _world(task: Task, factory: PolicyFactory | None) -> tuple[Any, Any]:
         policy = (factory or make_policy)(task.policy)
         overrides = dict(getattr(policy, "env_overrides", None) or {})
         settings = {**dict(task.env), **overrides, "uncooperative_awareness": aware}
-        _WORLDS[key] = (SwarmCoverEnv(scenario=task.scenario, **settings), policy)
+        _WORLDS[key] = (config_from_kwargs(None, {"scenario": task.scenario, **settings}), policy)
     return _WORLDS[key]
+
+
+CHUNK = 16  # matched episodes of one world flown as one batch (rows land per chunk)
+
+
+def chunk_tasks(tasks: Sequence[Task], size: int = CHUNK) -> list[list[Task]]:
+    """The tasks in chunks of at most ``size`` that share a world: one batch of swarms each.
+
+    A world is (scenario, policy, env settings, awareness); the fault cases and seeds of a
+    chunk may differ. Chunks keep the tasks' order within a world; the worlds come in the
+    order of their first task.
+    """
+    groups: dict[tuple[Any, ...], list[Task]] = {}
+    for task in tasks:
+        aware = task.awareness if task.awareness in AWARENESS else "known"
+        groups.setdefault((task.scenario, task.policy, task.env, aware), []).append(task)
+    return [
+        group[first : first + size]
+        for group in groups.values()
+        for first in range(0, len(group), size)
+    ]
 
 
 def _bin_locality(nearest: Sequence[float], missed_agents: Sequence[int], scored: Any) -> str:
@@ -443,25 +467,64 @@ def run_task(task: Task, factory: PolicyFactory | None = None) -> dict[str, Any]
     ValueError
         If the fault cannot be drawn (too many faulty agents asked) or a policy is unknown.
     """
-    from baselines.harness import run_episode
+    return run_chunk([task], factory)[0]
+
+
+def _task_faults(task: Task) -> list[Any]:
     from swarm_cover_env.core.faults import parse_fault_spec
 
-    env, policy = _world(task, factory)
-    faults = []
-    if task.fault is not None:
-        faults = [dataclasses.replace(parse_fault_spec(task.fault), speed=task.speed)]
-    row = run_episode(env, policy, task.seed, faults)
-    return {
-        **task.key(),
-        "n_faulty": len(row["faulty"]),
-        **{k: row[k] for k in METRIC_FIELDS},
-        **{k: row[k] for k in DETECTION_FIELDS},
-        "locality": _bin_locality(row["nearest_faulty"], row["missed_agents"], env.scored_agents()),
-        "detections": json.dumps(
-            [[e["agent"], round(e["time"], 6), list(e["observers"])] for e in row["detections"]]
-        ),
-        INPUTS: inputs_text(episode_inputs(task.scenario, policy)),
-    }
+    if task.fault is None:
+        return []
+    return [dataclasses.replace(parse_fault_spec(task.fault), speed=task.speed)]
+
+
+def run_chunk(tasks: Sequence[Task], factory: PolicyFactory | None = None) -> list[dict[str, Any]]:
+    """Rows of tasks that share a world (:func:`chunk_tasks`), flown as one batch of swarms.
+
+    Each row equals :func:`run_task`'s for that task alone: the swarms of a batch do not
+    interact. Array policies fly together (:func:`~baselines.harness.run_batch`); a policy
+    that speaks only the per-agent protocol flies its tasks one after the other.
+
+    Raises
+    ------
+    ValueError
+        As :func:`run_task`, or if the tasks do not share a world.
+    """
+    from baselines.harness import run_batch, run_episode
+    from baselines.policies import is_array_policy
+    from swarm_cover_env.env import SwarmCoverEnv
+
+    worlds = {id(_world(task, factory)[1]) for task in tasks}
+    if len(worlds) != 1:
+        raise ValueError("run_chunk: the tasks must share a world (see chunk_tasks)")
+    config, policy = _world(tasks[0], factory)
+    if is_array_policy(policy):
+        runs = run_batch(
+            config,
+            policy,
+            [task.seed for task in tasks],
+            swarm_faults=[_task_faults(task) for task in tasks],
+        )
+    else:
+        env = SwarmCoverEnv(config=config)
+        runs = [run_episode(env, policy, task.seed, _task_faults(task)) for task in tasks]
+    inputs = inputs_text(episode_inputs(tasks[0].scenario, policy))
+    return [
+        {
+            **task.key(),
+            "n_faulty": len(row["faulty"]),
+            **{k: row[k] for k in METRIC_FIELDS},
+            **{k: row[k] for k in DETECTION_FIELDS},
+            "locality": _bin_locality(
+                row["nearest_faulty"], row["missed_agents"], row["scored_agents"]
+            ),
+            "detections": json.dumps(
+                [[e["agent"], round(e["time"], 6), list(e["observers"])] for e in row["detections"]]
+            ),
+            INPUTS: inputs,
+        }
+        for task, row in zip(tasks, runs, strict=True)
+    ]
 
 
 # Running the grid --------------------------------------------------------------------------
@@ -601,9 +664,11 @@ def _run_local(
     _: Any,
     factory: PolicyFactory | None,
 ) -> None:
-    if workers == 1 or len(tasks) <= 1:
-        for task in tasks:
-            record(run_task(task, factory))
+    chunks = chunk_tasks(tasks)
+    if workers == 1 or len(chunks) <= 1:
+        for chunk in chunks:
+            for row in run_chunk(chunk, factory):
+                record(row)
         return
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -621,18 +686,19 @@ def _run_local(
         # Keep a few tasks per worker queued: rows stream back as they finish and an
         # interrupt leaves little queued work behind.
         pending: set[Any] = set()
-        queue = iter(tasks)
-        for task in queue:
-            pending.add(pool.submit(run_task, task, factory))
+        queue = iter(chunks)
+        for chunk in queue:
+            pending.add(pool.submit(run_chunk, chunk, factory))
             if len(pending) >= 2 * workers:
                 break
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
-                record(future.result())
+                for row in future.result():
+                    record(row)
                 nxt = next(queue, None)
                 if nxt is not None:
-                    pending.add(pool.submit(run_task, nxt, factory))
+                    pending.add(pool.submit(run_chunk, nxt, factory))
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
@@ -679,14 +745,15 @@ def _run_ray(
             ray.init(address=address, log_to_driver=False)
         else:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-    remote = ray.remote(num_cpus=1)(run_task)
+    remote = ray.remote(num_cpus=1)(run_chunk)
     pending: list[Any] = []
     try:
-        pending = [remote.remote(task, factory) for task in tasks]
+        pending = [remote.remote(chunk, factory) for chunk in chunk_tasks(tasks)]
         while pending:
             finished, pending = ray.wait(pending, num_returns=1)
             for ref in finished:
-                record(ray.get(ref))
+                for row in ray.get(ref):
+                    record(row)
     except BaseException:
         for ref in pending:
             ray.cancel(ref, force=True)

@@ -113,10 +113,10 @@ def run_episode(
     dict
         ``policy``, ``seed``, every key of :data:`METRICS` and of :func:`detection_stats`,
         plus ``times`` and ``rates`` (per step), ``faulty`` (the faulty agents), ``detections``
-        (online detection's flags: agent, time, observers, residual, bound), ``missed_agents``
-        (scored agents outside the zone at the end) and ``nearest_faulty`` (per scored agent,
-        its initial distance to the nearest faulty agent in formation spacings, inf without
-        faults).
+        (online detection's flags: agent, time, observers, residual, bound), ``scored_agents``
+        (the agents the rate counts at the end), ``missed_agents`` (of them, outside the
+        zone) and ``nearest_faulty`` (per scored agent, its initial distance to the nearest
+        faulty agent in formation spacings, inf without faults).
     """
     obs, infos = env.reset(seed=seed, options={"formation_seed": seed, "faults": list(faults)})
     policy.reset(env, seed)
@@ -205,7 +205,12 @@ def _batch_rates(batch: SwarmBatch) -> np.ndarray:
 
 
 def run_batch(
-    config: EnvConfig, policy: Any, seeds: Sequence[int], faults: Sequence[Any] = ()
+    config: EnvConfig,
+    policy: Any,
+    seeds: Sequence[int],
+    faults: Sequence[Any] = (),
+    *,
+    swarm_faults: Sequence[Sequence[Any]] | None = None,
 ) -> list[dict[str, Any]]:
     """Episodes of an array policy on every seed at once, as one batch of swarms.
 
@@ -225,6 +230,9 @@ def run_batch(
         One seed per swarm, >= 0.
     faults
         Fault specs of every episode.
+    swarm_faults
+        Instead of ``faults``: one list of fault specs per seed (matched episodes of several
+        fault cases in one batch).
 
     Returns
     -------
@@ -237,8 +245,11 @@ def run_batch(
         If the policy returns actions of another shape, or non-finite ones for live agents.
     """
     seeds = [int(s) for s in seeds]
+    cases = [list(faults)] * len(seeds) if swarm_faults is None else [list(f) for f in swarm_faults]
+    if len(cases) != len(seeds):
+        raise ValueError(f"swarm_faults has {len(cases)} entries for {len(seeds)} seeds")
     batch = SwarmBatch(config, len(seeds))
-    options = [{"formation_seed": s, "faults": list(faults)} for s in seeds]
+    options = [{"formation_seed": s, "faults": f} for s, f in zip(seeds, cases, strict=True)]
     obs = batch.reset(seeds, options)
     infos = batch_infos(batch)
     policy.reset_batch(batch, seeds)
@@ -322,6 +333,7 @@ def _locality(env: SwarmCoverEnv, final: np.ndarray) -> dict[str, Any]:
         else np.full(len(scored), np.inf)
     )
     return {
+        "scored_agents": scored.tolist(),
         "missed_agents": scored[~inside[scored]].tolist(),
         "nearest_faulty": nearest.tolist(),
     }

@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from baselines import faultbench
@@ -320,3 +321,30 @@ def test_a_model_file_that_does_not_exist_yet_is_refused_before_any_episode(tmp_
     with pytest.raises(ValueError, match="found nothing there"):
         faultbench.run_grid(grid, tmp_path / "out", workers=1)
     assert not (tmp_path / "out" / "rows.csv").exists()
+
+
+def test_a_chunk_of_matched_episodes_gives_the_rows_of_its_tasks_alone(tmp_path):
+    """Fault cases and seeds of one world fly as one batch; each row is the task's alone."""
+    grid = faultbench.load_grid(_grid(tmp_path))
+    tasks = faultbench.expand(grid)
+    chunks = faultbench.chunk_tasks(tasks, size=5)
+    assert sorted(tuple(t.key().items()) for c in chunks for t in c) == sorted(
+        tuple(t.key().items()) for t in tasks
+    )
+    for chunk in chunks:
+        worlds = {(t.scenario, t.policy, t.env, t.awareness if t.awareness != "none" else "known")
+                  for t in chunk}  # fmt: skip
+        assert len(worlds) == 1 and len(chunk) <= 5
+    mixed = max(chunks, key=lambda c: len({t.fault for t in c}))
+    assert len({t.fault for t in mixed}) > 1  # several fault cases in one batch
+    together = faultbench.run_chunk(mixed)
+    alone = [faultbench.run_task(t) for t in mixed]
+    for a, b in zip(alone, together, strict=True):
+        assert a.keys() == b.keys()
+        for key in set(a) - {"policy_ms"}:  # wall time, not a result
+            if isinstance(a[key], float):
+                assert (np.isnan(a[key]) and np.isnan(b[key])) or abs(a[key] - b[key]) <= 1e-9
+            else:
+                assert a[key] == b[key], key
+    with pytest.raises(ValueError, match="share a world"):
+        faultbench.run_chunk([chunks[0][0], chunks[-1][-1]])
