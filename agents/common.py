@@ -144,8 +144,21 @@ class RunArgs:
         ------
         TypeError, ValueError
             On an unknown or out-of-range field of ``env`` or a bad ``action_mode``.
+
+        A ``coverage_credit`` field of the subclass is the reward's weight; ``env``'s reward may
+        repeat it, not contradict it (ValueError).
         """
-        return build_env_config(self.scenario, self.action_mode, self.env)
+        env = dict(self.env)
+        credit = getattr(self, "coverage_credit", None)
+        if credit is not None:
+            reward = dict(env.get("reward", {}))
+            if reward.get("coverage_credit", credit) != credit:
+                raise ValueError(
+                    f"coverage_credit is {credit:g} but env's reward sets "
+                    f"{reward['coverage_credit']!r}: give it once (--coverage-credit)"
+                )
+            env["reward"] = {**reward, "coverage_credit": credit}
+        return build_env_config(self.scenario, self.action_mode, env)
 
     @property
     def run_dir(self) -> Path:

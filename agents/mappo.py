@@ -104,11 +104,24 @@ class MappoArgs(RunArgs):
         by ``epochs`` PPO passes.
     n_envs
         B, the swarms stepped together.
-    epochs, minibatch_size
-        PPO passes per iteration, and the samples per gradient step.
-    lr, gamma, lmbda, clip_epsilon, entropy_coeff, critic_coeff, max_grad_norm
-        Adam's learning rate, the discount, GAE's λ, PPO's clip, the entropy bonus, the value
-        loss weight and the gradient-norm clip.
+    epochs
+        PPO passes over the samples per iteration.
+    minibatch_size
+        Samples per gradient step.
+    lr
+        Adam's learning rate.
+    gamma
+        The discount.
+    lmbda
+        GAE's λ.
+    clip_epsilon
+        PPO's clip of the probability ratio.
+    entropy_coeff
+        Weight of the entropy bonus.
+    critic_coeff
+        Weight of the value loss.
+    max_grad_norm
+        Clip of the gradient norm.
     hidden
         Hidden layer widths of the actor and of the critic.
     log_std_init
@@ -140,12 +153,17 @@ class MappoArgs(RunArgs):
         A scripted policy of the harness (e.g. ``"dnn-lloyd"``) distilled into the actor by
         DAgger before the first iteration of a fresh run (:func:`dagger_warm_start`); the
         actor's observation statistics are then fitted on the teacher's own episodes.
-    dagger_rounds, dagger_episodes
-        DAgger rounds (round 0 flies the teacher, later ones the actor) and episodes per round.
+    dagger_rounds
+        DAgger rounds (round 0 flies the teacher, later ones the actor).
+    dagger_episodes
+        DAgger episodes per round.
     init_from
         A checkpoint or ``policy.pt`` of this script whose actor (weights, σ and observation
         statistics) starts a fresh run, e.g. a policy trained on ``small`` fine-tuned on
         ``paper-s1``. Its statistics are kept, not refitted; the critic starts fresh.
+    coverage_credit
+        Weight of the per-agent coverage credit in the reward (``env``'s reward may repeat it,
+        not contradict it). The shipped models train with 5.
 
     Raises
     ------
@@ -180,6 +198,7 @@ class MappoArgs(RunArgs):
     dagger_rounds: int = 3
     dagger_episodes: int = 4
     init_from: str | None = None
+    coverage_credit: float = 5.0
 
     def __post_init__(self) -> None:
         if self.critic not in ("mappo", "ippo"):
@@ -971,48 +990,28 @@ class TorchRLPolicy(PerAgentFront):
 # --- command line ---------------------------------------------------------------------------
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m agents.mappo SCENARIO [options]``: train, print the summary as JSON."""
-    defaults = MappoArgs()
+def build_parser() -> argparse.ArgumentParser:
+    """``python -m agents.mappo``'s parser: a flag per :class:`MappoArgs` field."""
+    from agents.settings import add_options
+
     parser = argparse.ArgumentParser(
         prog="python -m agents.mappo", description=__doc__.split("\n")[0]
     )
-    parser.add_argument("scenario", nargs="?", default=defaults.scenario)
-    parser.add_argument("--critic", choices=("mappo", "ippo"), default=defaults.critic)
-    for name in ("iterations", "n_envs", "epochs", "minibatch_size", "seed", "checkpoint_every"):
-        parser.add_argument(
-            f"--{name.replace('_', '-')}", type=int, default=getattr(defaults, name)
-        )
-    for name in ("lr", "gamma", "lmbda", "clip_epsilon", "entropy_coeff", "log_std_init"):
-        parser.add_argument(
-            f"--{name.replace('_', '-')}", type=float, default=getattr(defaults, name)
-        )
-    parser.add_argument("--hidden", type=int, nargs="+", default=list(defaults.hidden))
-    parser.add_argument("--eval-seeds", type=int, nargs="+", default=list(defaults.eval_seeds))
-    parser.add_argument("--action-mode", default=defaults.action_mode)
-    parser.add_argument("--env", type=json.loads, default={}, help="EnvConfig fields as JSON")
-    parser.add_argument(
-        "--fault-mix",
-        nargs="+",
-        default=[],
-        metavar="CASE",
-        help='fault cases cycled over the training swarms, e.g. none "static:0.05:unknown"',
-    )
-    parser.add_argument("--teacher", default=None, help="DAgger warm start from this policy")
-    parser.add_argument("--dagger-rounds", type=int, default=defaults.dagger_rounds)
-    parser.add_argument("--dagger-episodes", type=int, default=defaults.dagger_episodes)
-    parser.add_argument("--init-from", default=None, help="start from this policy's actor")
-    parser.add_argument("--out", default=defaults.out)
-    parser.add_argument("--resume", action="store_true")
-    parser.add_argument("--no-progress", action="store_true")
-    ns = parser.parse_args(argv)
-    options = vars(ns)
+    parser.add_argument("scenario", nargs="?", default=MappoArgs.scenario)
+    add_options(parser, MappoArgs, skip=("scenario",))
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m agents.mappo SCENARIO [options]``: train, print the summary as JSON."""
+    from agents.settings import from_namespace
+
+    parser = build_parser()
+    options = vars(parser.parse_args(argv))
     progress = not options.pop("no_progress")
-    options["hidden"] = tuple(options["hidden"])
-    options["eval_seeds"] = tuple(options["eval_seeds"])
-    options["fault_mix"] = tuple(options["fault_mix"])
     try:
-        args = MappoArgs(**options)
+        args = from_namespace(MappoArgs, options)
         summary = train_mappo(args, progress=progress)
     except (TypeError, ValueError) as exc:
         parser.error(str(exc))

@@ -88,8 +88,13 @@ class TrainArgs(RunArgs):
     teacher
         When set (a scripted policy's name, e.g. ``"dnn-lloyd"``), a fresh run first distils
         it by DAgger (:mod:`agents.dagger`) and PPO then fine-tunes for ``timesteps``.
-    dagger_rounds, dagger_episodes
-        DAgger rounds and episodes per round.
+    dagger_rounds
+        DAgger rounds (round 0 flies the teacher, later ones the model).
+    dagger_episodes
+        DAgger episodes per round.
+    coverage_credit
+        Weight of the per-agent coverage credit in the reward (``env``'s reward may repeat it,
+        not contradict it).
     """
 
     scenario: str = "small"
@@ -107,6 +112,7 @@ class TrainArgs(RunArgs):
     teacher: str | None = None
     dagger_rounds: int = 3
     dagger_episodes: int = 4
+    coverage_credit: float = 0.0
 
     def __post_init__(self) -> None:
         if self.teacher is not None:

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_cover_env.config import ACTION_MODES, seed_list
+from swarm_cover_env.config import seed_list
 from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
 from swarm_cover_env.core.registry import available_scenarios, make_scenario
 from swarm_cover_env.core.scenarios import Scenario
@@ -471,78 +471,64 @@ def _check_faults(args: argparse.Namespace, faults: list[Any]) -> None:
 
 
 MAPPO_ALGOS = ("mappo", "ippo")  # agents.mappo on TorchRL; "ppo" and "sac" are SB3's
-DEFAULT_COVERAGE_CREDIT = 5.0  # the per-agent credit the shipped MAPPO models train with
+TRAIN_ALGOS = (*MAPPO_ALGOS, "ppo", "sac")
 
 
-def _train_env(args: argparse.Namespace) -> dict[str, Any]:
-    """``--env`` with ``--coverage-credit`` merged into its reward (both given: refused)."""
-    env = dict(args.env)
-    credit = args.coverage_credit
-    if credit is None and args.algo in MAPPO_ALGOS:
-        credit = DEFAULT_COVERAGE_CREDIT
-    if credit is None:
-        return env
-    reward = dict(env.get("reward", {}))
-    if "coverage_credit" in reward and args.coverage_credit is not None:
-        raise ValueError("--coverage-credit: also set in --env's reward; give it once")
-    reward.setdefault("coverage_credit", credit)
-    env["reward"] = reward
-    return env
+def _train_classes() -> tuple[type, type]:
+    from agents.mappo import MappoArgs
+    from agents.train import TrainArgs
+
+    return MappoArgs, TrainArgs
 
 
-# Options of one family of algorithms only, and each family's defaults of the shared ones.
-_MAPPO_ONLY = ("iterations", "init_from", "fault_mix")
-_SB3_ONLY = ("timesteps",)
-_TRAIN_DEFAULTS = {
-    "mappo": {"iterations": 30, "n_envs": 16, "checkpoint_every": 5},
-    "sb3": {"timesteps": 50_000, "n_envs": 4, "checkpoint_every": 10_000},
-}
+def train_settings(args: argparse.Namespace) -> Any:
+    """The trainer's settings dataclass from ``swarm-cover train``'s options.
+
+    ``--algo mappo|ippo`` gives :class:`agents.mappo.MappoArgs` (``critic``), ``ppo|sac``
+    :class:`agents.train.TrainArgs` (``algo``); options not given take the dataclass's
+    defaults, so the command trains exactly as ``python -m agents.mappo`` does.
+
+    Raises
+    ------
+    ValueError, TypeError
+        On an option of the other family of trainers, or as the dataclass's checks.
+    """
+    import dataclasses
+
+    mappo_args, sb3_args = _train_classes()
+    cls, other, owner = (
+        (mappo_args, sb3_args, "ppo|sac")
+        if args.algo in MAPPO_ALGOS
+        else (sb3_args, mappo_args, "mappo|ippo")
+    )
+    ours = {f.name for f in dataclasses.fields(cls)}
+    for f in dataclasses.fields(other):
+        foreign = f.name not in ours and f.name not in ("algo", "critic")
+        given = getattr(args, f.name, None)
+        if foreign and given is not None and given is not False:  # 0 is given, None is not
+            raise ValueError(f"--{f.name.replace('_', '-')}: applies to --algo {owner}")
+    from agents.settings import from_namespace
+
+    values = {k: v for k, v in vars(args).items() if k in ours and k not in ("algo", "critic")}
+    values["scenario"] = args.scenario
+    values["critic" if cls is mappo_args else "algo"] = args.algo
+    return from_namespace(cls, values)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
     _check_scenario(args)
-    _check_output(args.out, "--out", directory=True)
-    family = "mappo" if args.algo in MAPPO_ALGOS else "sb3"
-    foreign, owner = (_SB3_ONLY, "ppo|sac") if family == "mappo" else (_MAPPO_ONLY, "mappo|ippo")
-    for name in foreign:
-        if getattr(args, name):
-            raise ValueError(f"--{name.replace('_', '-')}: applies to --algo {owner}")
-    given = {k: getattr(args, k) for k in ("iterations", "timesteps", "n_envs", "checkpoint_every")}
-    sized = {k: v for k, v in given.items() if v is not None}
-    common = {
-        "scenario": args.scenario,
-        "seed": args.seed,
-        "out": args.out,
-        "resume": args.resume,
-        "action_mode": args.action_mode,
-        "env": _train_env(args),
-        **{k: v for k, v in _TRAIN_DEFAULTS[family].items() if k not in sized},
-        **{k: v for k, v in sized.items() if k in _TRAIN_DEFAULTS[family]},
-    }
-    if family == "mappo":
-        from agents.mappo import MappoArgs, train_mappo
+    _check_output(args.out or "runs", "--out", directory=True)
+    settings = train_settings(args)
+    if args.algo in MAPPO_ALGOS:
+        from agents.mappo import train_mappo
 
-        margs = MappoArgs(
-            critic=args.algo,
-            fault_mix=tuple(args.fault_mix),
-            teacher=args.teacher,
-            dagger_rounds=args.dagger_rounds,
-            init_from=args.init_from,
-            **common,
-        )
-        summary = train_mappo(margs, progress=not args.no_progress)
+        summary = train_mappo(settings, progress=not args.no_progress)
         steps = f"{summary['iterations']} iterations ({summary['agent_transitions']} transitions)"
         model = str(Path(summary["run_dir"]) / summary["policy"])
     else:
-        from agents.train import TrainArgs, train
+        from agents.train import train
 
-        targs = TrainArgs(
-            algo=args.algo,
-            teacher=args.teacher,
-            dagger_rounds=args.dagger_rounds,
-            **common,
-        )
-        summary = train(targs)
+        summary = train(settings)
         steps, model = f"{summary['timesteps']} timesteps", summary["model"]
     _console().print(
         f"trained {steps} -> {model}\n"
@@ -556,6 +542,49 @@ def _cmd_train(args: argparse.Namespace) -> int:
         )
     )
     return 0
+
+
+def _add_train_options(parser: argparse.ArgumentParser) -> None:
+    """``swarm-cover train``'s flags, generated from the trainers' settings dataclasses."""
+    import dataclasses
+
+    from agents.settings import add_options, field_defaults
+
+    mappo_args, sb3_args = _train_classes()
+    mappo_fields = {f.name for f in dataclasses.fields(mappo_args)}
+    sb3_defaults = field_defaults(sb3_args)
+    shared_differ = {
+        name: f"SB3: default {value}"
+        for name, value in sb3_defaults.items()
+        if name in mappo_fields and field_defaults(mappo_args)[name] != value
+    }
+    only_mappo = {name: "MAPPO/IPPO only" for name in mappo_fields - set(sb3_defaults) - {"critic"}}
+    # counts and weights checked as they are parsed (the dataclasses check them again)
+    checked = {
+        **dict.fromkeys(
+            ("iterations", "timesteps", "n_envs", "checkpoint_every", "epochs"), _positive_int
+        ),
+        **dict.fromkeys(("minibatch_size", "dagger_rounds", "dagger_episodes"), _positive_int),
+        "seed": _nonneg_int,
+        "coverage_credit": _nonneg_float,
+        "env": _json_object,
+    }
+    add_options(
+        parser,
+        mappo_args,
+        skip=("scenario", "critic"),
+        none_defaults=True,
+        note={**shared_differ, **only_mappo},
+        types_of=checked,
+    )
+    add_options(
+        parser,
+        sb3_args,
+        skip=("scenario", "algo", *mappo_fields),
+        none_defaults=True,
+        note=dict.fromkeys(set(sb3_defaults) - mappo_fields, "SB3 only"),
+        types_of=checked,
+    )
 
 
 def _add_dnn_options(parser: argparse.ArgumentParser) -> None:
@@ -724,78 +753,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("scenario", help=scen_help)
     tr.add_argument(
         "--algo",
-        choices=(*MAPPO_ALGOS, "ppo", "sac"),
+        choices=TRAIN_ALGOS,
         default="mappo",
         help="mappo (default; centralized critic), ippo (local critic), or SB3's ppo, sac",
     )
-    tr.add_argument(
-        "--iterations",
-        type=_positive_int,
-        default=None,
-        help="MAPPO iterations, one episode per swarm each (default 30)",
-    )
-    tr.add_argument(
-        "--timesteps",
-        type=_positive_int,
-        default=None,
-        help="SB3: agent transitions (default 50000)",
-    )
-    tr.add_argument(
-        "--n-envs",
-        type=_positive_int,
-        default=None,
-        help="swarms stepped together (default 16 for MAPPO, 4 for SB3)",
-    )
-    tr.add_argument("--seed", type=_nonneg_int, default=0)
-    tr.add_argument("--out", default="runs", help="parent directory of the run directory")
-    tr.add_argument(
-        "--checkpoint-every",
-        type=_positive_int,
-        default=None,
-        help="MAPPO: iterations (default 5); SB3: timesteps (default 10000)",
-    )
-    tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint")
-    tr.add_argument(
-        "--coverage-credit",
-        type=_nonneg_float,
-        default=None,
-        metavar="W",
-        help=f"weight of the per-agent coverage credit (default {DEFAULT_COVERAGE_CREDIT:g} "
-        "for MAPPO, the env's 0 for SB3)",
-    )
-    tr.add_argument(
-        "--fault-mix",
-        nargs="+",
-        default=[],
-        metavar="CASE",
-        help='MAPPO: fault cases cycled over the training swarms, e.g. none "static:0.05:unknown"',
-    )
-    tr.add_argument(
-        "--init-from",
-        default=None,
-        metavar="POLICY",
-        help="MAPPO: start from this policy.pt's actor (e.g. agents/models/mappo-small.pt)",
-    )
-    tr.add_argument(
-        "--teacher",
-        default=None,
-        metavar="POLICY",
-        help="distil this scripted policy by DAgger first (e.g. dnn-lloyd), then MAPPO or PPO",
-    )
-    tr.add_argument("--dagger-rounds", type=_positive_int, default=3, help="DAgger rounds")
-    tr.add_argument(
-        "--action-mode",
-        choices=ACTION_MODES,
-        default="residual",
-        help="residual (default: starts from the DNN), offset or absolute",
-    )
-    tr.add_argument(
-        "--env",
-        type=_json_object,
-        default={},
-        metavar="JSON",
-        help='further EnvConfig fields, e.g. \'{"reward": {"collision": 5}, "leaders": "zone"}\'',
-    )
+    _add_train_options(tr)
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
 

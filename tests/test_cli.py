@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import numpy as np
@@ -319,3 +320,50 @@ def test_help_lists_every_registered_choice():
         env=env,
     ).stdout
     assert "MAPPO" in top
+
+
+def test_train_surfaces_are_generated_from_the_settings_dataclasses():
+    """Every trainer field has a flag with the dataclass's default on both command lines."""
+    import dataclasses
+
+    from agents.mappo import MappoArgs
+    from agents.mappo import build_parser as mappo_parser
+    from agents.settings import field_defaults
+    from agents.train import TrainArgs
+    from swarm_cover_env.cli import build_parser, train_settings
+
+    module = {a.dest: a for a in mappo_parser()._actions}
+    for name, default in field_defaults(MappoArgs).items():
+        if name == "scenario":
+            continue
+        assert name in module, name
+        want = list(default) if isinstance(default, tuple) else default
+        assert module[name].default == want, name
+    parser = build_parser()
+    train = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[
+        "train"
+    ]
+    flags = {a.dest for a in train._actions}
+    for cls in (MappoArgs, TrainArgs):
+        missing = {f.name for f in dataclasses.fields(cls)} - flags - {"scenario", "critic", "algo"}
+        assert not missing, (cls.__name__, missing)
+    # defaults: the same settings as the dataclass (and as python -m agents.mappo)
+    assert train_settings(parser.parse_args(["train", "small"])) == MappoArgs(scenario="small")
+    module_args = vars(mappo_parser().parse_args(["small"]))
+    module_args.pop("no_progress")
+    from agents.settings import from_namespace
+
+    assert from_namespace(MappoArgs, module_args) == MappoArgs(scenario="small")
+    assert train_settings(parser.parse_args(["train", "small", "--algo", "ppo"])) == TrainArgs(
+        scenario="small", algo="ppo"
+    )
+    given = parser.parse_args(
+        ["train", "small", "--lr", "0.001", "--hidden", "64", "64", "--fault-mix", "none",
+         "static:0.1:unknown", "--coverage-credit", "2", "--algo", "ippo"]
+    )  # fmt: skip
+    settings = train_settings(given)
+    assert (settings.lr, settings.hidden, settings.critic) == (0.001, (64, 64), "ippo")
+    assert settings.fault_mix == ("none", "static:0.1:unknown")
+    assert settings.env_config().reward.coverage_credit == 2.0
+    with pytest.raises(ValueError, match="--iterations: applies to --algo mappo"):
+        train_settings(parser.parse_args(["train", "small", "--algo", "sac", "--iterations", "3"]))

@@ -241,7 +241,7 @@ def test_train_cli_defaults_to_mappo_with_the_coverage_credit(tmp_path):
     run_dir = tmp_path / "small__mappo__s0"
     saved = json.loads((run_dir / "args.json").read_text())
     assert saved["critic"] == "mappo"
-    assert saved["env"]["reward"]["coverage_credit"] == 5.0  # the recipe's default credit
+    assert saved["coverage_credit"] == 5.0  # the recipe's default credit, a field of MappoArgs
     assert saved["env"]["mission_time"] == 2.0
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["iterations"] == 1
@@ -262,7 +262,7 @@ def test_train_cli_defaults_to_mappo_with_the_coverage_credit(tmp_path):
         (["--fault-mix", "melt:1"], "fault_mix[0]: FaultSpec.mode"),
         (
             ["--coverage-credit", "1", "--env", '{"reward": {"coverage_credit": 2}}'],
-            "--coverage-credit: also set in --env",
+            "coverage_credit is 1 but env's reward sets 2: give it once",
         ),
     ],
 )
