@@ -13,8 +13,10 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import os
 import time
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -280,8 +282,9 @@ def run_batch(
         infos = batch_infos(batch)
     all_frames, all_rates = np.stack(frames), np.stack(rates)
     share = 1e3 * spent / max(int(steps.max()), 1) / len(seeds)
-    rows = []
-    for b, seed in enumerate(seeds):
+
+    def row_of(b: int) -> dict[str, Any]:
+        seed = seeds[b]
         end = int(steps[b]) + 1
         view = _SwarmView(batch, b)
         traj = all_frames[:end, b]
@@ -295,29 +298,33 @@ def run_batch(
             else float("nan")
         )
         curve_times, curve_rates = times[:end], all_rates[:end, b].tolist()
-        rows.append(
-            {
-                "policy": policy.name,
-                "seed": seed,
-                "rate": curve_rates[-1],
-                "time_to_90": float(
-                    metrics.time_to_rate(np.array(curve_times), np.array(curve_rates), 0.9)
-                ),
-                "coverage": metrics.coverage_cost(final[view.alive], targets) / float(coverage0[b]),
-                "w2": w2,
-                "min_separation": float(metrics.min_separation(traj).min()),
-                "collisions": metrics.collision_pairs(traj, EVAL_SAFETY_DISTANCE),
-                "path_length": float(metrics.path_length(traj)[ctrl].mean()) if len(ctrl) else 0.0,
-                "policy_ms": share,
-                "times": curve_times,
-                "rates": curve_rates,
-                "faulty": view.faults.agents.tolist(),
-                "detections": (events := view.detections()),
-                **detection_stats(view, events),  # type: ignore[arg-type]
-                **_locality(view, final),  # type: ignore[arg-type]
-            }
-        )
-    return rows
+        return {
+            "policy": policy.name,
+            "seed": seed,
+            "rate": curve_rates[-1],
+            "time_to_90": float(
+                metrics.time_to_rate(np.array(curve_times), np.array(curve_rates), 0.9)
+            ),
+            "coverage": metrics.coverage_cost(final[view.alive], targets) / float(coverage0[b]),
+            "w2": w2,
+            "min_separation": float(metrics.min_separation(traj).min()),
+            "collisions": metrics.collision_pairs(traj, EVAL_SAFETY_DISTANCE),
+            "path_length": float(metrics.path_length(traj)[ctrl].mean()) if len(ctrl) else 0.0,
+            "policy_ms": share,
+            "times": curve_times,
+            "rates": curve_rates,
+            "faulty": view.faults.agents.tolist(),
+            "detections": (events := view.detections()),
+            **detection_stats(view, events),  # type: ignore[arg-type]
+            **_locality(view, final),  # type: ignore[arg-type]
+        }
+
+    # The end-of-episode metrics (W2's optimal matching above all) release the GIL: the
+    # swarms' rows are computed on the cores this process may use (a pinned worker of the
+    # fault benchmark has one), each from its own data and seed.
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    with ThreadPoolExecutor(max_workers=min(len(seeds), cores or 1)) as pool:
+        return list(pool.map(row_of, range(len(seeds))))
 
 
 def _locality(env: SwarmCoverEnv, final: np.ndarray) -> dict[str, Any]:
@@ -569,7 +576,7 @@ def mean_interval(values: Iterable[Any]) -> tuple[float, float, int]:
         return float("nan"), float("nan"), 0
     half = (
         float(stats.t.ppf(0.975, len(arr) - 1) * arr.std(ddof=1) / np.sqrt(len(arr)))
-        if len(arr) > 1
+        if len(arr) > 1 and np.ptp(arr) > 0  # equal values: 0, not a rounding residue
         else 0.0
     )
     return float(arr.mean()), half, len(arr)

@@ -266,8 +266,9 @@ def _voronoi_centroids(batch: SwarmBatch) -> tuple[np.ndarray, np.ndarray]:
     frame, targets = batch.frame, batch.targets
     B, N = batch.n_envs, batch.n_agents
     pos = frame.planar
-    _, owner = frame.index.query(targets.points, targets.swarm, 1)
-    owner = owner[:, 0]
+    # The step's exact Lloyd cost has just found every sample's nearest live agent: its cell.
+    frame.coverage_cost  # noqa: B018 - computed once per step, here if not yet
+    owner = batch.coverage.nearest
     found = owner >= 0
     counts = np.bincount(owner[found], minlength=B * N).reshape(B, N)
     sums = np.zeros((B * N, batch.dim))

@@ -33,6 +33,7 @@ from a TOML file, see
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -381,4 +382,27 @@ def make_scenario(name: str | Path, seed: int = 0, **overrides: Any) -> Scenario
             f"scenario {text!r} has no parameter(s) {unknown}; "
             f"overridable: {sorted(set(defaults) - {'description'})}"
         )
-    return factory(text, seed=int(seed), **{**defaults, **overrides})
+    key = (text, int(seed), tuple(sorted(overrides.items())))
+    try:
+        cached = _SCENARIOS.get(key)
+    except TypeError:  # an unhashable override (an array): built every time
+        return factory(text, seed=int(seed), **{**defaults, **overrides})
+    if cached is None:
+        cached = factory(text, seed=int(seed), **{**defaults, **overrides})
+        # Shared between callers from now on: read-only arrays, so no caller can change
+        # another's scenario.
+        cached.positions.setflags(write=False)
+        cached.targets.setflags(write=False)
+        _SCENARIOS[key] = cached
+        while len(_SCENARIOS) > SCENARIO_CACHE:
+            _SCENARIOS.popitem(last=False)
+    else:
+        _SCENARIOS.move_to_end(key)
+    return cached
+
+
+# Formations are deterministic in (name, seed, overrides), and filling one (a Poisson-disk
+# sample) costs a quarter of a second at N = 100: an evaluation meets the same formations for
+# every policy and fault case, so the recent ones are kept.
+SCENARIO_CACHE = 512
+_SCENARIOS: OrderedDict[tuple[Any, ...], Scenario] = OrderedDict()
