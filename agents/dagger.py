@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from agents.common import build_env_config, check_teacher, dnn_preserving_start
 
-__all__ = ["DaggerArgs", "dagger", "fit_mean", "teacher_dataset"]
+__all__ = ["DaggerArgs", "dagger", "fit_mean", "sb3_learner", "teacher_batch"]
 
 
 @dataclass(frozen=True)
@@ -76,55 +76,81 @@ class DaggerArgs:
         return build_env_config(self.scenario, self.action_mode, self.env)
 
 
-def teacher_dataset(
-    env: Any,
+def teacher_batch(
+    config: Any,
     teacher: Any,
-    learner: Any | None,
-    seed: int,
-    faults: Sequence[Any] | None = None,
+    learner: Callable[[np.ndarray], np.ndarray] | None,
+    seeds: Sequence[int],
+    faults: Sequence[Sequence[Any] | None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Fly one episode and label every controlled agent's observation with the teacher's action.
+    """Fly one episode per seed as one batch; label every controlled agent with the teacher.
 
     Parameters
     ----------
-    env
-        A :class:`~swarm_cover_env.env.SwarmCoverEnv`.
+    config
+        The :class:`~swarm_cover_env.config.EnvConfig` of the episodes.
     teacher
-        The policy that labels (a harness Policy).
+        The labelling policy, an :class:`~baselines.policies.ArrayPolicy`.
     learner
-        The SB3 model that flies (deterministic actions), or None to fly the teacher.
-    seed
-        Reset seed and formation seed.
+        Maps one swarm's ``(N, D)`` float32 observations to ``(N, n)`` mean actions: the
+        controlled agents fly those (DAgger's later rounds). None flies the teacher.
+    seeds
+        One reset and formation seed per episode.
     faults
-        The episode's faults (reset option ``faults``: specs or spec strings); None keeps the
-        env's configured ones.
+        Per episode, its fault specs (reset option ``faults``), or None for the configured
+        ones; None for all: the configured ones everywhere.
 
     Returns
     -------
     observations, actions
-        ``(K, D)`` float32 and ``(K, n)`` float32, one row per controlled agent per step.
+        ``(K, D)`` float32 and ``(K, n)`` float32 labels in [-1, 1], one row per controlled
+        agent per step, episode after episode (as if flown one after the other).
+
+    Raises
+    ------
+    ValueError
+        If ``faults`` has another length than ``seeds``.
     """
-    options: dict[str, Any] = {"formation_seed": seed}
-    if faults is not None:
-        options["faults"] = list(faults)
-    obs, infos = env.reset(seed=seed, options=options)
-    teacher.reset(env, seed)
-    xs, ys = [], []
-    while env.agents:
-        labels = teacher.act(obs, infos)
-        controlled = [a for a in env.agents if env.controlled[env.agent_index[a]]]
-        if controlled:
-            xs.append(np.stack([obs[a] for a in controlled]))
-            ys.append(np.clip(np.stack([labels[a] for a in controlled]), -1.0, 1.0))
-        if learner is None or not controlled:
-            actions = labels
-        else:
-            predicted, _ = learner.predict(xs[-1], deterministic=True)
-            actions = {**labels, **dict(zip(controlled, predicted, strict=True))}
-        obs, _, _, _, infos = env.step({a: actions[a] for a in env.agents})
-    if not xs:
-        return np.zeros((0, env.obs_dim), np.float32), np.zeros((0, env.dim), np.float32)
-    return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
+    from swarm_cover_env.batch import SwarmBatch, batch_infos
+
+    seeds = [int(s) for s in seeds]
+    cases = [None] * len(seeds) if faults is None else list(faults)
+    if len(cases) != len(seeds):
+        raise ValueError(f"faults has {len(cases)} entries for {len(seeds)} seeds")
+    options = [
+        {"formation_seed": s, **({} if f is None else {"faults": list(f)})}
+        for s, f in zip(seeds, cases, strict=True)
+    ]
+    batch = SwarmBatch(config, len(seeds))
+    obs = batch.reset(seeds, options)
+    teacher.reset_batch(batch, seeds)
+    xs: list[list[np.ndarray]] = [[] for _ in seeds]
+    ys: list[list[np.ndarray]] = [[] for _ in seeds]
+    running = batch.alive.any(axis=1)
+    while running.any():
+        infos = batch_infos(batch)
+        labels = np.asarray(teacher.act_batch(obs, infos))
+        controlled = infos["controlled"] & running[:, None]
+        actions = labels.astype(np.float64)
+        for b in np.flatnonzero(controlled.any(axis=1)):  # per swarm, not per agent
+            rows = controlled[b]
+            xs[b].append(obs[b][rows])
+            ys[b].append(np.clip(labels[b][rows], -1.0, 1.0))
+            if learner is not None:
+                actions[b][rows] = np.asarray(learner(obs[b]))[rows]
+        actions = np.where(batch.alive[..., None], actions, 0.0)
+        obs, _, _, done = batch.step(np.clip(actions, -1.0, 1.0))
+        running &= batch.alive.any(axis=1) & (not done)
+    x = [part for swarm in xs for part in swarm]
+    y = [part for swarm in ys for part in swarm]
+    if not x:
+        return np.zeros((0, batch.obs_dim), np.float32), np.zeros((0, batch.dim), np.float32)
+    return np.concatenate(x).astype(np.float32), np.concatenate(y).astype(np.float32)
+
+
+def sb3_learner(model: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """An SB3 model's deterministic action as a :func:`teacher_batch` learner."""
+    return lambda obs: model.predict(obs, deterministic=True)[0]
 
 
 def fit_mean(
@@ -204,7 +230,6 @@ def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[s
     from stable_baselines3 import PPO
 
     from baselines.policies import make_policy
-    from swarm_cover_env.env import SwarmCoverEnv
     from swarm_cover_env.vector import SwarmCoverVecEnv
 
     config = args.env_config()
@@ -215,7 +240,6 @@ def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[s
         model = PPO("MlpPolicy", vec, seed=args.seed, n_steps=64, batch_size=64, verbose=0)
         if config.action.mode == "residual":
             dnn_preserving_start(model, -2.0)
-    env = SwarmCoverEnv(config=config)
     teacher = make_policy(args.teacher)
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
@@ -223,15 +247,14 @@ def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[s
     total = args.rounds * args.episodes_per_round
     with tqdm(total=total, desc=f"DAgger({args.teacher})", leave=False) as bar:
         for round_index in range(args.rounds):
-            learner = None if round_index == 0 else model
-            for e in range(args.episodes_per_round):
-                seed = args.seed + round_index * args.episodes_per_round + e
-                x, y = teacher_dataset(env, teacher, learner, seed)
-                xs.append(x)
-                ys.append(y)
-                bar.update(1)
+            learner = None if round_index == 0 else sb3_learner(model)
+            first = args.seed + round_index * args.episodes_per_round
+            seeds = range(first, first + args.episodes_per_round)
+            x, y = teacher_batch(config, teacher, learner, seeds)  # the round's episodes at once
+            xs.append(x)
+            ys.append(y)
+            bar.update(args.episodes_per_round)
             x_all, y_all = np.concatenate(xs), np.concatenate(ys)
             loss = _fit(model, x_all, y_all, args, rng)
             history.append({"round": round_index, "samples": len(x_all), "loss": loss})
-    env.close()
     return model, history

@@ -616,19 +616,6 @@ def plot_curve(run_dir: Path) -> Path | None:
 # --- DAgger warm start -----------------------------------------------------------------------
 
 
-class _ActorLearner:
-    """The actor's mean action behind SB3's ``predict``, so that agents.dagger can fly it."""
-
-    def __init__(self, actor: Any) -> None:
-        self.actor = actor
-
-    def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
-        torch = _torch()
-        with torch.no_grad():
-            loc, _ = self.actor(torch.as_tensor(obs))
-        return loc.clamp(-1.0, 1.0).numpy(), None
-
-
 def _shuffled_batches(size: int, generator: Any) -> Any:
     """Index tensors of one seeded shuffle of ``range(size)``, DAGGER_BATCH at a time."""
     return _torch().randperm(size, generator=generator).split(DAGGER_BATCH)
@@ -638,33 +625,43 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
     """Distil ``args.teacher`` into ``actor`` by DAgger (Ross et al., 2011); one record a round.
 
     Round 0 flies the teacher, later rounds the actor's mean action; every visited state of a
-    controlled agent is labelled with the teacher's action (:func:`agents.dagger.teacher_dataset`
-    on the PettingZoo env of ``args``; episode e of a round flies
+    controlled agent is labelled with the teacher's action (:func:`agents.dagger.teacher_batch`,
+    a round's episodes as one batch of swarms; episode e of a round flies
     :meth:`MappoArgs.episode_faults`, so that the teacher shows what to do under the faults
     that training will meet). The observation statistics are fitted on round 0 and
     then frozen, as a fresh MAPPO run fits them on its first rollout. After each round the
     actor's mean is fitted to the aggregated labels (mean squared error, Adam); σ is left alone.
     """
     torch = _torch()
-    from agents.dagger import fit_mean, teacher_dataset
+    from agents.dagger import fit_mean, teacher_batch
     from baselines.policies import make_policy
-    from swarm_cover_env.env import SwarmCoverEnv
 
     assert args.teacher is not None
-    env = SwarmCoverEnv(config=args.env_config())
+    config = args.env_config()
     teacher = make_policy(args.teacher)
+
+    def learner(obs: np.ndarray) -> np.ndarray:
+        """The actor's mean action for one swarm's observations."""
+        with torch.no_grad():
+            return actor(torch.as_tensor(obs))[0].clamp(-1.0, 1.0).numpy()
+
     optimizer = torch.optim.Adam(actor.parameters(), lr=DAGGER_LR)
     generator = torch.Generator().manual_seed(args.seed)
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
     history = []
     for round_index in range(args.dagger_rounds):
-        learner = None if round_index == 0 else _ActorLearner(actor)
-        for e in range(args.dagger_episodes):
-            seed = DAGGER_SEED_BASE + 1_000_003 * args.seed + round_index * args.dagger_episodes + e
-            x, y = teacher_dataset(env, teacher, learner, seed, args.episode_faults(e))
-            xs.append(x)
-            ys.append(y)
+        first = DAGGER_SEED_BASE + 1_000_003 * args.seed + round_index * args.dagger_episodes
+        episodes = range(args.dagger_episodes)
+        x, y = teacher_batch(  # the round's episodes as one batch of swarms
+            config,
+            teacher,
+            None if round_index == 0 else learner,
+            [first + e for e in episodes],
+            [args.episode_faults(e) for e in episodes],
+        )
+        xs.append(x)
+        ys.append(y)
         obs, target = torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ys))
         if round_index == 0:
             actor.normalize.fit(obs)
@@ -677,7 +674,6 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
             functools.partial(_shuffled_batches, len(obs), generator),
         )
         history.append({"round": round_index, "samples": len(obs), "loss": loss})
-    env.close()
     return history
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import small_train_args
 
-from agents.dagger import DaggerArgs, dagger, teacher_dataset
+from agents.dagger import DaggerArgs, dagger
 from agents.train import SB3Policy, TrainArgs, embed_env_config, train
 from baselines.harness import evaluate, summarize
 from baselines.policies import make_policy
@@ -63,16 +63,33 @@ def test_dagger_of_a_local_teacher_lowers_the_coverage_cost(tmp_path):
     assert learned["coverage"]["mean"] < 0.95 * dnn["coverage"]["mean"]
 
 
-def test_teacher_dataset_labels_every_controlled_agent():
-    env = SwarmCoverEnv(scenario="small", mission_time=2.0)
-    x, y = teacher_dataset(env, make_policy("dnn"), None, seed=3)
-    steps = round(2.0 / env.config.control_period)
+def test_teacher_batch_labels_every_controlled_agent_as_episodes_one_by_one():
+    from agents.dagger import teacher_batch
+    from swarm_cover_env.config import EnvConfig
+
+    config = EnvConfig(scenario="small", mission_time=2.0)
+    env = SwarmCoverEnv(config=config)
+    env.reset(seed=3, options={"formation_seed": 3})
+    x, y = teacher_batch(config, make_policy("dnn"), None, [3])
+    steps = round(2.0 / config.control_period)
     assert x.shape == (steps * int(env.controlled.sum()), env.obs_dim)
     assert y.shape == (len(x), env.dim) and np.all(np.abs(y) <= 1.0)
-    teacher_dataset(env, make_policy("dnn"), None, seed=3, faults=["static:2"])
-    assert len(env.faults.agents) == 2  # the episode flew the faults asked for
-    teacher_dataset(env, make_policy("dnn"), None, seed=3)
-    assert len(env.faults.agents) == 0  # and the env's own (none) otherwise
+    # one batch of three episodes (different faults) equals the three flown one after another
+    faults = [["static:2"], None, ["crash:1@0.5"]]
+    seeds = [3, 4, 5]
+    for teacher in ("dnn", "dnn-lloyd-rejoin"):
+        together = teacher_batch(config, make_policy(teacher), None, seeds, faults)
+        alone = [teacher_batch(config, make_policy(teacher), None, [s], [f])
+                 for s, f in zip(seeds, faults, strict=True)]  # fmt: skip
+        np.testing.assert_array_equal(together[0], np.concatenate([a[0] for a in alone]))
+        np.testing.assert_array_equal(together[1], np.concatenate([a[1] for a in alone]))
+    # a learner flies the controlled agents (here: hold still), the teacher still labels
+    held = teacher_batch(config, make_policy("dnn"), lambda o: np.zeros((len(o), 2)), [3])
+    assert held[0].shape == x.shape and not np.array_equal(held[0], x)
+    first = int(env.controlled.sum())  # the first step starts from the same state
+    np.testing.assert_array_equal(held[1][:first], y[:first])
+    with pytest.raises(ValueError, match="faults has 1 entries for 2 seeds"):
+        teacher_batch(config, make_policy("dnn"), None, [1, 2], [None])
     with pytest.raises(ValueError, match="teacher"):
         DaggerArgs(teacher="oracle")
     with pytest.raises(ValueError, match="rounds"):
