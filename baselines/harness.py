@@ -206,6 +206,13 @@ def _batch_rates(batch: SwarmBatch) -> np.ndarray:
     return rates
 
 
+def _cores() -> int:
+    """Cores this process may use (a pinned worker of the fault benchmark has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def run_batch(
     config: EnvConfig,
     policy: Any,
@@ -245,6 +252,26 @@ def run_batch(
     ------
     ValueError
         If the policy returns actions of another shape, or non-finite ones for live agents.
+    """
+    row_of = _fly(config, policy, seeds, faults, swarm_faults)
+    # The end-of-episode metrics (W2's optimal matching above all) release the GIL: the
+    # swarms' rows are computed on the cores this process may use, each from its own data
+    # and seed.
+    with ThreadPoolExecutor(max_workers=min(len(seeds), _cores())) as pool:
+        return list(pool.map(row_of, range(len(seeds))))
+
+
+def _fly(
+    config: EnvConfig,
+    policy: Any,
+    seeds: Sequence[int],
+    faults: Sequence[Any],
+    swarm_faults: Sequence[Sequence[Any]] | None,
+) -> Callable[[int], dict[str, Any]]:
+    """Fly :func:`run_batch`'s episodes; returns ``row_of(b)``, swarm b's row.
+
+    ``row_of`` reads only what the flight left behind, so it may run in other threads
+    while the caller flies the next batch.
     """
     seeds = [int(s) for s in seeds]
     cases = [list(faults)] * len(seeds) if swarm_faults is None else [list(f) for f in swarm_faults]
@@ -319,12 +346,7 @@ def run_batch(
             **_locality(view, final),  # type: ignore[arg-type]
         }
 
-    # The end-of-episode metrics (W2's optimal matching above all) release the GIL: the
-    # swarms' rows are computed on the cores this process may use (a pinned worker of the
-    # fault benchmark has one), each from its own data and seed.
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    with ThreadPoolExecutor(max_workers=min(len(seeds), cores or 1)) as pool:
-        return list(pool.map(row_of, range(len(seeds))))
+    return row_of
 
 
 def _locality(env: SwarmCoverEnv, final: np.ndarray) -> dict[str, Any]:
@@ -442,8 +464,9 @@ def evaluate(
         Called after each episode (progress bars); skipped episodes are reported with
         ``"skipped": True``.
     batch_size
-        Seeds per batch of an array policy (>= 1); rows are written when their batch ends,
-        so a killed run loses at most one batch.
+        Seeds per batch of an array policy (>= 1). A batch's end-of-episode metrics are
+        computed while the next batch flies, and its rows are written when they are ready,
+        so a killed run loses at most two batches.
 
     Returns
     -------
@@ -527,6 +550,8 @@ def evaluate(
             if on_result:
                 on_result(row)
 
+        pool = stack.enter_context(ThreadPoolExecutor(max_workers=_cores()))
+        pending: list[tuple[Any, Any]] = []  # the last batch's rows, being computed
         for policy in chosen:
             todo = []
             for seed in seeds:
@@ -537,13 +562,27 @@ def evaluate(
                 else:
                     todo.append(int(seed))
             if not is_array_policy(policy):
+                for owner, future in pending:  # rows keep the (policy, seed) order
+                    finish(owner, future.result())
+                pending = []
                 for seed in todo:
                     finish(policy, run_episode(world_of(policy), policy, seed, faults))
                 continue
             config = world_of(policy).config
             for first in range(0, len(todo), batch_size):
-                for row in run_batch(config, policy, todo[first : first + batch_size], faults):
-                    finish(policy, row)
+                row_of = _fly(config, policy, todo[first : first + batch_size], faults, None)
+                # this batch's metrics on the other cores while the next batch flies
+                previous, pending = (
+                    pending,
+                    [
+                        (policy, pool.submit(row_of, b))
+                        for b in range(len(todo[first : first + batch_size]))
+                    ],
+                )
+                for owner, future in previous:
+                    finish(owner, future.result())
+        for owner, future in pending:
+            finish(owner, future.result())
     return [done[(p.name, int(s))] for p in chosen for s in seeds]
 
 

@@ -81,16 +81,6 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _json_object(text: str) -> dict[str, Any]:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise argparse.ArgumentTypeError(f"not JSON: {exc}") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"must be a JSON object, got {type(value).__name__}")
-    return value
-
-
 def _bounded_float(text: str, *, allow_zero: bool) -> float:
     try:
         value = float(text)
@@ -567,7 +557,6 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         **dict.fromkeys(("minibatch_size", "dagger_rounds", "dagger_episodes"), _positive_int),
         "seed": _nonneg_int,
         "coverage_credit": _nonneg_float,
-        "env": _json_object,
     }
     add_options(
         parser,
