@@ -229,10 +229,10 @@ def test_seed_lists(text):
 def test_json_env_options(text):
     """``--env JSON`` as the trainer reads it: an EnvConfig or a one-line error."""
     from agents.common import build_env_config
-    from swarm_cover_env.cli import _json_object
+    from agents.settings import json_object
 
     def parse():
-        data = _json_object(text if isinstance(text, str) else json.dumps(text))
+        data = json_object(text if isinstance(text, str) else json.dumps(text))
         return build_env_config("small", "residual", data)
 
     import argparse
