@@ -29,7 +29,6 @@ from swarm_cover_env.batch import SwarmBatch, batch_infos
 from swarm_cover_env.config import EnvConfig
 from swarm_cover_env.core import metrics
 from swarm_cover_env.core.faults import parse_fault_spec
-from swarm_cover_env.core.roles import Role
 from swarm_cover_env.env import SwarmCoverEnv
 from swarm_cover_env.results import INPUTS, ResultsFile, file_digest
 
@@ -192,11 +191,7 @@ class _SwarmView:
 
 def _batch_rates(batch: SwarmBatch) -> np.ndarray:
     """``(B,)`` :func:`_rate` of every swarm: scored agents inside the zone ⊕ 10 %."""
-    episode = batch.running()
-    scored = episode.nominal_roles == Role.COOPERATIVE
-    for b, sched in enumerate(episode.schedules):  # only swarms with faults
-        if len(sched.agents):
-            scored[b, sched.agents[sched.active]] = False
+    scored = batch.running().scored_mask()
     positions = batch.positions()
     rates = np.empty(batch.n_envs)
     for zone, swarms in batch.zone_groups:  # distinct zones, usually one

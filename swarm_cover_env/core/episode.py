@@ -313,15 +313,21 @@ class Episode:
         sched = self.schedules[k]
         return np.sort(sched.agents[sched.active])
 
-    def scored_agents(self, k: int = 0) -> np.ndarray:
-        """Sorted agents of swarm ``k`` that a convergence rate counts.
+    def scored_mask(self) -> np.ndarray:
+        """``(B, N)`` bool: the agents a convergence rate counts, in every swarm.
 
         Cooperative in the Nominal DNN and not faulty: an agent flagged by mistake still
         counts (as a miss if it is one).
         """
-        return np.setdiff1d(
-            np.flatnonzero(self.nominal_roles[k] == Role.COOPERATIVE), self.active_faulty(k)
-        )
+        mask = self.nominal_roles == Role.COOPERATIVE
+        for k, sched in enumerate(self.schedules):  # only swarms with faults
+            if len(sched.agents):
+                mask[k, sched.agents[sched.active]] = False
+        return mask
+
+    def scored_agents(self, k: int = 0) -> np.ndarray:
+        """Sorted agents of swarm ``k`` that a convergence rate counts (:meth:`scored_mask`)."""
+        return np.flatnonzero(self.scored_mask()[k])
 
     def watched_faulty(self, k: int = 0) -> np.ndarray:
         """Sorted faulty agents of swarm ``k`` watched after their onset (empty if not detecting).
