@@ -172,22 +172,53 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         self.role_names = ROLE_NAMES
         self.fault_names = FAULT_MODES
         self.obs_dim = self._batch.obs_dim
-        self._obs_space = gymnasium.spaces.Box(-OBS_BOUND, OBS_BOUND, (self.obs_dim,), np.float32)
-        self._act_space = gymnasium.spaces.Box(-1.0, 1.0, (self.dim,), np.float32)
+        # One Space object per agent, made on first use: seeding or sampling one agent's space
+        # leaves the others alone, and each call returns the same object (as PettingZoo asks).
+        self._obs_spaces: dict[str, gymnasium.spaces.Box] = {}
+        self._act_spaces: dict[str, gymnasium.spaces.Box] = {}
         self.state_space = gymnasium.spaces.Box(
             -OBS_BOUND, OBS_BOUND, (self._batch.state_size,), np.float32
         )
         self._figure: Any = None
         self._seeded = False
 
-    # Spaces (the same object every call, as PettingZoo expects) ---------------------------
+    # Spaces (one object per agent, the same every call, as PettingZoo expects) -------------
+    def _check_agent(self, agent: str) -> None:
+        if agent not in self.agent_index:
+            raise ValueError(f"unknown agent {agent!r}; agents are uas_0 … uas_{self.n_agents - 1}")
+
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
-        """The observation space of ``agent`` (identical for all agents)."""
-        return self._obs_space
+        """The observation space of ``agent``: ``Box(±OBS_BOUND, (obs_dim,), float32)``.
+
+        Every agent has its own Space object (equal to the others'), so seeding or sampling
+        one does not move another's; repeated calls return the same object.
+
+        Raises
+        ------
+        ValueError
+            If ``agent`` is not one of :attr:`possible_agents`.
+        """
+        space = self._obs_spaces.get(agent)
+        if space is None:
+            self._check_agent(agent)
+            space = gymnasium.spaces.Box(-OBS_BOUND, OBS_BOUND, (self.obs_dim,), np.float32)
+            self._obs_spaces[agent] = space
+        return space
 
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
-        """The action space of ``agent`` (identical for all agents)."""
-        return self._act_space
+        """The action space of ``agent``: ``Box(-1, 1, (n,), float32)``, one object per agent.
+
+        Raises
+        ------
+        ValueError
+            If ``agent`` is not one of :attr:`possible_agents`.
+        """
+        space = self._act_spaces.get(agent)
+        if space is None:
+            self._check_agent(agent)
+            space = gymnasium.spaces.Box(-1.0, 1.0, (self.dim,), np.float32)
+            self._act_spaces[agent] = space
+        return space
 
     # Episode -----------------------------------------------------------------------------
     def reset(
@@ -320,10 +351,10 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
                 raise ValueError(
                     f"unknown agent key {name!r}; agents are uas_0 … uas_{self.n_agents - 1}"
                 )
-            if name not in live:
-                raise ValueError(
-                    f"agent {name!r} is done (terminated or truncated) and takes no action"
-                )
+        # An agent that has left ``agents`` (crashed) may still get an action from a client
+        # that batches every possible agent (PettingZoo's own aec_to_parallel wrapper,
+        # PufferLib, AgileRL): it is ignored, as those wrappers do; its value is not read.
+        actions = {name: value for name, value in actions.items() if name in live}
         controlled = self.controlled
         present: list[int] = []
         arrays: list[np.ndarray] = []
@@ -401,11 +432,16 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     ]:
         """Advance one control period with the controlled agents' actions.
 
+        ``actions`` maps agent names to ``(n,)`` arrays in [-1, 1] (clipped). Agents not
+        controlled (leaders, uncooperative, faulty) may be given an action or not; it is
+        ignored. So are actions for agents that have already left :attr:`agents` (crashed):
+        clients that send every possible agent work unchanged.
+
         Raises
         ------
         ValueError
-            On unknown or done agent keys, a missing action of a controlled agent, or a
-            non-finite, mis-shaped or non-numeric action (the agent is named).
+            On an unknown agent key, a missing action of a controlled agent, or a non-finite,
+            mis-shaped or non-numeric action of a live agent (the agent is named).
         """
         if not self.agents:
             raise ValueError("step() called on a finished episode: call reset()")

@@ -46,9 +46,17 @@ def _register_gymnasium(gymnasium: ModuleType) -> None:
 
 
 def _register_pettingzoo(pettingzoo: ModuleType) -> None:
-    """Register the parallel envs in PettingZoo's registry (``pettingzoo.make("parallel", id)``)."""
+    """Register the parallel envs in PettingZoo's registry (``pettingzoo.make("parallel", id)``).
+
+    PettingZoo has a registry from 1.27 on; with an older one (1.24 to 1.26, which AgileRL
+    pins) there is nothing to register with, and the envs are built directly
+    (``swarm_cover_env.swarm_cover_v0.parallel_env(scenario=...)``).
+    """
+    registry = getattr(pettingzoo, "parallel_registry", None)
+    if registry is None or not callable(getattr(pettingzoo, "register", None)):
+        return
     for env_id, scenario in ENV_IDS.items():
-        if env_id not in pettingzoo.parallel_registry:
+        if env_id not in registry:
             pettingzoo.register(
                 "parallel",
                 env_id,

@@ -96,7 +96,46 @@ def test_observations_stay_in_space_with_random_actions():
             break
         obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
         assert all(space.contains(o) for o in obs.values())
-    assert env.observation_space("uas_0") is env.observation_space("uas_1")
+    assert env.observation_space("uas_0") is env.observation_space("uas_0")
+    assert env.observation_space("uas_0") is not env.observation_space("uas_1")
+
+
+def test_every_agent_has_its_own_spaces():
+    env = SwarmCoverEnv(scenario="small")
+    first, second = env.action_space("uas_0"), env.action_space("uas_1")
+    assert first == second and first is not second
+    assert env.action_space("uas_0") is first  # the same object every call
+    first.seed(1)
+    second.seed(1)
+    drawn = first.sample()
+    first.sample()  # moving one agent's space ...
+    assert np.array_equal(second.sample(), drawn)  # ... leaves the other's where it was
+    with pytest.raises(ValueError, match="unknown agent 'uas_99'"):
+        env.observation_space("uas_99")
+    with pytest.raises(ValueError, match="unknown agent 'x'"):
+        env.action_space("x")
+
+
+def test_actions_of_departed_agents_are_ignored():
+    # as PettingZoo's own wrappers do: clients that send every possible agent keep working
+    env = SwarmCoverEnv(scenario="small")
+    twin = SwarmCoverEnv(scenario="small")
+    for e in (env, twin):
+        e.reset(seed=0, options={"faults": ["crash:1@0.3"]})
+    gone = None
+    for _ in range(60):
+        acts = {a: np.full(2, 0.2, np.float32) for a in env.agents}
+        with_gone = {**acts, **({gone: np.array([np.nan, 9.0])} if gone else {})}
+        obs, *_ = env.step(with_gone)
+        obs_twin, *_ = twin.step(acts)
+        for a in obs:
+            np.testing.assert_array_equal(obs[a], obs_twin[a])
+        if gone is None:
+            left = sorted(set(env.possible_agents) - set(env.agents))
+            gone = left[0] if left else None
+    assert gone is not None, "the crash never happened"
+    with pytest.raises(ValueError, match="unknown agent key 'uas_99'"):
+        env.step({**{a: np.zeros(2) for a in env.agents}, "uas_99": np.zeros(2)})
 
 
 def test_roles_and_overrides_in_infos():
@@ -359,6 +398,56 @@ def test_pettingzoo_registry():
     for _ in range(5):
         _, _, _, truncs, _ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
     assert all(truncs.values()) and not env.agents
+
+
+def test_registration_skips_a_pettingzoo_without_a_registry():
+    import types
+
+    from swarm_cover_env.registration import _register_pettingzoo
+
+    old = types.ModuleType("pettingzoo")  # PettingZoo 1.24-1.26: no register, no registry
+    _register_pettingzoo(old)  # nothing to register with, and no AttributeError
+    assert not hasattr(old, "parallel_registry")
+
+
+OLD_PETTINGZOO = "1.26.1"  # the newest release without a registry (AgileRL pins < 1.27)
+
+
+@pytest.mark.slow
+def test_the_package_works_with_an_old_pettingzoo(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
+    python = venv / "bin" / "python"
+    subprocess.run(
+        [str(python), "-m", "pip", "install", "-q", "--no-deps", f"pettingzoo=={OLD_PETTINGZOO}"],
+        check=True,
+    )
+    script = (
+        "import pettingzoo, swarm_cover_env\n"
+        f"assert pettingzoo.__version__ == {OLD_PETTINGZOO!r}, pettingzoo.__version__\n"
+        "from pettingzoo.test import parallel_api_test\n"
+        "from swarm_cover_env import swarm_cover_v0\n"
+        "env = swarm_cover_v0.parallel_env(scenario='small', max_cycles=20)\n"
+        "env.reset(seed=0, options={'faults': ['crash:1@0.2']})\n"
+        "parallel_api_test(swarm_cover_v0.parallel_env(scenario='small', max_cycles=20),"
+        " num_cycles=20)\n"
+        "print('ok')\n"
+    )
+    done = subprocess.run(
+        [str(python), "-c", script],
+        cwd=tmp_path,
+        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(root), "HOME": str(tmp_path)},
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip().endswith("ok")
 
 
 def test_env_settings_for_leaders_spread_and_safety():

@@ -7,9 +7,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
+from scipy.stats import qmc
 
 from swarm_cover_env import make_scenario
-from swarm_cover_env.core.formations import irregular_formation
+from swarm_cover_env.core import registry
+from swarm_cover_env.core.formations import irregular_formation, poisson_disk_sample
+from swarm_cover_env.core.kernels import use_backend
 from swarm_cover_env.core.registry import ZONE_KINDS, irregular_zone
 
 
@@ -88,3 +91,48 @@ def test_irregular_formation_rejects_bad_input():
         irregular_formation(8, 2, rng, edge_agents=2)
     with pytest.raises(ValueError, match="n_candidates"):
         irregular_formation(30, 3, rng, n_candidates=3)
+
+
+@pytest.mark.parametrize("hypersphere", ["volume", "surface"])
+@given(
+    dim=st.sampled_from([2, 3]),
+    radius=st.floats(0.04, 0.4),
+    n=st.integers(1, 400),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_poisson_disk_sample_equals_scipy(hypersphere, dim, radius, n, seed):
+    # the compiled candidate test must reproduce SciPy's sampler exactly: points, the grid it
+    # leaves, its draw count, and the generator's state afterwards
+    def engine():
+        rng = np.random.default_rng(seed)
+        return qmc.PoissonDisk(d=dim, radius=radius, hypersphere=hypersphere, rng=rng)
+
+    theirs, ours = engine(), engine()
+    expected = theirs.random(n)
+    with use_backend("auto"):
+        got = poisson_disk_sample(ours, n)
+    assert got.shape == expected.shape
+    assert np.array_equal(got, expected)
+    assert np.array_equal(ours.sample_grid, theirs.sample_grid, equal_nan=True)
+    assert ours.num_generated == theirs.num_generated
+    assert ours.rng.random() == theirs.rng.random()
+
+
+def test_poisson_disk_sample_falls_back_to_scipy_for_a_used_engine():
+    rng = np.random.default_rng(3)
+    engine = qmc.PoissonDisk(d=2, radius=0.1, rng=rng)
+    head = engine.random(5)
+    twin = qmc.PoissonDisk(d=2, radius=0.1, rng=np.random.default_rng(3))
+    assert np.array_equal(twin.random(5), head)
+    # a second call continues the engine's own pool, as SciPy does
+    assert np.array_equal(poisson_disk_sample(engine, 7), twin.random(7))
+
+
+def test_formations_do_not_depend_on_the_kernel_backend():
+    for name in ("paper-s1", "paper-3d", "irregular"):
+        built = {}
+        for backend in ("numpy", "auto"):
+            registry._SCENARIOS.clear()  # the cache would hand back the other backend's build
+            with use_backend(backend):
+                built[backend] = make_scenario(name, seed=11).positions
+        assert np.array_equal(built["numpy"], built["auto"]), name

@@ -26,6 +26,8 @@ re-plan the swarms where one was flagged.
 from __future__ import annotations
 
 import dataclasses
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -220,12 +222,7 @@ class Episode:
             if swarm_faults is not None
             else [_as_specs(faults)] * len(scens)
         )
-        self.nominal_roles = np.stack(
-            [
-                build_dnn(s.positions, s.target_center, (), mode=self.config.mode).roles
-                for s in scens
-            ]
-        )
+        self.nominal_roles = np.stack([self._nominal_roles(s) for s in scens])
         self.schedules = [self._schedule(k, scen, specs[k]) for k, scen in enumerate(scens)]
         self._known = [sched.known_agents(0.0) for sched in self.schedules]
         self._flagged = [np.zeros(0, dtype=np.int64) for _ in scens]
@@ -271,18 +268,45 @@ class Episode:
             resolved, self.lift(scen.positions), center, self.dim == 2, self.rngs[k]
         )
 
+    def _nominal_roles(self, scen: Scenario) -> np.ndarray:
+        key = ("roles", tuple(np.ravel(scen.target_center).tolist()), self.config.mode)
+
+        def build() -> np.ndarray:
+            roles = build_dnn(scen.positions, scen.target_center, (), mode=self.config.mode).roles
+            return _read_only(roles)
+
+        return _shared_build(scen, key, build)
+
     def _build(self, k: int, uncooperative: np.ndarray) -> TransportNetwork:
         scen, cfg = self.scenarios[k], self.config
-        return build_network(
-            scen.positions,
-            scen.targets,
-            uncooperative,
-            mode=cfg.mode,  # type: ignore[arg-type]
-            empty=cfg.empty,  # type: ignore[arg-type]
-            tf=cfg.tf,
-            leaders=cfg.leaders,  # type: ignore[arg-type]
-            separation=cfg.separation,
+        key = (
+            "network",
+            tuple(int(i) for i in np.ravel(uncooperative)),
+            cfg.mode,
+            cfg.empty,
+            cfg.tf,
+            cfg.leaders,
+            cfg.separation,
         )
+
+        def build() -> TransportNetwork:
+            net = build_network(
+                scen.positions,
+                scen.targets,
+                uncooperative,
+                mode=cfg.mode,  # type: ignore[arg-type]
+                empty=cfg.empty,  # type: ignore[arg-type]
+                tf=cfg.tf,
+                leaders=cfg.leaders,  # type: ignore[arg-type]
+                separation=cfg.separation,
+            )
+            for holder in (net, net.graph):
+                for value in vars(holder).values():
+                    if isinstance(value, np.ndarray):
+                        _read_only(value)
+            return net
+
+        return _shared_build(scen, key, build)
 
     # State -------------------------------------------------------------------------------
     @property
@@ -567,3 +591,36 @@ class Episode:
         self.sim.set_broadcast(stale, broadcast)
         if cut.any():
             self.sim.cut_thrust(cut)
+
+
+# Networks (Algorithms 1 and 2, the abstraction and the weights) are deterministic in the
+# formation, the targets, the uncooperative agents known and the DNN options, and cost about
+# 20 ms at N = 100: an evaluation builds the same ones for every policy and fault case. They
+# are shared for scenarios whose arrays are read-only (those of the scenario cache, which no
+# caller can change), keyed by the scenario object (held, so its id is not reused) and the
+# build's arguments, and handed out read-only.
+NETWORK_CACHE = 1024
+_BUILDS: OrderedDict[tuple[Any, ...], tuple[Scenario, Any]] = OrderedDict()
+_BUILDS_LOCK = threading.Lock()
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def _shared_build(scen: Scenario, key: tuple[Any, ...], build: Any) -> Any:
+    if scen.positions.flags.writeable or scen.targets.flags.writeable:
+        return build()  # a scenario its owner may still change: built every time
+    full = (id(scen), *key)
+    with _BUILDS_LOCK:
+        hit = _BUILDS.get(full)
+        if hit is not None and hit[0] is scen:
+            _BUILDS.move_to_end(full)
+            return hit[1]
+    value = build()
+    with _BUILDS_LOCK:
+        _BUILDS[full] = (scen, value)
+        while len(_BUILDS) > NETWORK_CACHE:
+            _BUILDS.popitem(last=False)
+    return value

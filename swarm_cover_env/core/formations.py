@@ -16,15 +16,110 @@ import numpy as np
 from scipy.spatial import ConvexHull
 from scipy.stats import qmc
 
+from swarm_cover_env.core.kernels import poisson_accept_kernel
 from swarm_cover_env.core.validation import as_finite_array, check_positive
 
-__all__ = ["POLYTOPES", "irregular_formation", "polygon_formation", "polytope_formation"]
+__all__ = [
+    "POLYTOPES",
+    "irregular_formation",
+    "poisson_disk_sample",
+    "polygon_formation",
+    "polytope_formation",
+]
 
 # Grid cells of the Poisson-disk sampler. SciPy's Bridson sampler places about one point per
 # two cells at roughly a millisecond each, so 1e5 cells take about a minute; the registered
 # scenarios need at most 2.4e3 (paper-3d), a 2000-agent swarm about 1e4. Beyond it, uniform
 # interior agents (min_separation 0) scale to 1e5 agents in a second.
 MAX_POISSON_CELLS = 1e5
+
+
+# The attributes of SciPy's PoissonDisk (1.10 to 1.17) that its sampling loop reads; where one
+# is missing the engine's own ``random`` is used.
+_ENGINE_STATE = (
+    "rng",
+    "d",
+    "l_bounds",
+    "u_bounds",
+    "cell_size",
+    "grid_size",
+    "radius",
+    "radius_factor",
+    "radius_squared",
+    "ncandidates",
+    "hypersphere_method",
+    "sample_grid",
+    "sample_pool",
+    "num_generated",
+)
+
+
+def poisson_disk_sample(engine: qmc.PoissonDisk, n: int) -> np.ndarray:
+    """``engine.random(n)`` of a fresh SciPy ``PoissonDisk``, the same points at compiled speed.
+
+    Bridson's sampler as SciPy runs it: the same random draws in the same order (centres and
+    candidates from ``engine.rng``), with the test of each candidate against the grid done by
+    :func:`~swarm_cover_env.core.kernels.poisson_accept_kernel` instead of SciPy's per-candidate
+    numpy calls (about 50 us each; a 100-agent formation makes ~5e3 of them). The result, and
+    what is left of ``rng``, equal SciPy's bit for bit (a test holds them equal); on the numpy
+    backend, for an engine that already drew, or where SciPy's internals differ, it is
+    ``engine.random(n)`` itself.
+
+    Parameters
+    ----------
+    engine
+        A ``scipy.stats.qmc.PoissonDisk`` with ``hypersphere="volume"`` or ``"surface"`` and no
+        optimization.
+    n
+        Number of points wanted (fewer come back when the space is full).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n', d)`` points in the engine's bounds, ``n' <= n``.
+    """
+    kernel = poisson_accept_kernel()
+    if (
+        kernel is None
+        or n <= 0
+        or not isinstance(getattr(engine, "rng", None), np.random.Generator)
+        or not all(hasattr(engine, name) for name in _ENGINE_STATE)
+        or engine.num_generated
+        or len(engine.sample_pool)
+        or getattr(engine, "optimization_method", None) is not None
+    ):
+        return engine.random(n)
+    grid = engine.sample_grid.reshape(-1, engine.d)  # a view: accepted points land in it
+    grid_size = np.asarray(engine.grid_size, dtype=np.int64)
+    lower = np.asarray(engine.l_bounds, dtype=np.float64)
+    upper = np.asarray(engine.u_bounds, dtype=np.float64)
+    cell_size, radius_squared = float(engine.cell_size), float(engine.radius_squared)
+    reach = engine.radius * engine.radius_factor
+    first = engine.rng.uniform(engine.l_bounds, engine.u_bounds)
+    # the first point enters unconditionally (a negative radius accepts it into the empty grid)
+    kernel(grid, grid_size, lower, upper, cell_size, -1.0, first[None, :], 1, np.empty(1, np.int64))
+    pool, drawn = [first], [first]
+    accepted = np.empty(engine.ncandidates, dtype=np.int64)
+    while pool and len(drawn) < n:
+        center = pool.pop(int(engine.rng.integers(len(pool))))
+        candidates = engine.hypersphere_method(center, reach, engine.ncandidates)
+        count = kernel(
+            grid,
+            grid_size,
+            lower,
+            upper,
+            cell_size,
+            radius_squared,
+            candidates,
+            n - len(drawn),
+            accepted,
+        )
+        for row in accepted[:count]:
+            pool.append(candidates[row])
+            drawn.append(candidates[row])
+    engine.sample_pool = pool
+    engine.num_generated += len(drawn) + n  # SciPy counts the drawn in _random, n in random
+    return np.array(drawn)
 
 
 def _fill_interior(
@@ -72,7 +167,8 @@ def _fill_interior(
     # (filling the whole box is several times slower). Fall back to a full fill if short.
     probe = low + side * rng.random((4096, dim))
     inside_fraction = max(inside(probe).mean(), 1e-3)
-    candidates = low + side * engine.random(int(np.ceil(2.0 * count / inside_fraction)) + 8)
+    wanted = int(np.ceil(2.0 * count / inside_fraction)) + 8
+    candidates = low + side * poisson_disk_sample(engine, wanted)
     candidates = candidates[inside(candidates)]
     if len(candidates) < count:
         engine.reset()

@@ -30,6 +30,7 @@ __all__ = [
     "closed_loop_kernel",
     "nearest_two_kernel",
     "numba_available",
+    "poisson_accept_kernel",
     "sample_tiles",
     "use_backend",
 ]
@@ -649,3 +650,96 @@ def field_read_kernel() -> Any:
     attributes; writes ``count (B, N)`` and ``moment (B, N, n)``).
     """
     return _field_read_compiled if _backend == "numba" else None
+
+
+# Poisson-disk acceptance ------------------------------------------------------------------------
+def _poisson_accept(
+    grid: np.ndarray,
+    grid_size: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    cell_size: float,
+    radius_squared: float,
+    candidates: np.ndarray,
+    budget: int,
+    accepted: np.ndarray,
+) -> int:
+    # SciPy's PoissonDisk._random (1.17) tests each candidate of a centre in turn: inside the
+    # bounds, an empty own cell, and no sample within the radius in the 5^d cells around it
+    # (float32 grid values promoted to float64, squares summed axis by axis, NaN cells never
+    # closer). An accepted candidate enters the grid at once, so later candidates see it.
+    n_candidates, dim = candidates.shape
+    cell = np.empty(dim, dtype=np.int64)
+    low = np.empty(dim, dtype=np.int64)
+    high = np.empty(dim, dtype=np.int64)
+    at = np.empty(dim, dtype=np.int64)
+    strides = np.empty(dim, dtype=np.int64)
+    stride = 1
+    for d in range(dim - 1, -1, -1):
+        strides[d] = stride
+        stride *= grid_size[d]
+    count = 0
+    for c in range(n_candidates):
+        if count >= budget:
+            break
+        outside = False
+        for d in range(dim):
+            if candidates[c, d] > upper[d] or candidates[c, d] < lower[d]:
+                outside = True
+        if outside:
+            continue
+        own = 0
+        for d in range(dim):
+            cell[d] = int((candidates[c, d] - lower[d]) / cell_size)
+            # a candidate exactly on the upper bound lands one past the grid (SciPy indexes
+            # out of range there); it is clamped into the last cell
+            cell[d] = min(cell[d], grid_size[d] - 1)
+            own += cell[d] * strides[d]
+            low[d] = max(cell[d] - 2, 0)
+            high[d] = min(cell[d] + 3, grid_size[d])
+            at[d] = low[d]
+        if not np.isnan(grid[own, 0]):
+            continue
+        near = False
+        while True:
+            flat = 0
+            for d in range(dim):
+                flat += at[d] * strides[d]
+            total = 0.0
+            for d in range(dim):
+                gap = candidates[c, d] - np.float64(grid[flat, d])
+                total += gap * gap
+            if total < radius_squared:
+                near = True
+                break
+            d = dim - 1
+            while d >= 0:
+                at[d] += 1
+                if at[d] < high[d]:
+                    break
+                at[d] = low[d]
+                d -= 1
+            if d < 0:
+                break
+        if near:
+            continue
+        for d in range(dim):
+            grid[own, d] = np.float32(candidates[c, d])
+        accepted[count] = c
+        count += 1
+    return count
+
+
+_poisson_accept_compiled = _jit(_poisson_accept)
+
+
+def poisson_accept_kernel() -> Any:
+    """The compiled Poisson-disk candidate test, or None on the numpy backend.
+
+    Signature ``(grid (cells, d) float32, grid_size (d,) int64, lower (d,), upper (d,),
+    cell_size, radius_squared, candidates (m, d), budget, accepted (m,) int64) -> count``:
+    the candidates SciPy's ``PoissonDisk`` would accept, in order, at most ``budget``, their
+    rows in ``accepted[:count]``; accepted candidates are written into ``grid`` (C order over
+    the cells). Used by :func:`swarm_cover_env.core.formations.poisson_disk_sample`.
+    """
+    return _poisson_accept_compiled if _backend == "numba" else None

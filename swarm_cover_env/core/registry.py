@@ -401,8 +401,8 @@ def make_scenario(name: str | Path, seed: int = 0, **overrides: Any) -> Scenario
     return cached
 
 
-# Formations are deterministic in (name, seed, overrides), and filling one (a Poisson-disk
-# sample) costs a quarter of a second at N = 100: an evaluation meets the same formations for
-# every policy and fault case, so the recent ones are kept.
+# Formations are deterministic in (name, seed, overrides), and building a scenario (a
+# Poisson-disk fill, the zone's targets) costs tens of milliseconds at N = 100: an evaluation
+# meets the same formations for every policy and fault case, so the recent ones are kept.
 SCENARIO_CACHE = 512
 _SCENARIOS: OrderedDict[tuple[Any, ...], Scenario] = OrderedDict()
