@@ -22,6 +22,7 @@ import numpy as np
 
 from agents.common import model_env_overrides
 from agents.model_pickles import UnsafeModelError, load_sb3_model
+from baselines.catalogue import shipped_models
 from baselines.model_files import MAX_MODEL_BYTES, MODEL_KINDS, check_model_file, split_model_name
 from baselines.policies import PerAgentFront
 from swarm_cover_env.results import file_digest
@@ -109,6 +110,8 @@ class SB3Policy(PerAgentFront):
 def load_policy(name: str, *, trust: bool = False) -> Any:
     """A policy by name: a trained model or a scripted baseline.
 
+    A shipped model's name (``"mappo-paper-s2"``, ``"torchrl:mappo-paper-s2"``; see
+    :mod:`baselines.catalogue`) loads the installed file.
     ``"sb3:PATH.zip"`` loads a stable-baselines3 model (:class:`SB3Policy`),
     ``"torchrl:PATH.pt"`` a MAPPO/IPPO checkpoint of :mod:`agents.mappo`
     (:class:`agents.mappo.TorchRLPolicy`), ``"rllib:DIR"`` an RLlib checkpoint of
@@ -142,7 +145,8 @@ def load_policy(name: str, *, trust: bool = False) -> Any:
             return make_policy(name)
         except ValueError as exc:
             kinds = ", ".join(f"{k}:{what.split(',')[0]}" for k, what in MODEL_KINDS.items())
-            raise ValueError(f"{exc}, {kinds}") from None
+            models = ", ".join(m.name for m in shipped_models())
+            raise ValueError(f"{exc}, a shipped model ({models}), {kinds}") from None
     kind, path = parsed
     try:
         check_model_file(name)

@@ -1,8 +1,9 @@
 """The fault-injection benchmark: a grid protocol, engines, resumable rows, tables and curves.
 
-A *grid* (TOML, see ``benchmarks/faults-quick.toml``) names scenarios, policies, fault modes,
-numbers (or fractions) of faulty agents, onsets, awarenesses (``known``, ``unknown``,
-``detected``) and seeds. :func:`expand` turns it into one :class:`Task` per episode:
+A *grid* (TOML, see ``baselines/grids/faults-quick.toml``; shipped grids load by name) names
+scenarios, policies, fault modes, numbers (or fractions) of faulty agents, onsets, awarenesses
+(``known``, ``unknown``, ``detected``) and seeds. :func:`expand` turns it into one
+:class:`Task` per episode:
 
 * every policy meets the same formation and the same faulty agents for a given
   (scenario, seed, mode, count, onset): the fault draw depends on the seed only (as in
@@ -37,6 +38,7 @@ from typing import Any
 import numpy as np
 import tomllib
 
+from baselines.catalogue import resolve_grid, shipped_models
 from baselines.harness import (
     DETECTION_FIELDS,
     METRICS,
@@ -194,15 +196,21 @@ def _list_of(path: Path, data: dict[str, Any], key: str, kind: type | tuple[type
 
 
 def load_grid(path: str | Path) -> Grid:
-    """Read and check a grid file.
+    """Read and check a grid file, or a shipped grid by name (``faults-quick``).
+
+    A path that exists is read; otherwise the name is looked up among the shipped grids
+    (:func:`baselines.catalogue.resolve_grid`).
 
     Raises
     ------
     GridError
-        On a missing file, bad TOML, an unknown or missing key, or a value out of range: one
-        line naming the key and what it allows.
+        On a missing file (the shipped grids are listed), bad TOML, an unknown or missing key,
+        or a value out of range: one line naming the key and what it allows.
     """
-    path = Path(path)
+    try:
+        path = resolve_grid(path)
+    except ValueError as exc:
+        raise GridError(str(exc)) from None
     try:
         data = tomllib.loads(path.read_text())
     except OSError as exc:
@@ -316,7 +324,8 @@ def _check_policy_name(path: Path, policy: str) -> None:
         raise _fail(
             path,
             "policies",
-            f"{policy!r} is not one of {sorted(POLICIES)} or sb3:PATH, torchrl:PATH, rllib:DIR",
+            f"{policy!r} is not one of {sorted(POLICIES)}, a shipped model "
+            f"({', '.join(m.name for m in shipped_models())}) or sb3:PATH, torchrl:PATH, rllib:DIR",
         )
 
 

@@ -1,6 +1,7 @@
 """Policies that load from files: their name grammar, what their paths must be, their digests.
 
-A policy name ``KIND:PATH`` names a model file: ``sb3:PATH.zip`` (a stable-baselines3
+A policy name ``KIND:PATH`` (or a shipped model's name, :mod:`baselines.catalogue`) names a
+model file: ``sb3:PATH.zip`` (a stable-baselines3
 archive), ``torchrl:PATH.pt`` (a MAPPO/IPPO checkpoint of :mod:`agents.mappo`),
 ``rllib:DIR`` (an RLlib checkpoint directory of :mod:`agents.rllib_ppo`). This module checks
 such a path *before* anything reads it in full (a directory that is really a virtual
@@ -14,6 +15,7 @@ from __future__ import annotations
 import zipfile
 from pathlib import Path
 
+from baselines.catalogue import resolve_model
 from swarm_cover_env.results import file_digest
 
 __all__ = [
@@ -39,12 +41,16 @@ RLLIB_MODULE_DIR = ("learner_group", "learner", "rl_module", "shared")
 def split_model_name(name: str) -> tuple[str, Path] | None:
     """``(kind, path)`` of a file-based policy name, or None for a scripted policy's name.
 
+    A shipped model's name (``mappo-paper-s2``, ``torchrl:mappo-paper-s2``) gives its
+    installed file (:func:`baselines.catalogue.resolve_model`).
+
     Raises
     ------
     ValueError
-        If the name has a kind but no path (``"sb3:"``).
+        If the name has a kind but no path (``"sb3:"``), or names a shipped model of another
+        kind.
     """
-    kind, sep, path = str(name).partition(":")
+    kind, sep, path = resolve_model(str(name)).partition(":")
     if not sep or kind not in MODEL_KINDS:
         return None
     if not path:

@@ -1,6 +1,6 @@
 """Wall time of a fault grid with 1 and 2 local workers, alternated over several rounds.
 
-    python benchmarks/bench_faults_scaling.py [--grid benchmarks/faults-quick.toml] [--seeds 200]
+    python benchmarks/bench_faults_scaling.py [--grid faults-quick] [--seeds 200]
         [--rounds 2] [--json results/faults_scaling.json]
 
 Runs :func:`baselines.faultbench.run_grid` into fresh temporary directories, alternating the
@@ -26,7 +26,7 @@ from swarm_cover_env.cli import parse_seeds
 def main() -> None:
     """Time the grid; print and save the medians and the speed-up."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--grid", default="benchmarks/faults-quick.toml")
+    parser.add_argument("--grid", default="faults-quick")
     parser.add_argument("--seeds", type=parse_seeds, default=None, help="override the grid's")
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--json", default="results/faults_scaling.json")

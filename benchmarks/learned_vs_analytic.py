@@ -5,7 +5,7 @@ Step 1 trains the stable-baselines3 rows (:data:`SB3_ROWS`, on ``paper-s1``, abo
 start, DAgger of the DNN, DAgger of the local teacher ``dnn-lloyd``, and that DAgger policy
 fine-tuned by PPO. Each model is written with a ``NAME.json`` of its settings; a re-run skips
 the models whose settings match and refuses those whose settings changed (delete them to
-retrain). Step 2 runs (or resumes) the fault grid ``benchmarks/learned-vs-analytic.toml`` into
+retrain). Step 2 runs (or resumes) the fault grid ``baselines/grids/learned-vs-analytic.toml`` into
 ``results/learned-vs-analytic/``, one row per episode as it ends: the same held-out formations
 and faults for every policy. It then writes and prints the tables: ``table.md`` (every policy's
 rate, H_T/H_0 and pairs closer than 1 m per fault case) and ``table-full.md`` (also W2 and
@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-GRID = ROOT / "benchmarks" / "learned-vs-analytic.toml"
+GRID = ROOT / "baselines" / "grids" / "learned-vs-analytic.toml"
 OUT = ROOT / "results" / "learned-vs-analytic"
 MODELS = OUT / "models"
 SB3_SCENARIO = "paper-s1"  # the SB3 rows train here and fly paper-s2 zero-shot

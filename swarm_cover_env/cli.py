@@ -15,9 +15,12 @@ Subcommands:
 * ``train SCENARIO [--algo mappo|ippo|ppo|sac] [--resume]``: train a shared policy, MAPPO on
   TorchRL by default or SB3's PPO/SAC (checkpoints, CSV log, progress bar), then compare it
   with the DNN on held-out seeds.
-* ``bench faults --grid FILE --out DIR [--workers K] [--engine local|ray] [--resume]
+* ``models``: the shipped models (by name: ``--policies dnn,mappo-paper-s2``) with their card
+  figures.
+* ``bench faults --grid FILE|NAME --out DIR [--workers K] [--engine local|ray] [--resume]
   [--dry-run]``: the fault-injection benchmark (baselines/faultbench.py): rows as episodes
-  end, then summary table (markdown, CSV), resilience curves and the locality plot.
+  end, then summary table (markdown, CSV), resilience curves and the locality plot;
+  ``bench faults --list`` lists the shipped grids.
 """
 
 from __future__ import annotations
@@ -646,6 +649,7 @@ FAULT_HELP = (
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``swarm-cover`` argument parser with its subcommands."""
+    from baselines.catalogue import shipped_grids, shipped_models
     from baselines.model_files import MODEL_KINDS
     from baselines.policies import POLICIES
 
@@ -653,7 +657,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="swarm-cover",
         description="DNN transport of UAS teams with cooperative and uncooperative agents.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
+    model_names = ", ".join(m.name for m in shipped_models())
+    grid_names = ", ".join(shipped_grids())
     scen_help = f"scenario name ({', '.join(available_scenarios())}) or a .toml file"
 
     net = sub.add_parser("network", help="build the DNN and draw it (paper Figs. 1-4)")
@@ -703,7 +710,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--policies",
         default="dnn,lloyd,assignment,hover",
-        help=f"comma-separated policies: {', '.join(sorted(POLICIES))}; or a model file, "
+        help=f"comma-separated policies: {', '.join(sorted(POLICIES))}; a shipped model "
+        f"({model_names}; see swarm-cover models); or a model file, "
         + "; ".join(f"{kind}:{what}" for kind, what in MODEL_KINDS.items()),
     )
     ev.add_argument(
@@ -750,13 +758,23 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
 
+    models = sub.add_parser("models", help="list the shipped models with their card figures")
+    models.set_defaults(func=_cmd_models)
+
     bench = sub.add_parser("bench", help="benchmark protocols (fault injection)")
     bench_sub = bench.add_subparsers(dest="protocol", required=True)
     fb = bench_sub.add_parser(
         "faults", help="run a fault-injection grid: rows, summary, resilience curves"
     )
-    fb.add_argument("--grid", required=True, metavar="FILE", help="grid TOML (benchmarks/)")
-    fb.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    fb.add_argument(
+        "--grid",
+        metavar="FILE|NAME",
+        help=f"grid TOML file, or a shipped grid by name ({grid_names}; see --list)",
+    )
+    fb.add_argument("--out", metavar="DIR", help="output directory")
+    fb.add_argument(
+        "--list", action="store_true", help="list the shipped grids with their size and exit"
+    )
     fb.add_argument(
         "--workers", type=_positive_int, default=None, help="parallel episodes (default: cores)"
     )
@@ -782,9 +800,13 @@ def _cmd_bench_faults(args: argparse.Namespace) -> int:
     from agents.loading import load_policy
     from baselines import faultbench
 
+    console = _console()
+    if args.list:
+        return _list_grids(console)
+    if args.grid is None or (args.out is None and not args.dry_run):
+        raise ValueError("bench faults needs --grid FILE|NAME and --out DIR (or --list)")
     grid = faultbench.load_grid(args.grid)
     load_policy = partial(load_policy, trust=grid.trust_models or args.trust_model)
-    console = _console()
     if args.dry_run:
         workers = args.workers or os.cpu_count() or 1
         info = faultbench.estimate(grid, policy_factory=load_policy)
@@ -847,6 +869,72 @@ def _cmd_bench_faults(args: argparse.Namespace) -> int:
         f"{len(rows)} episodes ({total} in the grid) in {wall:.1f} s; wrote {out / 'rows.csv'}, "
         f"{written['markdown']}, {written['csv']}, " + ", ".join(str(p) for p in pictures)
     )
+    return 0
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("swarm-cover-env")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
+def _cmd_models(args: argparse.Namespace) -> int:
+    from rich.table import Table
+
+    from baselines.catalogue import shipped_models
+
+    table = Table(title="shipped models (held-out card figures: model vs the DNN)")
+    for column in ("name", "scenario", "rate", "H_T/H_0", "pairs < 1 m", "trained in", "load"):
+        table.add_column(column)
+    for model in shipped_models():
+        fig = model.figures
+
+        def pair(metric: str, figures: dict[str, tuple[float, float]] = fig) -> str:
+            if metric not in figures:
+                return "-"
+            mine, dnn = figures[metric]
+            return f"{mine:.3g} vs {dnn:.3g}"
+
+        table.add_row(
+            model.name,
+            model.scenario,
+            pair("rate"),
+            pair("coverage"),
+            pair("collisions"),
+            model.wall_time.split(" (")[0],
+            f"--policies {model.name}",
+        )
+    console = _console()
+    console.print(table)
+    console.print(
+        "cards: agents/models/<name>.md in the source tree; files in "
+        + (str(shipped_models()[0].path.parent) if shipped_models() else "-")
+    )
+    return 0
+
+
+def _list_grids(console: Any) -> int:
+    from rich.table import Table
+
+    from baselines import faultbench
+    from baselines.catalogue import shipped_grids
+
+    table = Table(title="shipped fault grids (--grid NAME)")
+    for column in ("name", "episodes", "scenarios", "policies", "description"):
+        table.add_column(column)
+    for name, path in shipped_grids().items():
+        grid = faultbench.load_grid(path)
+        table.add_row(
+            name,
+            str(len(faultbench.expand(grid))),
+            ", ".join(grid.scenarios),
+            str(len(grid.policies)),
+            grid.description,
+        )
+    console.print(table)
     return 0
 
 

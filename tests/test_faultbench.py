@@ -210,7 +210,7 @@ def test_cli_writes_summary_curves_and_locality_and_dry_run_estimates(tmp_path, 
 
 
 def test_shipped_grids_parse_and_the_full_grid_is_large():
-    root = Path(__file__).resolve().parents[1] / "benchmarks"
+    root = Path(__file__).resolve().parents[1] / "baselines" / "grids"
     quick = faultbench.load_grid(root / "faults-quick.toml")
     full = faultbench.load_grid(root / "faults-full.toml")
     assert faultbench.estimate(quick, probe=False)["episodes"] < 300

@@ -314,7 +314,7 @@ _ENV: dict[str, Any] = {}
 
 # --- grid and scenario files ----------------------------------------------------------------------
 ROOT = Path(__file__).resolve().parents[1]
-GRID = tomllib.loads((ROOT / "benchmarks" / "faults-quick.toml").read_text())
+GRID = tomllib.loads((ROOT / "baselines" / "grids" / "faults-quick.toml").read_text())
 GRID_VALUES = st.one_of(
     VALUES,
     st.lists(
