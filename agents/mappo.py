@@ -38,6 +38,8 @@ Outputs go to the run directory ``out/{scenario}__{critic}__s{seed}``:
 * ``checkpoint_{iteration}.pt``;
 * ``policy.pt``, the last checkpoint's policy alone (:func:`export_policy`);
 * ``learning_curve.png``;
+* ``tensorboard/``, with ``logger="tensorboard"``: the same rows as TensorBoard scalars
+  (``tensorboard --logdir RUN_DIR/tensorboard``);
 * ``summary.json``, the learned policy against the DNN on ``eval_seeds``.
 
 Any of the ``.pt`` files evaluates as ``swarm-cover eval SCENARIO --policies
@@ -64,6 +66,7 @@ from typing import Any
 import numpy as np
 
 from agents.common import RunArgs, check_args_file, check_teacher, write_atomic
+from agents.tblog import TensorBoardLog, check_logger
 from baselines.policies import PerAgentFront
 from swarm_cover_env.results import file_digest
 
@@ -81,7 +84,7 @@ __all__ = [
 CHECKPOINT_FORMAT = "swarm-cover-mappo/1"
 # May change between a run and its resumption: the budget, and where the run directory lives
 # (a moved run resumes from its new place).
-_RESUMABLE_FIELDS = ("iterations", "resume", "out")
+_RESUMABLE_FIELDS = ("iterations", "resume", "out", "logger")
 FIT_SAMPLES = 50_000  # samples of the first rollout the critic's input statistics are fitted on
 # DAgger warm start: formation seeds 5000 + 1_000_003·seed + ..., clear of every evaluation set
 # and of the MAPPO iterations' seeds; the fit follows agents.dagger's settings.
@@ -164,6 +167,9 @@ class MappoArgs(RunArgs):
     coverage_credit
         Weight of the per-agent coverage credit in the reward (``env``'s reward may repeat it,
         not contradict it). The shipped models train with 5.
+    logger
+        ``"csv"`` (``progress.csv`` only) or ``"tensorboard"`` (also TensorBoard scalars in
+        ``RUN_DIR/tensorboard``, :mod:`agents.tblog`; needs the tensorboard package).
 
     Raises
     ------
@@ -199,8 +205,10 @@ class MappoArgs(RunArgs):
     dagger_episodes: int = 4
     init_from: str | None = None
     coverage_credit: float = 5.0
+    logger: str = "csv"
 
     def __post_init__(self) -> None:
+        check_logger(self.logger)
         if self.critic not in ("mappo", "ippo"):
             raise ValueError(f"critic must be 'mappo' or 'ippo', got {self.critic!r}")
         if self.teacher is not None:
@@ -761,6 +769,7 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
         write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
     loss_module = _loss_module(actor, critic, args)
     log_rows = _read_log(run_dir / "progress.csv", until=start)
+    board = TensorBoardLog(run_dir, log_rows) if args.logger == "tensorboard" else None
     transitions = int(log_rows[-1]["agent_transitions"]) if log_rows else 0
     bar = tqdm(
         range(start, args.iterations), initial=start, total=args.iterations, disable=not progress
@@ -796,6 +805,8 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
         }
         log_rows.append(row)
         _write_log(run_dir / "progress.csv", log_rows)
+        if board is not None:
+            board.add(row)
         bar.set_postfix(rate=f"{row['ep_rate_mean']:.3f}", cov=f"{row['ep_coverage_mean']:.3f}")
         done = iteration + 1
         if done % args.checkpoint_every == 0 or done == args.iterations:
@@ -803,6 +814,8 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
                 run_dir / f"checkpoint_{done:05d}.pt", _checkpoint(args, config, dims, nets, done)
             )
     bar.close()
+    if board is not None:
+        board.close()
     final = _latest_checkpoint(run_dir)
     assert final is not None  # the loop saves after the last iteration, or resumed at the end
     policy_path = run_dir / "policy.pt"

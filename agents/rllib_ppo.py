@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from agents.common import build_env_config, write_atomic
+from agents.tblog import LOGGERS, TensorBoardLog, check_logger
 from baselines.policies import PerAgentFront
 
 __all__ = ["ENV_NAME", "RLlibPolicy", "build_config", "main", "train_rllib"]
@@ -113,7 +114,11 @@ def build_config(
 
 
 def train_rllib(
-    out: str | Path, iterations: int = 20, address: str | None = None, **config: Any
+    out: str | Path,
+    iterations: int = 20,
+    address: str | None = None,
+    logger: str = "csv",
+    **config: Any,
 ) -> dict[str, Any]:
     """Train for ``iterations``, saving a checkpoint after each one; resume from ``out``.
 
@@ -127,6 +132,9 @@ def train_rllib(
         Total iterations, counting those of a resumed run.
     address
         A Ray cluster to join (``"auto"``, ``"ray://host:10001"``); None starts a local Ray.
+    logger
+        ``"csv"`` (``progress.jsonl`` only) or ``"tensorboard"`` (also its rows as TensorBoard
+        scalars in ``out/tensorboard``, :mod:`agents.tblog`).
     **config
         Arguments of :func:`build_config`.
 
@@ -144,6 +152,7 @@ def train_rllib(
 
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
+    check_logger(logger)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint"
@@ -163,6 +172,11 @@ def train_rllib(
             algo.restore_from_path(str(checkpoint.resolve()))
         lines = log.read_text().splitlines()[:done] if log.exists() else []
         steps = json.loads(lines[-1])["agent_steps"] if lines else 0
+        board = (
+            TensorBoardLog(out, [json.loads(line) for line in lines])
+            if logger == "tensorboard"
+            else None
+        )
         for iteration in range(done, iterations):
             result = algo.train()
             runners = result.get("env_runners", {})
@@ -179,6 +193,10 @@ def train_rllib(
             write_atomic(checkpoint / CONFIG_FILE, json.dumps(dict(env_data), indent=2))
             lines.append(json.dumps(row))
             write_atomic(log, "\n".join(lines) + "\n")
+            if board is not None:
+                board.add(row)
+        if board is not None:
+            board.close()
     finally:
         algo.stop()
     return {"checkpoint": str(checkpoint), "iterations": iterations, "agent_steps": steps}
@@ -259,6 +277,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env", type=json.loads, default={}, help="EnvConfig fields as JSON")
     parser.add_argument("--address", default=None, help="a Ray cluster to join")
     parser.add_argument("--out", default=None, help="default runs/{scenario}__rllib__s{seed}")
+    parser.add_argument(
+        "--logger",
+        choices=LOGGERS,
+        default="csv",
+        help="csv: progress.jsonl only; tensorboard: also TensorBoard scalars in OUT/tensorboard",
+    )
     ns = parser.parse_args(argv)
     out = ns.out or f"runs/{Path(ns.scenario).stem}__rllib__s{ns.seed}"
     try:
@@ -266,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
             out,
             iterations=ns.iterations,
             address=ns.address,
+            logger=ns.logger,
             scenario=ns.scenario,
             action_mode=ns.action_mode,
             env=ns.env,

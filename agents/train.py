@@ -38,6 +38,7 @@ from agents.common import (
 )
 from agents.loading import CONFIG_MEMBER, SB3Policy, load_policy, saved_env_config
 from agents.model_pickles import sb3_custom_objects
+from agents.tblog import TensorBoardLog, check_logger
 
 __all__ = [
     "SB3Policy",
@@ -95,6 +96,9 @@ class TrainArgs(RunArgs):
     coverage_credit
         Weight of the per-agent coverage credit in the reward (``env``'s reward may repeat it,
         not contradict it).
+    logger
+        ``"csv"`` (``progress.csv`` only) or ``"tensorboard"`` (also TensorBoard scalars in
+        ``RUN_DIR/tensorboard``; needs the tensorboard package).
     """
 
     scenario: str = "small"
@@ -113,8 +117,10 @@ class TrainArgs(RunArgs):
     dagger_rounds: int = 3
     dagger_episodes: int = 4
     coverage_credit: float = 0.0
+    logger: str = "csv"
 
     def __post_init__(self) -> None:
+        check_logger(self.logger)
         if self.teacher is not None:
             check_teacher(self.teacher)
         if self.algo not in ("ppo", "sac"):
@@ -247,15 +253,17 @@ def _latest_checkpoint(run_dir: Path) -> Path | None:
 
 
 # May change between a run and its resumption: the budget, and where the run directory lives.
-_RESUMABLE_FIELDS = ("timesteps", "resume", "out")
+_RESUMABLE_FIELDS = ("timesteps", "resume", "out", "logger")
 
 
-def _csv_logger(run_dir: Path, resume_at: int | None) -> Any:
+def _csv_logger(run_dir: Path, resume_at: int | None, tensorboard: bool = False) -> Any:
     """SB3's CSV logger on ``progress.csv``, continuing the file when resuming.
 
     SB3 opens the file in write mode; on resume this keeps the rows logged up to the
     checkpoint being resumed (``time/total_timesteps <= resume_at``), drops later ones (they
-    will be logged again) and any partial last line, and appends from there.
+    will be logged again) and any partial last line, and appends from there. With
+    ``tensorboard`` the same rows also go to ``run_dir/tensorboard`` (:mod:`agents.tblog`,
+    replayed from the kept rows on resume).
     """
     from stable_baselines3.common.logger import CSVOutputFormat, Logger
 
@@ -285,13 +293,37 @@ def _csv_logger(run_dir: Path, resume_at: int | None) -> Any:
                         if col is None or (row[col] and float(row[col]) <= keep_until):
                             rows.append(row)
             self.file = open(filename, "w+")  # noqa: SIM115 - SB3 keeps it open until close()
+            self.kept = [dict(zip(self.keys, row, strict=True)) for row in rows]
             if self.keys:
                 writer = csv.writer(self.file, lineterminator="\n")
                 writer.writerow(self.keys)
                 writer.writerows(rows)
                 self.file.flush()
 
-    return Logger(str(run_dir), [AppendingCSV(str(path), resume_at)])
+    csv_format = AppendingCSV(str(path), resume_at)
+    formats: list[Any] = [csv_format]
+    if tensorboard:
+        from stable_baselines3.common.logger import KVWriter
+
+        class Board(KVWriter):
+            """The CSV's rows as TensorBoard scalars at ``time/total_timesteps``."""
+
+            def __init__(self) -> None:
+                kept = [r for r in csv_format.kept if r.get(STEP_KEY)]
+                self.log = TensorBoardLog(run_dir, kept, step_key=STEP_KEY)
+
+            def write(self, key_values: dict[str, Any], *_: Any, **__: Any) -> None:
+                if STEP_KEY in key_values:
+                    self.log.add(key_values)
+
+            def close(self) -> None:
+                self.log.close()
+
+        formats.append(Board())
+    return Logger(str(run_dir), formats)
+
+
+STEP_KEY = "time/total_timesteps"
 
 
 def train(args: TrainArgs) -> dict[str, Any]:
@@ -347,7 +379,11 @@ def train(args: TrainArgs) -> dict[str, Any]:
                     model=model,
                 )
                 write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
-        logger = _csv_logger(run_dir, model.num_timesteps if checkpoint is not None else None)
+        logger = _csv_logger(
+            run_dir,
+            model.num_timesteps if checkpoint is not None else None,
+            tensorboard=args.logger == "tensorboard",
+        )
         model.set_logger(logger)
         remaining = max(0, args.timesteps - model.num_timesteps)
         saver = _checkpoint_callback(max(1, args.checkpoint_every // vec.num_envs), run_dir, config)

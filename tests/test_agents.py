@@ -55,6 +55,7 @@ def test_resumed_twice_keeps_one_continuous_log_and_refuses_changed_arguments(tm
         "checkpoint_every": 256,
         "out": str(tmp_path),
         "eval_seeds": (100,),
+        "logger": "tensorboard",
     }
     first = train(TrainArgs(timesteps=600, **base))
     run = TrainArgs(**base).run_dir
@@ -67,6 +68,13 @@ def test_resumed_twice_keeps_one_continuous_log_and_refuses_changed_arguments(tm
     assert steps == sorted(set(steps)), "rows repeated or out of order"
     assert set(steps_first) <= set(steps) and steps[-1] <= third["timesteps"]
     assert len(steps) > len(steps_first)
+    # the TensorBoard events hold the CSV's rows, each step once, across both resumes
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run / "tensorboard"))
+    events.Reload()
+    logged = [e.step for e in events.Scalars("time/fps")]
+    assert logged == steps
     saved = json.loads((run / "args.json").read_text())
     assert saved["timesteps"] == 600  # the first run's arguments are kept
     with pytest.raises(ValueError, match="n_envs was 1"):

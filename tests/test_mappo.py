@@ -355,3 +355,40 @@ def test_resume_falls_back_past_a_damaged_checkpoint_moves_and_refuses_fewer_ite
         path.write_bytes(b"junk")
     with pytest.raises(ValueError, match=r"no readable checkpoint .*2 damaged"):
         train_mappo(moved, progress=False)
+
+
+def _board(run_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir / "tensorboard"))
+    events.Reload()
+    tags = events.Tags()["scalars"]
+    return {tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in tags}
+
+
+def test_tensorboard_log_matches_the_csv_also_after_a_resume(tmp_path):
+    pytest.importorskip("tensorboard")
+    first = MappoArgs(
+        iterations=2, checkpoint_every=1, logger="tensorboard", out=str(tmp_path), **TINY
+    )
+    train_mappo(first, progress=False)
+    # resumed from iteration 2 to 3: the board is rebuilt from the kept rows, nothing twice
+    resumed = MappoArgs(
+        iterations=3,
+        checkpoint_every=1,
+        resume=True,
+        logger="tensorboard",
+        out=str(tmp_path),
+        **TINY,
+    )
+    train_mappo(resumed, progress=False)
+    rows = _rows(resumed.run_dir / "progress.csv")
+    board = _board(resumed.run_dir)
+    assert set(board) == set(rows[0]) - {"iteration"}
+    for tag, points in board.items():
+        # one point per iteration, no step twice, the CSV's value (float32 in the events)
+        assert [step for step, _ in points] == [1, 2, 3], tag
+        expected = [float(r[tag]) for r in rows]
+        np.testing.assert_allclose([v for _, v in points], expected, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="logger must be one of csv, tensorboard"):
+        MappoArgs(logger="wandb", **TINY)

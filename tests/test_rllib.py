@@ -35,8 +35,8 @@ def trained(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("rllib")
     try:
-        first = train_rllib(out, iterations=1, **TINY)
-        second = train_rllib(out, iterations=2, **TINY)
+        first = train_rllib(out, iterations=1, logger="tensorboard", **TINY)
+        second = train_rllib(out, iterations=2, logger="tensorboard", **TINY)
     finally:
         ray.shutdown()
     return out, first, second
@@ -52,6 +52,13 @@ def test_training_saves_a_checkpoint_with_its_env_config_and_resumes(trained):
     assert first["agent_steps"] == 400 and second["agent_steps"] == 800
     assert [r["agent_steps"] for r in rows] == [400, 800]
     assert all(isinstance(r["episode_return_mean"], float) for r in rows)
+    # the TensorBoard events hold the same rows, each iteration once across the resume
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(out / "tensorboard"))
+    events.Reload()
+    points = events.Scalars("agent_steps")
+    assert [(e.step, e.value) for e in points] == [(1, 400.0), (2, 800.0)]
 
 
 def test_resume_refuses_a_different_env(trained):
