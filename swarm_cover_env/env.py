@@ -53,21 +53,21 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     ``Box(-10, 10, (D,), float32)`` per agent, every feature normalized and clipped. With L the
     workspace scale (largest initial distance to the zone centre) and λ the pole:
 
-    ==================================  =====  ==============================================
-    feature                             size   normalization
-    ==================================  =====  ==============================================
-    position relative to zone centre    n      / L
-    velocity, acceleration, jerk        3n     / (0.25 λ L), / (0.15 λ² L), / (0.2 λ³ L)
-    mentors' relative positions         (n+1)n / L (zeros when none)
-    has-mentors flag                    1      0 or 1
-    k nearest agents: rel. pos, vel     2kn    / L, / (0.25 λ L)
-    offset to sensed targets' centroid  n      / sensing radius (zeros when none sensed)
-    sensed target density               1      count / max count in any sensing disc
-    mission phase τ, schedule β(t)      2      in [0, 1]
-    role one-hot                        4      boundary, core, cooperative, uncooperative
-    DNN desired position − own, nearest n, n   / L, / L (only with
-    sample of D − DNN desired position         ``ObservationConfig.reference``)
-    ==================================  =====  ==============================================
+    ====================================  ======  ==============================================
+    feature                               size    normalization
+    ====================================  ======  ==============================================
+    position relative to zone centre      n       / L
+    velocity, acceleration, jerk          3n      / (0.25 λ L), / (0.15 λ² L), / (0.2 λ³ L)
+    mentors' relative positions           (n+1)n  / L (zeros when none)
+    has-mentors flag                      1       0 or 1
+    k nearest agents: rel. pos, vel       2kn     / L, / (0.25 λ L)
+    offset to sensed targets' centroid    n       / sensing radius (zeros when none sensed)
+    sensed target density                 1       count / max count in any sensing disc
+    mission phase τ, schedule β(t)        2       in [0, 1]
+    role one-hot                          4       boundary, core, cooperative, uncooperative
+    DNN desired position − own, nearest   n, n    / L, / L (only with
+    sample of D − DNN desired position            ``ObservationConfig.reference``)
+    ====================================  ======  ==============================================
 
     The sensed targets are the samples within the sensing radius. Their count and coordinate
     sum are computed exactly at reset on a grid of spacing radius/4 and interpolated
@@ -82,16 +82,16 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     Per agent and step (weights in :class:`~swarm_cover_env.config.RewardConfig`, T steps per
     episode):
 
-    ==========  =========================================================  ==========
-    term        value                                                      scope
-    ==========  =========================================================  ==========
-    coverage    ``(H_{t−1} − H_t) / H_0``, H the Lloyd cost of the samples  team
-    credit      ``(C_{i,t} − C_{i,t−1}) / H_0`` with ``C_i = H_{−i} − H``  local
+    ==========  ============================================================  ==========
+    term        value                                                         scope
+    ==========  ============================================================  ==========
+    coverage    ``(H_{t−1} − H_t) / H_0``, H the Lloyd cost of the samples    team
+    credit      ``(C_{i,t} − C_{i,t−1}) / H_0`` with ``C_i = H_{−i} − H``     local
                 (weight ``coverage_credit``, 0 by default)
-    in-zone     ``1[r_i in zone ⊕ margin] / T``                            local
-    collision   ``−(#agents within safety_distance) / T``                 local
-    effort      ``−‖a_i‖² / T``                                            local
-    ==========  =========================================================  ==========
+    in-zone     ``1[r_i in zone ⊕ margin] / T``                               local
+    collision   ``−(#agents within safety_distance) / T``                     local
+    effort      ``−‖a_i‖² / T``                                               local
+    ==========  ============================================================  ==========
 
     ``reward_i = coverage + (1 − mix)·mean_j(local_j) + mix·local_i`` (mean over controlled
     agents). :meth:`team_metrics` gives the convergence rate, coverage cost and minimum
@@ -101,17 +101,17 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     Every value is a number or a fixed-shape array, with the same keys at every step (so that
     array-only libraries such as TorchRL can stack them):
 
-    ====================  =========  ==========================================================
-    key                   dtype      meaning
-    ====================  =========  ==========================================================
-    ``role``              int64      role code: ``env.role_names[code]`` is ``"boundary"``,
-                                     ``"core"``, ``"cooperative"`` or ``"uncooperative"``
-    ``controlled``        bool       the agent's action drives it
-    ``action_overridden`` bool       the world drives it (leader, faulty, uncooperative)
-    ``reference_action``  float32    ``(n,)`` the action that reproduces the DNN transport
-    ``fault``             int64      active fault mode, ``env.fault_names[code]``; -1 for none
-    ``detected``          bool       flagged by its mentees' online detection (``detect``)
-    ====================  =========  ==========================================================
+    ======================  =========  ==========================================================
+    key                     dtype      meaning
+    ======================  =========  ==========================================================
+    ``role``                int64      role code: ``env.role_names[code]`` is ``"boundary"``,
+                                       ``"core"``, ``"cooperative"`` or ``"uncooperative"``
+    ``controlled``          bool       the agent's action drives it
+    ``action_overridden``   bool       the world drives it (leader, faulty, uncooperative)
+    ``reference_action``    float32    ``(n,)`` the action that reproduces the DNN transport
+    ``fault``               int64      active fault mode, ``env.fault_names[code]``; -1 for none
+    ``detected``            bool       flagged by its mentees' online detection (``detect``)
+    ======================  =========  ==========================================================
 
     ## Starting State
     Agents hover at the scenario's formation (a new formation per reset seed when

@@ -6,15 +6,15 @@ but it must not import gymnasium or pettingzoo itself: the numerical core
 (``wrapt.register_post_import_hook``): it runs at once when the framework is already imported,
 otherwise the moment it is.
 
-======================  ============  ==========================================
-id                      scenario      registered with
-======================  ============  ==========================================
-SwarmCover-v0           small         gymnasium (centralized facade), pettingzoo
-SwarmCoverPaperS1-v0    paper-s1      gymnasium, pettingzoo
-SwarmCoverPaperS2-v0    paper-s2      gymnasium, pettingzoo
-SwarmCoverSmallFaulty-v0 small-faulty gymnasium, pettingzoo
-SwarmCoverPaper3D-v0    paper-3d      gymnasium, pettingzoo
-======================  ============  ==========================================
+========================  ============  ==========================================
+id                        scenario      registered with
+========================  ============  ==========================================
+SwarmCover-v0             small         gymnasium (centralized facade), pettingzoo
+SwarmCoverPaperS1-v0      paper-s1      gymnasium, pettingzoo
+SwarmCoverPaperS2-v0      paper-s2      gymnasium, pettingzoo
+SwarmCoverSmallFaulty-v0  small-faulty  gymnasium, pettingzoo
+SwarmCoverPaper3D-v0      paper-3d      gymnasium, pettingzoo
+========================  ============  ==========================================
 """
 
 from __future__ import annotations

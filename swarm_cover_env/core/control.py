@@ -46,7 +46,7 @@ SINGULAR_EPS = 1e-6  # p (m/s²) and |cos φ| below this make M1 numerically sin
 
 
 class SingularControlError(RuntimeError):
-    """Raised when M1 is singular (p <= eps or |cos φ| <= eps) for some agents.
+    """Raised when M1 is singular (p <= eps or ``|cos φ|`` <= eps) for some agents.
 
     Attributes
     ----------
@@ -368,7 +368,7 @@ def control_input(
         ``"raise"``: raise :class:`SingularControlError`; ``"flag"``: return u = 0 for singular
         agents and mark them.
     eps
-        Threshold on p (m/s²) and |cos φ|.
+        Threshold on p (m/s²) and ``|cos φ|``.
 
     Returns
     -------

@@ -58,9 +58,9 @@ class QuadParams:
     mass
         Mass (kg). None: the thrust state p is specific thrust (thrust / mass).
     max_thrust_snap
-        Bound on |u1| = |p̈| (m/s⁴, or N/s² with a mass); None for no limit.
+        Bound on ``|u1| = |p̈|`` (m/s⁴, or N/s² with a mass); None for no limit.
     max_angular_accel
-        Bound on |u2|, |u3|, |u4| (rad/s²); None for no limit.
+        Bound on ``|u2|, |u3|, |u4|`` (rad/s²); None for no limit.
 
     With a limit the feedback linearization is no longer exact whenever it saturates; the
     simulator counts saturated agent-steps.

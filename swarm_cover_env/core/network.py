@@ -181,7 +181,7 @@ def barycentric_inverse(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ``(..., n+1, n+1)``: ``inverse @ [x; 1]`` gives the barycentric coordinates of ``x``
         (zero for a flat simplex).
     volume_ratio
-        ``(...,)`` |det| of the edge matrix divided by the n-th power of the longest edge
+        ``(...,)`` ``|det|`` of the edge matrix divided by the n-th power of the longest edge
         from the first vertex: 0 for a flat simplex, order 1 for a well-shaped one.
     """
     n = vertices.shape[-1]

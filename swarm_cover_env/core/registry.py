@@ -2,20 +2,20 @@
 
 Named scenarios (``make_scenario(name, seed)``):
 
-=============  ===  =====================  ======================================  ========
-name           dim  formation              target zone                             V_u
-=============  ===  =====================  ======================================  ========
-paper-s1       2    95 agents, 16-gon      disc r=20 m at (8, 5), 1 m grid         0
-paper-s2       2    100 agents, 14-gon     disc r=20 m at (8, 5), 1 m grid         5
-paper-3d       3    80 agents, icosahedron ball r=15 m at (5, 3, 62), 2 m grid     0
-paper-3d-u     3    80 agents, icosahedron ball r=15 m at (5, 3, 62), 2 m grid     4
-small          2    20 agents, 8-gon       disc r=8 m at (2, 1), 1 m grid          0
-small-faulty   2    24 agents, 8-gon       disc r=8 m at (2, 1), 1 m grid          2
-irregular      2    60 agents, random hull off-centre ellipse / polygon / disc      0
-irregular-u    2    60 agents, random hull off-centre ellipse / polygon / disc      3
-irregular-3d   3    60 agents, random hull off-centre box / ball                    0
-irregular-3d-u 3    60 agents, random hull off-centre box / ball                    3
-=============  ===  =====================  ======================================  ========
+==============  ===  ======================  ===================================  ===
+name            dim  formation               target zone                          V_u
+==============  ===  ======================  ===================================  ===
+paper-s1        2    95 agents, 16-gon       disc r=20 m at (8, 5), 1 m grid      0
+paper-s2        2    100 agents, 14-gon      disc r=20 m at (8, 5), 1 m grid      5
+paper-3d        3    80 agents, icosahedron  ball r=15 m at (5, 3, 62), 2 m grid  0
+paper-3d-u      3    80 agents, icosahedron  ball r=15 m at (5, 3, 62), 2 m grid  4
+small           2    20 agents, 8-gon        disc r=8 m at (2, 1), 1 m grid       0
+small-faulty    2    24 agents, 8-gon        disc r=8 m at (2, 1), 1 m grid       2
+irregular       2    60 agents, random hull  off-centre ellipse / polygon / disc  0
+irregular-u     2    60 agents, random hull  off-centre ellipse / polygon / disc  3
+irregular-3d    3    60 agents, random hull  off-centre box / ball                0
+irregular-3d-u  3    60 agents, random hull  off-centre box / ball                3
+==============  ===  ======================  ===================================  ===
 
 The irregular scenarios (docs/design.md, "Irregular formations") draw everything from the
 seed: an irregular convex hull with 2 agents on its facets (:func:`irregular_formation`), and a

@@ -484,7 +484,7 @@ class TransportNetwork:
     initial_weights, final_weights
         ``(N, n+1)`` ω and ϖ aligned with ``graph.mentors`` (zero rows for non-cooperative agents).
     target_counts
-        ``(N,)`` |D_i| (0 for leaders and uncooperative agents).
+        ``(N,)`` ``|D_i|`` (0 for leaders and uncooperative agents).
     empty_target_agents
         Sorted cooperative agents whose ``D_i`` was empty.
     guarded_agents
