@@ -199,23 +199,58 @@ def plot_network(
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=4, fontsize=7)
     else:
         ax = fig.add_subplot(1, 2, 1, projection="3d")
-        _draw_formation_3d(ax, net, net.positions)
+        _draw_formation_3d(ax, net, net.positions, legend=True)
         ax.set_title(f"{title} initial formation, N={net.n_agents}")
     draw_layers(fig.add_subplot(1, 2, 2), net)
     fig.tight_layout()
     return _save(plt, fig, path, 130)
 
 
-def _draw_formation_3d(ax: Any, net: TransportNetwork, positions: np.ndarray) -> None:
+def _draw_zone_3d(ax: Any, targets: np.ndarray) -> None:
+    """The target zone as the translucent hull of its samples D (any zone shape)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if targets is None or len(targets) < 4:
+        return
+    try:
+        hull = ConvexHull(targets)
+    except QhullError:  # flat or degenerate samples: the points alone
+        return
+    ax.plot_trisurf(
+        *targets.T, triangles=hull.simplices, color="tab:green", alpha=0.12, linewidth=0
+    )
+
+
+def _draw_formation_3d(
+    ax: Any,
+    net: TransportNetwork,
+    positions: np.ndarray,
+    *,
+    converged: np.ndarray | None = None,
+    legend: bool = False,
+) -> None:
     roles = net.graph.roles
     pairs = net.graph.edges()
     for a, b in pairs:
         ax.plot(*positions[[a, b]].T, color="0.3", lw=0.3, alpha=0.4)
-    ax.scatter(*net.targets.T, s=0.5, c="0.8", alpha=0.3)
+    _draw_zone_3d(ax, net.targets)
+    ax.scatter(*net.targets.T, s=0.5, c="0.6", alpha=0.3, label="target samples")
     _scatter_roles(ax, positions, roles, 14, 0.2)
+    if converged is not None:
+        miss = np.flatnonzero(~np.asarray(converged))
+        if len(miss):
+            ax.scatter(*positions[miss].T, marker="x", c="k", s=30, label="not converged")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
+    if legend:
+        from matplotlib.patches import Patch
+
+        # plot_trisurf makes no legend entry: a proxy patch names the zone
+        handles, labels = ax.get_legend_handles_labels()
+        handles.append(Patch(color="tab:green", alpha=0.3))
+        labels.append("target zone (hull of D)")
+        ax.legend(handles, labels, loc="upper left", fontsize=7)
 
 
 def plot_snapshots(
@@ -270,7 +305,13 @@ def plot_snapshots(
             ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=4, fontsize=7)
         else:
             ax = fig.add_subplot(1, len(times), k + 1, projection="3d")
-            _draw_formation_3d(ax, net, pos)
+            _draw_formation_3d(
+                ax,
+                net,
+                pos,
+                converged=None if converged is None else converged[k],
+                legend=True,
+            )
             ax.set_title(f"{title} t = {t:.1f} s")
     fig.tight_layout()
     return _save(plt, fig, path, 110)
