@@ -6,12 +6,12 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402 - after choosing the headless backend
-import numpy as np  # noqa: E402
-from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-from swarm_cover_env import build_network, make_scenario  # noqa: E402
-from swarm_cover_env.render import _draw_formation_3d, plot_snapshots  # noqa: E402
+from swarm_cover_env import build_network, make_scenario
+from swarm_cover_env.render import _draw_formation_3d, plot_snapshots
 
 
 def test_3d_snapshot_draws_the_zone_roles_and_a_legend(tmp_path):
