@@ -43,3 +43,24 @@ def test_check_env_specs_and_rollout_on_every_registered_id(env_id):
     # Fault codes: -1 healthy, 0 = "static" for the scenario's own uncooperative agents.
     assert set(info["fault"].unique().tolist()) <= {-1.0, 0.0}
     assert ((info["fault"] == 0).sum(dim=-1) == n_unc).all()
+
+
+def _crash_rollout(**options):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        raw = swarm_cover_v0.parallel_env(scenario="small", max_cycles=40, faults=("crash:2@0.5",))
+        env = PettingZooWrapper(env=raw, use_mask=True, **options)
+        env.set_seed(0)
+        return env.rollout(40, break_when_any_done=False)
+
+
+def test_rollout_through_crash_faults_with_done_on_any_false():
+    # the recipe: the episode goes on with the crashed agents masked out, to the time limit
+    rollout = _crash_rollout(done_on_any=False)
+    masked = (~rollout["next", "uas", "mask"]).sum(-1)
+    assert masked[:5].tolist() == [0] * 5 and masked[5:-1].tolist() == [2] * 34
+    done = rollout["next", "done"].squeeze(-1)
+    assert not done[:-1].any() and bool(done[-1])
+    # TorchRL's default for this env ends (and resets) the episode at the first crash
+    default = _crash_rollout()["next", "done"].squeeze(-1)
+    assert bool(default[5]) and int(default.sum()) > 1
