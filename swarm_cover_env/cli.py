@@ -963,6 +963,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("swarm-cover: interrupted (finished episodes are kept)", file=sys.stderr)
         return 130
+    except RuntimeError as exc:
+        # A Ctrl-C that lands inside threading.Condition.wait (the main thread waiting for a
+        # batch's metrics) leaves the condition's lock released, and leaving the ``with``
+        # block then raises "cannot release un-acquired lock" from the KeyboardInterrupt.
+        if not _from_interrupt(exc):
+            raise
+        print("swarm-cover: interrupted (finished episodes are kept)", file=sys.stderr)
+        return 130
+
+
+def _from_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised while a KeyboardInterrupt was being handled."""
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__context__ or cause.__cause__
+    return False
 
 
 if __name__ == "__main__":  # pragma: no cover

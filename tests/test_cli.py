@@ -367,3 +367,29 @@ def test_train_surfaces_are_generated_from_the_settings_dataclasses():
     assert settings.env_config().reward.coverage_credit == 2.0
     with pytest.raises(ValueError, match="--iterations: applies to --algo mappo"):
         train_settings(parser.parse_args(["train", "small", "--algo", "sac", "--iterations", "3"]))
+
+
+def test_an_interrupt_inside_a_lock_ends_as_an_interrupt(monkeypatch, capsys):
+    # Ctrl-C inside threading.Condition.wait surfaces as RuntimeError("cannot release
+    # un-acquired lock") raised while handling the KeyboardInterrupt: still an interrupt
+    import swarm_cover_env.cli as cli
+
+    def interrupted_in_a_lock(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise RuntimeError("cannot release un-acquired lock") from None
+
+    def plain_failure(args):
+        raise RuntimeError("a bug")
+
+    for func, expected in ((interrupted_in_a_lock, 130), (plain_failure, None)):
+        parser = argparse.ArgumentParser()
+        parser.set_defaults(func=func)
+        monkeypatch.setattr(cli, "build_parser", lambda p=parser: p)
+        if expected is None:
+            with pytest.raises(RuntimeError, match="a bug"):
+                cli.main([])
+        else:
+            assert cli.main([]) == expected
+            assert "interrupted" in capsys.readouterr().err

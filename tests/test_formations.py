@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 from scipy.stats import qmc
@@ -94,10 +94,11 @@ def test_irregular_formation_rejects_bad_input():
 
 
 @pytest.mark.parametrize("hypersphere", ["volume", "surface"])
+@settings(max_examples=30)  # each example runs SciPy's own sampler, about 50 ms per 100 points
 @given(
     dim=st.sampled_from([2, 3]),
     radius=st.floats(0.04, 0.4),
-    n=st.integers(1, 400),
+    n=st.integers(1, 250),
     seed=st.integers(0, 2**32 - 1),
 )
 def test_poisson_disk_sample_equals_scipy(hypersphere, dim, radius, n, seed):
