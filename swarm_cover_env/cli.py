@@ -881,38 +881,33 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+def _versus(figures: dict[str, tuple[float, float]], metric: str) -> str:
+    """``"model vs dnn"`` of a card figure, ``-`` where the card has none."""
+    if metric not in figures:
+        return "-"
+    mine, dnn = figures[metric]
+    return f"{mine:.3g} vs {dnn:.3g}"
+
+
 def _cmd_models(args: argparse.Namespace) -> int:
     from rich.table import Table
 
-    from baselines.catalogue import shipped_models
+    from baselines.catalogue import models_dir, shipped_models
 
     table = Table(title="shipped models (held-out card figures: model vs the DNN)")
     for column in ("name", "scenario", "rate", "H_T/H_0", "pairs < 1 m", "trained in", "load"):
         table.add_column(column)
     for model in shipped_models():
-        fig = model.figures
-
-        def pair(metric: str, figures: dict[str, tuple[float, float]] = fig) -> str:
-            if metric not in figures:
-                return "-"
-            mine, dnn = figures[metric]
-            return f"{mine:.3g} vs {dnn:.3g}"
-
         table.add_row(
             model.name,
             model.scenario,
-            pair("rate"),
-            pair("coverage"),
-            pair("collisions"),
+            *(_versus(model.figures, m) for m in ("rate", "coverage", "collisions")),
             model.wall_time.split(" (")[0],
             f"--policies {model.name}",
         )
     console = _console()
     console.print(table)
-    console.print(
-        "cards: agents/models/<name>.md in the source tree; files in "
-        + (str(shipped_models()[0].path.parent) if shipped_models() else "-")
-    )
+    console.print(f"cards: agents/models/<name>.md in the source tree; files in {models_dir()}")
     return 0
 
 
