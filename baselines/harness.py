@@ -31,6 +31,7 @@ from swarm_cover_env.core import metrics
 from swarm_cover_env.core.faults import parse_fault_spec
 from swarm_cover_env.env import SwarmCoverEnv
 from swarm_cover_env.results import INPUTS, ResultsFile, file_digest
+from swarm_cover_env.viewer import Flight, FlightRecorder
 
 __all__ = [
     "METRICS",
@@ -39,6 +40,7 @@ __all__ = [
     "evaluate",
     "experiment_definition",
     "mean_interval",
+    "record_flight",
     "run_batch",
     "run_episode",
     "summarize",
@@ -262,11 +264,13 @@ def _fly(
     seeds: Sequence[int],
     faults: Sequence[Any],
     swarm_faults: Sequence[Sequence[Any]] | None,
+    watch: Callable[[SwarmBatch, np.ndarray], None] | None = None,
 ) -> Callable[[int], dict[str, Any]]:
     """Fly :func:`run_batch`'s episodes; returns ``row_of(b)``, swarm b's row.
 
     ``row_of`` reads only what the flight left behind, so it may run in other threads
-    while the caller flies the next batch.
+    while the caller flies the next batch. ``watch(batch, rates)``, if given, sees the batch
+    after the reset and after every step, with the ``(B,)`` convergence rates.
     """
     seeds = [int(s) for s in seeds]
     cases = [list(faults)] * len(seeds) if swarm_faults is None else [list(f) for f in swarm_faults]
@@ -279,6 +283,8 @@ def _fly(
     policy.reset_batch(batch, seeds)
     controlled = batch.controlled.copy()
     frames, times, rates = [batch.positions()], [batch.time], [_batch_rates(batch)]
+    if watch is not None:
+        watch(batch, rates[-1])
     coverage0 = batch.coverage_costs().copy()
     running = batch.alive.any(axis=1)
     steps = np.zeros(len(seeds), dtype=np.int64)
@@ -300,6 +306,8 @@ def _fly(
         frames.append(batch.positions())
         times.append(batch.time)
         rates.append(_batch_rates(batch))
+        if watch is not None:
+            watch(batch, rates[-1])
         running &= batch.alive.any(axis=1) & (not done)
         infos = batch_infos(batch)
     all_frames, all_rates = np.stack(frames), np.stack(rates)
@@ -342,6 +350,37 @@ def _fly(
         }
 
     return row_of
+
+
+def record_flight(
+    config: EnvConfig,
+    policy: Any,
+    seed: int,
+    faults: Sequence[Any] = (),
+    *,
+    title: str | None = None,
+) -> tuple[Flight, dict[str, Any]]:
+    """One episode of an array policy, recorded for the browser viewer.
+
+    The episode is :func:`run_batch`'s for ``seed`` (a batch of one swarm, so its row is the
+    one :func:`evaluate` gives for that seed), recorded after the reset and after every step.
+
+    Returns
+    -------
+    (Flight, dict)
+        The :class:`~swarm_cover_env.viewer.Flight` (for
+        :func:`~swarm_cover_env.viewer.write_html`) and the episode's row.
+    """
+    recorders: list[FlightRecorder] = []
+
+    def watch(batch: SwarmBatch, rates: np.ndarray) -> None:
+        if not recorders:
+            name = title or f"{batch.scenarios[0].name}, seed {seed}: {policy.name}"
+            recorders.append(FlightRecorder(batch, 0, name))
+        recorders[0].record(float(rates[0]))
+
+    row = _fly(config, policy, [seed], faults, None, watch)(0)
+    return recorders[0].flight(), row
 
 
 def _locality(env: SwarmCoverEnv, final: np.ndarray) -> dict[str, Any]:
@@ -429,6 +468,7 @@ def evaluate(
     resume: bool = False,
     on_result: Callable[[dict[str, Any]], None] | None = None,
     batch_size: int = 32,
+    flights: list[Flight] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every policy on every seed of ``scenario`` with the same faults.
 
@@ -462,6 +502,10 @@ def evaluate(
         Seeds per batch of an array policy (>= 1). A batch's end-of-episode metrics are
         computed while the next batch flies, and its rows are written when they are ready,
         so a killed run loses at most two batches.
+    flights
+        If a list, each array policy's episode on the first seed is recorded
+        (:func:`record_flight`, flown again so that resumed runs have it too) and appended,
+        for :func:`~swarm_cover_env.viewer.write_html`.
 
     Returns
     -------
@@ -578,6 +622,11 @@ def evaluate(
                     finish(owner, future.result())
         for owner, future in pending:
             finish(owner, future.result())
+    if flights is not None:
+        for policy in chosen:
+            if is_array_policy(policy):
+                flight, _ = record_flight(world_of(policy).config, policy, int(seeds[0]), faults)
+                flights.append(flight)
     return [done[(p.name, int(s))] for p in chosen for s in seeds]
 
 

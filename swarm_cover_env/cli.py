@@ -261,7 +261,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"--duration {args.duration:g} s is not a whole number of --dt {args.dt:g} s steps"
         )
     _check_scenario(args)
-    for path, option in ((args.json, "--json"), (args.plot, "--plot"), (args.gif, "--gif")):
+    for path, option in (
+        (args.json, "--json"),
+        (args.plot, "--plot"),
+        (args.gif, "--gif"),
+        (args.html, "--html"),
+    ):
         _check_output(path, option)
     started = time.perf_counter()
     results = run_missions(
@@ -378,6 +383,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 title=first.scenario.name,
             )
             console.print(f"wrote {args.gif}")
+    if args.html:
+        from swarm_cover_env.viewer import Flight, write_html
+
+        write_html(Flight.from_mission(first), args.html)
+        console.print(f"wrote {args.html}")
     return 0
 
 
@@ -393,7 +403,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if not names:
         raise CLIError("--policies names no policy")
     _check_scenario(args)
-    for path, option in ((args.json, "--json"), (args.plot, "--plot"), (args.csv, "--csv")):
+    for path, option in (
+        (args.json, "--json"),
+        (args.plot, "--plot"),
+        (args.csv, "--csv"),
+        (args.html, "--html"),
+    ):
         _check_output(path, option)
     policies = [load_policy(name, trust=args.trust_model) for name in names]
     try:
@@ -404,6 +419,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise CLIError("--resume continues a --csv file: give --csv FILE")
     _check_faults(args, faults)
     total = len(policies) * len(args.seeds)
+    flights: list[Any] | None = [] if args.html else None
     with Progress(console=_console(), transient=True) as progress:
         task = progress.add_task("evaluating", total=total)
 
@@ -419,6 +435,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             resume=args.resume,
             on_result=advance,
             batch_size=args.batch_size,
+            flights=flights,
         )
     summary = summarize(rows)
     title = (
@@ -452,6 +469,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
         plot_evaluation(rows, summary, args.plot, title=title)
         _console().print(f"wrote {args.plot}")
+    if args.html:
+        from swarm_cover_env.viewer import write_html
+
+        if not flights:
+            raise CLIError("--html: no policy here flies as an array policy, nothing to draw")
+        write_html(flights, args.html)
+        _console().print(f"wrote {args.html} ({len(flights)} flights, seed {args.seeds[0]})")
     return 0
 
 
@@ -703,6 +727,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", metavar="FILE", help="write the results as JSON")
     run.add_argument("--plot", metavar="FILE", help="snapshots at t = 10 s and t = T")
     run.add_argument("--gif", metavar="FILE", help="animated GIF of the first seed")
+    run.add_argument(
+        "--html",
+        metavar="FILE",
+        help="the first seed's flight in a self-contained HTML viewer (zone, roles, faults, "
+        "DNN edges, time slider; opens offline in a browser)",
+    )
     run.set_defaults(func=_cmd_run)
 
     ev = sub.add_parser("eval", help="compare policies on matched seeds and faults")
@@ -734,6 +764,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue --csv: skip the episodes already in it"
     )
     ev.add_argument("--plot", metavar="FILE", help="rate over time and final metrics")
+    ev.add_argument(
+        "--html",
+        metavar="FILE",
+        help="each policy's flight on the first seed in one self-contained HTML viewer "
+        "(a chooser; zone, roles, faults, DNN edges, time slider; opens offline)",
+    )
     ev.add_argument(
         "--batch-size",
         type=_positive_int,

@@ -17,6 +17,7 @@ from baselines.policies import POLICIES
 from swarm_cover_env.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
+VIEWER = "results/paper-s2.html"
 
 
 def test_shipped_models_resolve_by_name_from_anywhere(tmp_path, monkeypatch):
@@ -91,6 +92,8 @@ def test_the_wheel_installs_and_runs_from_an_empty_directory(tmp_path):
     assert "agents/models/models.json" in members and "agents/models/cards.json" in members
     for name in catalogue.shipped_grids():
         assert f"baselines/grids/{name}.toml" in members
+    for asset in ("viewer.min.js", "page.html", "THREE-LICENSE"):
+        assert f"swarm_cover_env/viewer_assets/{asset}" in members
 
     venv = tmp_path / "venv"
     # the venv sees this machine's packages (torch, numba ...) but gets the package itself
@@ -123,9 +126,11 @@ def test_the_wheel_installs_and_runs_from_an_empty_directory(tmp_path):
     run("swarm-cover", "--version")
     # the README's main job
     main_job = "run paper-s2 --seed 0 --json results/paper-s2.json --plot results/paper-s2.png"
-    run("swarm-cover", *main_job.split(), "--gif", "results/paper-s2.gif")
+    run("swarm-cover", *main_job.split(), "--gif", "results/paper-s2.gif", "--html", VIEWER)
     for picture in ("paper-s2.png", "paper-s2.gif"):
         assert (work / "results" / picture).stat().st_size > 10_000
+    # the viewer's bundle comes from the wheel's package data
+    assert "three.js" in (work / VIEWER).read_text()[:200_000]
     assert json.loads((work / "results" / "paper-s2.json").read_text())
     # a shipped model by name, and a shipped grid by name
     run(
