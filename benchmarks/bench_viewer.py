@@ -1,6 +1,6 @@
 """Size and opening time of the browser flight viewer (``--html``) for the paper's missions.
 
-Usage: ``python benchmarks/bench_viewer.py [--rounds 5] [--json F]``
+Usage: ``python benchmarks/bench_viewer.py [--rounds 5] [--json F] [--picture PNG]``
 
 For each case the mission is flown once and its viewer written (the write time is timed);
 then the page is opened ``rounds`` times in headless Chromium (Debian's ``chromium``, driven
@@ -64,6 +64,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--json", type=Path)
+    parser.add_argument(
+        "--picture", type=Path, help="also save a screenshot of paper-3d-u at t = 12 s (PNG)"
+    )
     args = parser.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as folder, sync_playwright() as driver:
@@ -78,6 +81,10 @@ def main() -> None:
                 page.wait_for_function("document.body.dataset.ready === '1'", timeout=30_000)
                 opened.append(time.perf_counter() - started)
                 frames = page.evaluate("swarmViewer.frames()")
+                if args.picture and name == "paper-3d-u" and not opened[1:]:
+                    page.evaluate("swarmViewer.setFrame(120)")
+                    page.wait_for_timeout(200)
+                    page.screenshot(path=str(args.picture))
                 page.close()
             rows.append(
                 {

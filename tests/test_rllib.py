@@ -133,10 +133,10 @@ def test_policy_refuses_a_directory_that_is_not_a_checkpoint(tmp_path):
         load_policy(f"rllib:{tmp_path}")
 
 
-def test_readme_rllib_block_runs(tmp_path):
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    blocks = [b for b in re.findall(r"```python\n(.*?)```", readme, flags=re.S) if "rllib" in b]
-    assert blocks, "the README shows the RLlib example"
+def test_documented_rllib_block_runs(tmp_path):
+    page = (Path(__file__).resolve().parents[1] / "docs" / "training.md").read_text()
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", page, flags=re.S) if "rllib" in b]
+    assert blocks, "the training page shows the RLlib example"
     for block in blocks:
         proc = subprocess.run(
             [sys.executable, "-c", block],

@@ -134,7 +134,7 @@ class FlightView {
     } else {
       this.camera = new PerspectiveCamera(45, width / height, size * 0.01, size * 20);
       this.camera.up.set(0, 0, 1);
-      this.camera.position.set(center[0] + 1.3 * size, center[1] - 1.3 * size, center[2] + 0.9 * size);
+      this.camera.position.set(center[0] + 0.95 * size, center[1] - 0.95 * size, center[2] + 0.65 * size);
       this.scene.add(new AmbientLight(0xffffff, 2.0));
       const sun = new DirectionalLight(0xffffff, 1.5);
       sun.position.set(1, -1, 2);
