@@ -147,3 +147,23 @@ def test_documented_rllib_block_runs(tmp_path):
             check=False,
         )
         assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_training_runs_with_crash_faults_and_the_crashed_agents_leave(tmp_path):
+    """RLlib's multi-agent episodes take agents that terminate mid-episode (crashes)."""
+    import ray
+
+    crash = {**TINY, "env": {"mission_time": 2.0, "faults": ["crash:3@0.5"]}}
+    try:
+        result = train_rllib(tmp_path / "crash", iterations=2, **crash)
+    finally:
+        ray.shutdown()
+    rows = [
+        json.loads(line)
+        for line in (tmp_path / "crash" / "progress.jsonl").read_text().splitlines()
+    ]
+    assert [r["iteration"] for r in rows] == [1, 2]
+    # the crashed agents leave their episodes: fewer agent steps than 20 per env step
+    assert 0 < rows[-1]["agent_steps"] < 20 * rows[-1]["env_steps"]
+    policy = load_policy(f"rllib:{result['checkpoint']}")
+    assert policy.name.startswith("rllib:")
