@@ -137,3 +137,12 @@ def test_formations_do_not_depend_on_the_kernel_backend():
             with use_backend(backend):
                 built[backend] = make_scenario(name, seed=11).positions
         assert np.array_equal(built["numpy"], built["auto"]), name
+
+
+def test_an_empty_interior_is_refused_instead_of_drawn_for_ever():
+    """An edge margin wider than the apothem leaves no room: one line, not an endless loop."""
+    from swarm_cover_env.core.formations import polygon_formation
+
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="region where interior agents may go holds 0 of"):
+        polygon_formation(20, 6, 10.0, rng, min_separation=0.0, edge_margin=50.0)

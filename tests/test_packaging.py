@@ -130,7 +130,7 @@ def test_the_wheel_installs_and_runs_from_an_empty_directory(tmp_path):
     for picture in ("paper-s2.png", "paper-s2.gif"):
         assert (work / "results" / picture).stat().st_size > 10_000
     # the viewer's bundle comes from the wheel's package data
-    assert "three.js" in (work / VIEWER).read_text()[:200_000]
+    assert "bundles three.js" in (work / VIEWER).read_text()
     assert json.loads((work / "results" / "paper-s2.json").read_text())
     # a shipped model by name, and a shipped grid by name
     run(

@@ -32,6 +32,9 @@ __all__ = [
 # scenarios need at most 2.4e3 (paper-3d), a 2000-agent swarm about 1e4. Beyond it, uniform
 # interior agents (min_separation 0) scale to 1e5 agents in a second.
 MAX_POISSON_CELLS = 1e5
+# Uniform draws per requested interior agent before a fill gives up: a formation's interior
+# takes a quarter or more of its bounding box, so a fill this far from done is an empty region.
+MAX_REJECTION_DRAWS = 1000
 
 
 # The attributes of SciPy's PoissonDisk (1.10 to 1.17) that its sampling loop reads; where one
@@ -144,12 +147,22 @@ def _fill_interior(
         )
     if min_separation == 0 or count == 1:  # one agent needs no spacing
         out: list[np.ndarray] = []
-        have = 0
+        have = drawn = 0
         while have < count:
-            batch = rng.uniform(low, high, size=(2 * (count - have) + 16, dim))
+            if drawn > MAX_REJECTION_DRAWS * (count + 8):
+                # a region this small (or empty: an edge margin wider than the formation)
+                # would make the loop run for ever
+                raise ValueError(
+                    f"the region where interior agents may go holds {have / drawn:.2g} of its "
+                    f"bounding box (found {have} of {count} agents in {drawn:,} draws): "
+                    "enlarge the formation or lower its edge margin"
+                )
+            size = 2 * (count - have) + 16
+            batch = rng.uniform(low, high, size=(size, dim))
             batch = batch[inside(batch)]
             out.append(batch)
             have += len(batch)
+            drawn += size
         return np.concatenate(out)[:count]
     side = float(np.max(high - low))
     # Bridson's sampler keeps a grid of (side / r)^d cells: bound it before it is allocated.
