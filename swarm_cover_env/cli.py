@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 from collections.abc import Sequence
@@ -36,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_cover_env.config import seed_list
+from swarm_cover_env.config import EnvConfig, seed_list
 from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
 from swarm_cover_env.core.registry import available_scenarios, make_scenario
 from swarm_cover_env.core.scenarios import Scenario
@@ -261,6 +262,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"--duration {args.duration:g} s is not a whole number of --dt {args.dt:g} s steps"
         )
     _check_scenario(args)
+    world = _world_of(args)
+    if world.comms.active:
+        try:
+            world.comms.latency_periods(config.period)
+        except ValueError as exc:
+            raise CLIError(str(exc).replace("CommsConfig.latency", "--latency")) from None
     for path, option in (
         (args.json, "--json"),
         (args.plot, "--plot"),
@@ -281,6 +288,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         separation=_spread_of(args),
         detect=args.detect,
         uncooperative_awareness=args.uncooperative,
+        world=world,
     )
     wall = time.perf_counter() - started
     first = results[0]
@@ -417,6 +425,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise CLIError(f"--faults: {exc}") from None
     if args.resume and not args.csv:
         raise CLIError("--resume continues a --csv file: give --csv FILE")
+    world = _world_of(args)
+    if not world.ideal:
+        try:
+            EnvConfig(scenario=args.scenario, world=world)
+        except ValueError as exc:
+            raise CLIError(str(exc).replace("CommsConfig.latency", "--latency")) from None
     _check_faults(args, faults)
     total = len(policies) * len(args.seeds)
     flights: list[Any] | None = [] if args.html else None
@@ -436,6 +450,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             on_result=advance,
             batch_size=args.batch_size,
             flights=flights,
+            env_kwargs={} if world.ideal else {"world": world},
         )
     summary = summarize(rows)
     title = (
@@ -646,6 +661,56 @@ def _add_dnn_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+# flag -> world setting (core/world.py); help and defaults come from the config dataclasses
+WORLD_FLAGS = {
+    "--wind": "wind.speed",
+    "--wind-direction": "wind.direction",
+    "--gust": "wind.gust",
+    "--drag": "wind.drag",
+    "--gps-noise": "sensing.position_noise",
+    "--velocity-noise": "sensing.velocity_noise",
+    "--gps-bias": "sensing.bias_walk",
+    "--latency": "comms.latency",
+    "--packet-loss": "comms.loss",
+    "--burst": "comms.burst",
+}
+
+
+def _add_world_options(parser: argparse.ArgumentParser) -> None:
+    """The world models' flags (off by default: the ideal world)."""
+    from agents.settings import field_defaults, field_help
+    from swarm_cover_env.core.world import WORLD_FIELDS
+
+    group = parser.add_argument_group("the world (wind, sensing, broadcasts; all off by default)")
+    for flag, setting in WORLD_FLAGS.items():
+        model, name = setting.split(".")
+        cls = WORLD_FIELDS[model]
+        default = field_defaults(cls)[name]
+        shown = "" if default in (None, 0.0) else f" (default {default:g} once {model} is on)"
+        group.add_argument(
+            flag,
+            type=float,
+            default=None,
+            metavar="X",
+            help=f"{field_help(cls)[name]}{shown}",
+        )
+
+
+def _world_of(args: argparse.Namespace) -> Any:
+    """The :class:`~swarm_cover_env.core.world.WorldConfig` the flags ask for."""
+    from swarm_cover_env.core.world import world_from_settings
+
+    settings = {s: getattr(args, f[2:].replace("-", "_")) for f, s in WORLD_FLAGS.items()}
+    try:
+        return world_from_settings(settings)
+    except (TypeError, ValueError) as exc:
+        flags = {s.split(".")[1]: f for f, s in WORLD_FLAGS.items()}
+        text = str(exc)
+        for name, flag in flags.items():
+            text = re.sub(rf"\b\w+Config\.{name}\b", flag, text)
+        raise CLIError(text) from None
+
+
 def _spread_of(args: argparse.Namespace) -> float:
     return float(args.separation if args.spread is None else args.spread)
 
@@ -724,6 +789,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run the mentees' online detection (on anyway with --uncooperative detected)",
     )
+    _add_world_options(run)
     run.add_argument("--json", metavar="FILE", help="write the results as JSON")
     run.add_argument("--plot", metavar="FILE", help="snapshots at t = 10 s and t = T")
     run.add_argument("--gif", metavar="FILE", help="animated GIF of the first seed")
@@ -756,6 +822,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SPEC",
         help=FAULT_HELP,
     )
+    _add_world_options(ev)
     ev.add_argument("--json", metavar="FILE", help="write summary and episodes as JSON")
     ev.add_argument(
         "--csv", metavar="FILE", help="results file: one row per episode as it ends (appended)"

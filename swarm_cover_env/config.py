@@ -19,6 +19,7 @@ from swarm_cover_env.core.episode import DEFAULT_MAX_TILT, EpisodeConfig
 from swarm_cover_env.core.faults import parse_fault_spec
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.sim import SimConfig
+from swarm_cover_env.core.world import WorldConfig, world_from_settings
 
 __all__ = [
     "ACTION_MODES",
@@ -206,6 +207,10 @@ class EnvConfig:
         Sub-configurations.
     faults
         Fault specs sampled every episode (FaultSpec, dict or text such as ``"freeze:2@5"``).
+    world
+        Wind, sensing and communication models
+        (:class:`~swarm_cover_env.core.world.WorldConfig`, or its settings as a dict such as
+        ``{"wind": {"speed": 5}, "comms": {"loss": 0.2}}``); default: the ideal world.
     """
 
     scenario: str | Path | Scenario = "small"
@@ -228,8 +233,11 @@ class EnvConfig:
     action: ActionConfig = field(default_factory=ActionConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     faults: tuple[Any, ...] = ()
+    world: WorldConfig = field(default_factory=WorldConfig)
 
     def __post_init__(self) -> None:
+        if isinstance(self.world, dict):
+            object.__setattr__(self, "world", world_from_settings(self.world))
         self.episode_config()  # the physics and DNN settings check themselves
         _check(
             np.isfinite(self.mission_time) and self.mission_time >= self.control_period,
@@ -269,6 +277,7 @@ class EnvConfig:
                 separation=self.separation,
                 detect=self.detect,
                 uncooperative_awareness=self.uncooperative_awareness,
+                world=self.world,
             )
         except (TypeError, ValueError) as exc:
             raise ValueError(f"EnvConfig: {exc}") from None
@@ -321,6 +330,10 @@ def env_config_to_dict(config: EnvConfig) -> dict[str, Any]:
     data = dataclasses.asdict(config)
     data["scenario"] = str(config.scenario)
     data["faults"] = [dataclasses.asdict(f) for f in config.faults]
+    if config.world.ideal:
+        # the ideal world is the default: leaving it out keeps every file and experiment
+        # key written before the world models existed
+        del data["world"]
     return data
 
 
@@ -342,6 +355,8 @@ def env_config_from_dict(data: dict[str, Any]) -> EnvConfig:
             fields[key] = cls(**fields[key])
     if "faults" in fields:
         fields["faults"] = tuple(fields["faults"])
+    if isinstance(fields.get("world"), dict):
+        fields["world"] = world_from_settings(fields["world"])
     if "scenario_overrides" in fields:
         fields["scenario_overrides"] = dict(fields["scenario_overrides"])
     return EnvConfig(**fields)

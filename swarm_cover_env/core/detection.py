@@ -51,13 +51,22 @@ from swarm_cover_env.core.control import Gains
 __all__ = [
     "DETECTION_FLOOR",
     "DETECTION_WINDOW",
+    "FALSE_ALARMS_PER_AGENT_HOUR",
     "DetectionEvent",
     "ResidualDetector",
     "chain_discretization",
+    "noise_margin",
+    "wind_margin",
 ]
 
 DETECTION_FLOOR = 1e-3  # m: 100× the integration error of the chain measured on healthy agents
 DETECTION_WINDOW = 3  # consecutive control periods above the bound before a flag
+# The false-alarm rate the noise margin is set for: one flag of a healthy agent per thousand
+# agent-hours (a 100-agent swarm flying 25 s missions: one false flag in 1,440 missions).
+FALSE_ALARMS_PER_AGENT_HOUR = 1e-3
+# m/s: the transport's agents fly slower (peaks of 4.0-4.4 m/s on paper-s1, paper-s2 and
+# paper-3d-u over 25 s); the wind margin bounds the drag on the agent's own motion with it.
+AGENT_SPEED_BOUND = 5.0
 
 
 @dataclass(frozen=True)
@@ -112,6 +121,102 @@ def chain_discretization(gains: Gains, period: float) -> tuple[np.ndarray, np.nd
     return augmented[:4, :4].copy(), augmented[:4, 4].copy()
 
 
+def noise_margin(
+    gains: Gains,
+    period: float,
+    position_noise: float,
+    velocity_noise: float = 0.0,
+    bias_walk: float = 0.0,
+    *,
+    axes: int = 3,
+    window: int = DETECTION_WINDOW,
+    false_alarms_per_hour: float = FALSE_ALARMS_PER_AGENT_HOUR,
+) -> float:
+    """Residual margin (m) that measurement noise adds to the detector's threshold.
+
+    A healthy agent j tracks ``d_j`` with its measured position ``r_j + n_j`` and velocity
+    ``ṙ_j + m_j``; in the tracking law that is ``d_j − n_j − (k3/k4) m_j`` (core/world.py). It
+    broadcasts its measured position, so the residual against the noiseless prediction is,
+    per axis, ``e_k = n_k − Σ_i g_i (n_{k−i} + (k3/k4) m_{k−i})`` with ``g_i`` the chain's
+    zero-order-hold impulse response (``g_0 = 0``). White noise of σ_p and σ_v gives
+    ``Var e = σ_p² (1 + Σ g_i²) + (k3/k4)² σ_v² Σ g_i²``; a random-walk bias of σ_b per √s
+    mostly cancels (the agent tracks with the same bias it broadcasts), leaving
+    ``σ_b² T Σ_i (1 − G_i)²`` with ``G_i`` the step response. The squared residual norm over
+    ``axes`` axes is then about σ² χ²(axes), and a flag needs ``window`` periods above the
+    threshold, so a per-period exceedance probability ``q`` with
+    ``q^window = false_alarms_per_hour · T / 3600`` holds the false-alarm rate; the margin is
+    ``σ √(χ²_axes quantile at 1 − q)``.
+
+    Returns
+    -------
+    float
+        The margin (m); 0 without noise.
+
+    Raises
+    ------
+    ValueError
+        On a negative noise level or a rate outside (0, 3600 / T).
+    """
+    from scipy.stats import chi2
+
+    for name, value in (
+        ("position_noise", position_noise),
+        ("velocity_noise", velocity_noise),
+        ("bias_walk", bias_walk),
+    ):
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+    if not position_noise and not velocity_noise and not bias_walk:
+        return 0.0
+    phi, gamma = chain_discretization(gains, period)
+    impulse, state = [], gamma.copy()
+    for _ in range(max(50, int(20.0 / period))):  # the chain settles within a few 1/λ
+        impulse.append(state[0])
+        state = phi @ state
+    impulse = np.array(impulse)  # g_1, g_2, ...
+    step = np.cumsum(impulse)
+    ratio = gains.k3 / gains.k4
+    variance = (
+        position_noise**2 * (1.0 + np.sum(impulse**2))
+        + (ratio * velocity_noise) ** 2 * np.sum(impulse**2)
+        + bias_walk**2 * period * (1.0 + np.sum((1.0 - step) ** 2))
+    )
+    per_period = false_alarms_per_hour * period / 3600.0
+    if not 0 < per_period < 1:
+        raise ValueError(
+            f"false_alarms_per_hour must be in (0, {3600 / period:g}), got "
+            f"{false_alarms_per_hour!r}"
+        )
+    exceed = per_period ** (1.0 / window)
+    return float(np.sqrt(variance * chi2.isf(exceed, axes)))
+
+
+def wind_margin(
+    gains: Gains,
+    drag: float,
+    mean_speed: float,
+    gust_sigmas: np.ndarray,
+    speed_bound: float = AGENT_SPEED_BOUND,
+) -> float:
+    """Residual margin (m) for wind the mentees do not know: ``(k2/k4) k_d (|w̄| + 3σ + v)``.
+
+    An unmodelled acceleration ``a`` moves a tracking agent's position through
+    ``H(s) = (s² + k1 s + k2) / (s + λ)⁴`` (the controller reads its thrust model, not the
+    true acceleration); with the chain's gains its impulse response is non-negative with
+    integral ``k2/k4 = 6/λ²`` (s²), so ``|δr| ≤ (k2/k4) sup |a|``. The drag
+    ``a = k_d (w − v)`` is bounded by the mean wind, three standard deviations of the gust
+    vector (``gust_sigmas``: along, across, vertical) and ``speed_bound`` for the agent's
+    own velocity.
+
+    Returns
+    -------
+    float
+        The margin (m).
+    """
+    gust = 3.0 * float(np.sqrt(np.sum(np.square(gust_sigmas))))
+    return float(gains.k2 / gains.k4 * drag * (mean_speed + gust + speed_bound))
+
+
 class ResidualDetector:
     """Mentees' prediction of their mentors, residuals, bounds and flags for B swarms.
 
@@ -129,6 +234,8 @@ class ResidualDetector:
         Residual floor (m) added to the bound, > 0.
     window
         Consecutive periods above the threshold before a flag, >= 1.
+    margin
+        Extra residual margin (m) for measurement noise (:func:`noise_margin`), >= 0.
 
     Raises
     ------
@@ -145,8 +252,12 @@ class ResidualDetector:
         held: bool,
         floor: float = DETECTION_FLOOR,
         window: int = DETECTION_WINDOW,
+        margin: float = 0.0,
     ) -> None:
         chain = np.asarray(chain, dtype=np.float64)
+        if not (np.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin must be finite and >= 0 m, got {margin!r}")
+        self.margin = float(margin)
         if chain.ndim != 4 or chain.shape[2:] != (4, 3):
             raise ValueError(f"chain must be (B, N, 4, 3), got {chain.shape}")
         if not (np.isfinite(floor) and floor > 0):
@@ -170,8 +281,11 @@ class ResidualDetector:
 
     @property
     def threshold(self) -> np.ndarray:
-        """``(B, N)`` residual above which a period counts against the agent: bound + floor."""
-        return self.bound_state[0] + self.floor
+        """``(B, N)`` residual above which a period counts against the agent.
+
+        The bound, the floor and the noise margin.
+        """
+        return self.bound_state[0] + (self.floor + self.margin)
 
     def update(
         self,

@@ -35,7 +35,12 @@ from typing import Any
 import numpy as np
 
 from swarm_cover_env.core.control import chain_state
-from swarm_cover_env.core.detection import DetectionEvent, ResidualDetector
+from swarm_cover_env.core.detection import (
+    DetectionEvent,
+    ResidualDetector,
+    noise_margin,
+    wind_margin,
+)
 from swarm_cover_env.core.dynamics import EULER, POS
 from swarm_cover_env.core.faults import (
     AWARENESS,
@@ -55,6 +60,7 @@ from swarm_cover_env.core.transport import (
     build_network,
 )
 from swarm_cover_env.core.validation import check_positive
+from swarm_cover_env.core.world import WorldConfig
 
 __all__ = ["DEFAULT_MAX_TILT", "DEFAULT_REPLAN_BLEND", "Episode", "EpisodeConfig"]
 
@@ -96,6 +102,9 @@ class EpisodeConfig:
         Awareness of the scenario's own uncooperative agents (static from t = 0):
         ``"known"`` is the paper's Scenario 2; ``"unknown"`` or ``"detected"`` make them
         faults the network is not told of.
+    world
+        Wind, sensing and communication models
+        (:class:`~swarm_cover_env.core.world.WorldConfig`; default: the ideal world).
 
     Raises
     ------
@@ -113,8 +122,11 @@ class EpisodeConfig:
     detect: bool = False
     replan_blend: float = DEFAULT_REPLAN_BLEND
     uncooperative_awareness: str = "known"
+    world: WorldConfig = field(default_factory=WorldConfig)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.world, WorldConfig):
+            raise TypeError(f"world must be a WorldConfig, got {type(self.world).__name__}")
         if self.uncooperative_awareness not in AWARENESS:
             raise ValueError(
                 f"uncooperative_awareness must be one of {AWARENESS}, "
@@ -228,7 +240,15 @@ class Episode:
         self._flagged = [np.zeros(0, dtype=np.int64) for _ in scens]
         self._held: list[dict[int, np.ndarray]] = [{} for _ in scens]  # flagged, holding still
         self.networks = [self._build(k, known) for k, known in enumerate(self._known)]
-        self.sim = Simulator(self.networks, self.config.sim, altitude=self.altitude)
+        # the world's draws come from children of each swarm's generator (spawning draws
+        # nothing from it, so the faults' draws stay what they are)
+        self.sim = Simulator(
+            self.networks,
+            self.config.sim,
+            altitude=self.altitude,
+            world=self.config.world,
+            world_rngs=self.rngs,
+        )
         self.detections: list[DetectionEvent] = []
         self.detector: ResidualDetector | None = None
         self._apply_faults()
@@ -403,11 +423,20 @@ class Episode:
     # Online detection and re-planning ----------------------------------------------------
     def _start_detection(self) -> None:
         chain = np.stack(chain_state(self.sim.state, self.config.sim.params), axis=2)
+        sensing, sim = self.config.world.sensing, self.config.sim
+        margin = noise_margin(
+            sim.gains,
+            sim.period,
+            sensing.position_noise,
+            sensing.velocity_noise,
+            sensing.bias_walk,
+        )
+        wind = self.config.world.wind
+        if wind is not None:
+            sigmas = [f.sigma for f in wind.filters(sim.period)]
+            margin += wind_margin(sim.gains, wind.drag, wind.speed, np.array(sigmas))
         self.detector = ResidualDetector(
-            chain,
-            self.config.sim.gains,
-            self.config.sim.period,
-            held=self.config.sim.reference == "hold",
+            chain, sim.gains, sim.period, held=sim.reference == "hold", margin=margin
         )
         self._watch = np.stack([self._watched(k) for k in range(self.n_envs)])
         self._watched_faulty: list[set[int]] = [set() for _ in range(self.n_envs)]

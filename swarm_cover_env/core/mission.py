@@ -21,6 +21,7 @@ from swarm_cover_env.core.registry import make_scenario
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.sim import SimConfig, Trajectory
 from swarm_cover_env.core.transport import TransportNetwork
+from swarm_cover_env.core.world import WorldConfig
 
 __all__ = ["MissionResult", "run_missions"]
 
@@ -131,6 +132,7 @@ def run_missions(
     separation: float = 0.0,
     detect: bool = False,
     uncooperative_awareness: str = "known",
+    world: WorldConfig | None = None,
 ) -> list[MissionResult]:
     """Fly a scenario for each seed (batched in one :class:`Episode`) and measure it.
 
@@ -162,6 +164,9 @@ def run_missions(
         ``"detected"``); its flags are in :attr:`MissionResult.detections`.
     uncooperative_awareness
         Awareness of the scenario's own uncooperative agents (``"known"``: paper Scenario 2).
+    world
+        Wind, sensing and communication models (default: the ideal world); seed s seeds its
+        swarm's draws.
 
     Returns
     -------
@@ -197,6 +202,7 @@ def run_missions(
             separation=separation,
             detect=detect,
             uncooperative_awareness=uncooperative_awareness,
+            world=world or WorldConfig(),
         ),
         faults=faults,
         rngs=[np.random.default_rng(s) for s in seeds],

@@ -46,6 +46,7 @@ from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.safety import PredictiveSeparation
 from swarm_cover_env.core.transport import TransportNetwork
 from swarm_cover_env.core.validation import as_finite_array, check_positive
+from swarm_cover_env.core.world import CommsChannel, WindField, WorldConfig
 
 __all__ = [
     "MAX_LAMBDA_DT",
@@ -199,6 +200,7 @@ class SwarmReference:
         mentors[sources] = (n_total + np.arange(len(sources)))[:, None]
         self.mentors = np.ascontiguousarray(mentors.T)  # (n+1, K)
         self._mentors_flat = self.mentors.ravel()
+        self.virtual_links = self._mentors_flat >= n_total  # a source's own target, not a radio
         omega = np.concatenate([net.initial_weights for net in networks])
         varpi = np.concatenate([net.final_weights for net in networks])
         omega[sources] = 0.0
@@ -238,15 +240,36 @@ class SwarmReference:
             self._weights_t = t
         return self._weights
 
+    def links(self, positions: np.ndarray) -> np.ndarray:
+        """``(n, (n+1)·B·N)`` what every mentor → mentee link carries: the mentors' positions.
+
+        Link ``k·B·N + i`` carries mentor slot k of agent i (the layout of :attr:`mentors`).
+        """
+        extended = self._extended
+        extended[:, : self._weights.shape[1]] = positions[: self.dim]
+        return np.take(extended, self._mentors_flat, axis=1)
+
     def __call__(
-        self, positions: np.ndarray, t: float, out: np.ndarray | None = None
+        self,
+        positions: np.ndarray,
+        t: float,
+        out: np.ndarray | None = None,
+        received: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Desired positions ``(3, B·N)`` from actual positions ``(3, B·N)`` at time t."""
+        """Desired positions ``(3, B·N)`` from actual positions ``(3, B·N)`` at time t.
+
+        ``received`` (``(n, (n+1)·B·N)``, see :meth:`links`), if given, is what the links hold
+        (late or lost broadcasts): the mentors' positions are read from it, not from
+        ``positions``; the sources' own targets are never broadcast.
+        """
         out = np.empty((3, self._weights.shape[1])) if out is None else out
         w = self.weights(t)  # (n+1, K)
-        extended = self._extended
-        extended[:, : w.shape[1]] = positions[: self.dim]
-        gathered = np.take(extended, self._mentors_flat, axis=1)
+        if received is None:
+            gathered = self.links(positions)
+        else:
+            gathered = received.copy()
+            virtual = self.virtual_links
+            gathered[:, virtual] = np.take(self._extended, self._mentors_flat[virtual], axis=1)
         gathered = gathered.reshape(self.dim, self.dim + 1, -1)
         gathered *= w
         mixed = out[: self.dim]
@@ -297,6 +320,12 @@ class Simulator:
     reference_fn
         Optional replacement of the DNN reference: ``f(positions (3, B·N), t) -> (3, B·N)``,
         evaluated like the DNN reference (every stage in "exact" mode).
+    world
+        Wind, sensing and communication models (:class:`~swarm_cover_env.core.world.WorldConfig`);
+        None or an ideal one: the ideal world, bit for bit.
+    world_rngs
+        One generator per swarm for the world's draws (default: seeds 0 … B−1); each model
+        draws from its own child of it, so switching one model on leaves the others' draws.
 
     Attributes
     ----------
@@ -316,6 +345,8 @@ class Simulator:
         altitude: float = 10.0,
         initial_state: np.ndarray | None = None,
         reference_fn: Callable[[np.ndarray, float], np.ndarray] | None = None,
+        world: WorldConfig | None = None,
+        world_rngs: Sequence[np.random.Generator] | None = None,
     ) -> None:
         nets = [networks] if isinstance(networks, TransportNetwork) else list(networks)
         if not nets:
@@ -365,6 +396,111 @@ class Simulator:
         self._blend_columns = np.zeros(0, dtype=np.int64)
         self._blend_duration = 0.0
         self.last_held: np.ndarray | None = None  # (3, B·N) desired held over the last period
+        self._setup_world(world, world_rngs)
+
+    # The imperfect world (core/world.py) -------------------------------------------------
+    def _setup_world(
+        self, world: WorldConfig | None, rngs: Sequence[np.random.Generator] | None
+    ) -> None:
+        self.world = world if world is not None and not world.ideal else None
+        self._wind: WindField | None = None
+        self._comms: CommsChannel | None = None
+        self._sensing = None
+        self._wind_velocity: np.ndarray | None = None
+        self._measure_error: np.ndarray | None = None  # (3, B·N) position error this period
+        self._desired_shift: np.ndarray | None = None  # −(n_p + k3/k4 n_v)
+        if self.world is None:
+            return
+        if rngs is None:
+            rngs = [np.random.default_rng(b) for b in range(self.n_envs)]
+        if len(rngs) != self.n_envs:
+            raise ValueError(f"world_rngs must hold {self.n_envs} generators, got {len(rngs)}")
+        wind_rngs, sensing_rngs, comms_rngs = zip(*(rng.spawn(3) for rng in rngs), strict=True)
+        period = self.config.period
+        if self.world.wind is not None:
+            self._wind = WindField(self.world.wind, list(wind_rngs), self.n_agents, period)
+            self._wind_velocity = self._wind.velocity()
+        if self.world.sensing.active:
+            self._sensing = self.world.sensing
+            self._sensing_rngs = list(sensing_rngs)
+            self._bias = np.zeros((3, self._x.shape[1]))
+            self._draw_measurement()
+        if self.world.comms.active:
+            latency = self.world.comms.latency_periods(period)
+            self._comms = CommsChannel(
+                self.world.comms,
+                list(comms_rngs),
+                (self.reference.dim + 1) * self.n_agents,
+                latency,
+                self._link_values(),
+            )
+            self._received = self._comms.received[:, self._slot_major]
+
+    def _comms_links_of_swarm(self) -> None:
+        # The channel draws per swarm, with a swarm's links contiguous; the reference's links
+        # are slot-major ((n+1) × B·N), so they are permuted into swarm-major order and back.
+        slots, n_total = self.reference.dim + 1, self._x.shape[1]
+        index = np.arange(slots * n_total).reshape(slots, self.n_envs, self.n_agents)
+        self._swarm_major = index.transpose(1, 0, 2).ravel()
+        self._slot_major = np.argsort(self._swarm_major)
+
+    def _link_values(self) -> np.ndarray:
+        """What every link would carry now, swarm-major: the mentors' measured positions."""
+        links = self.reference.links(self._seen_positions(self._x))
+        if not hasattr(self, "_swarm_major"):
+            self._comms_links_of_swarm()
+        return links[:, self._swarm_major]
+
+    def _draw_measurement(self) -> None:
+        sensing = self._sensing
+        assert sensing is not None
+        noise = np.concatenate(
+            [rng.standard_normal((3, 3, self.n_agents)) for rng in self._sensing_rngs], axis=2
+        )
+        error = self._bias + sensing.position_noise * noise[0]
+        velocity_error = sensing.velocity_noise * noise[1]
+        self._bias += sensing.bias_walk * np.sqrt(self.config.period) * noise[2]
+        self._measure_error = error
+        self._desired_shift = -(error + (self._gains.k3 / self._gains.k4) * velocity_error)
+
+    def _world_period(self) -> None:
+        """Draw this control period's wind, measurement errors and deliveries."""
+        if self._wind is not None:
+            self._wind_velocity = self._wind.velocity()
+        if self._comms is not None:
+            self._received = self._comms.deliver(self._link_values())[:, self._slot_major]
+
+    def _world_after_period(self) -> None:
+        if self._wind is not None:
+            self._wind.advance()
+        if self._sensing is not None:
+            self._draw_measurement()
+
+    def wind_velocity(self) -> np.ndarray:
+        """``(B, N, 3)`` wind at every agent this period (m/s); zeros in still air."""
+        if self._wind_velocity is None:
+            return np.zeros((self.n_envs, self.n_agents, 3))
+        return self._wind_velocity.T.reshape(self.n_envs, self.n_agents, 3).copy()
+
+    def measurement_error(self) -> np.ndarray:
+        """``(B, N, 3)`` position measurement error this period (m); zeros when exact."""
+        if self._measure_error is None:
+            return np.zeros((self.n_envs, self.n_agents, 3))
+        return self._measure_error.T.reshape(self.n_envs, self.n_agents, 3).copy()
+
+    def broadcast_age(self) -> np.ndarray:
+        """``(B, N, n+1)`` control periods since each mentor's broadcast a mentee holds was sent.
+
+        Zeros with the ideal channel; source agents (no mentors) read 0.
+        """
+        slots = self.reference.dim + 1
+        if self._comms is None:
+            return np.zeros((self.n_envs, self.n_agents, slots), dtype=np.int64)
+        age = self._comms.age()[self._slot_major].reshape(slots, self.n_envs, self.n_agents)
+        age = age.transpose(1, 2, 0).copy()
+        virtual = self.reference.virtual_links.reshape(slots, self.n_envs, self.n_agents)
+        age[virtual.transpose(1, 2, 0)] = 0
+        return age
 
     # World-side control of individual agents (faults, scripted agents) --------------------
     def set_overrides(self, mask: np.ndarray, desired: np.ndarray | None = None) -> None:
@@ -488,6 +624,10 @@ class Simulator:
         if self._safety is not None:
             self._safety.reset()
             self._safety_correction = None
+        if self._comms is not None:
+            # the new network's links start from what each mentor broadcasts now
+            self._comms.reset_links(self._link_values())
+            self._received = self._comms.received[:, self._slot_major]
 
     # State views ---------------------------------------------------------------------
     @property
@@ -519,9 +659,14 @@ class Simulator:
     # Integration ---------------------------------------------------------------------
     def _rates(self, x: np.ndarray, t: float, held: np.ndarray | None, out: np.ndarray) -> None:
         desired = held if held is not None else self._reference_now(x, t, stage=True)
+        if self._desired_shift is not None:
+            # measured, not true, position and velocity in the tracking law (core/world.py)
+            desired = desired + self._desired_shift
         _, bad, saturated, _ = closed_loop_rates(
             x, desired, self._gains, self._params, singular=self.config.singular, out=out
         )
+        if self._wind_velocity is not None:
+            out[3:6] += self.world.wind.drag * (self._wind_velocity - x[3:6])  # type: ignore[union-attr]
         if bad.any():
             self.singular |= bad.reshape(self.n_envs, self.n_agents)
         if saturated is not None:
@@ -530,9 +675,12 @@ class Simulator:
     def _seen_positions(self, x: np.ndarray) -> np.ndarray:
         """``(3, B·N)`` positions as broadcast: stale ones substituted (a shared buffer)."""
         seen = x[POS]
+        if self._measure_error is not None:
+            seen = np.add(seen, self._measure_error, out=self._seen)
         if self._any_stale:
-            np.copyto(self._seen, seen)
-            seen = self._seen
+            if seen is not self._seen:
+                np.copyto(self._seen, seen)
+                seen = self._seen
             seen[:, self._stale] = self._broadcast[:, self._stale]
         return seen
 
@@ -540,7 +688,8 @@ class Simulator:
         """Reference ``(3, B·N)`` on the broadcast positions, re-planning blends applied."""
         seen = self._seen_positions(x)
         if self.reference_fn is self.reference:
-            desired = self.reference(seen, t, self._desired if out is None else out)
+            received = self._received if self._comms is not None else None
+            desired = self.reference(seen, t, self._desired if out is None else out, received)
         else:
             desired = np.array(self.reference_fn(seen, t), dtype=np.float64)
         if len(self._blend_columns):
@@ -663,6 +812,8 @@ class Simulator:
         """
         dt = self.config.dt
         held: np.ndarray | None = None
+        if self.world is not None:
+            self._world_period()
         if desired is not None:
             arr = as_finite_array(desired, "desired")
             if arr.shape != (self.n_envs, self.n_agents, 3):
@@ -676,6 +827,8 @@ class Simulator:
         for _ in range(self.config.substeps):
             self._rk4(dt, held)
             self.t += dt
+        if self.world is not None:
+            self._world_after_period()
         if not np.all(np.isfinite(self._x)):
             cols = np.flatnonzero(~np.all(np.isfinite(self._x), axis=0))
             raise FloatingPointError(

@@ -1,0 +1,227 @@
+"""The DNN transport and its online detector in an imperfect world: wind, GPS noise, lossy links.
+
+Usage: ``python benchmarks/robustness.py [--out results/robustness] [--seeds 900-909]``
+
+Flies the paper's mission (run_missions: T = 25 s, dt = 0.01 s, exact reference) on held-out
+formations (seeds 900-919 by default, which no test uses) of paper-s1 and paper-s2:
+
+* **cells**: the ideal world; 5 m/s mean wind with 1 m/s gusts; 0.1 m GPS noise; 20 % packet
+  loss with 0.2 s latency; all of them together;
+* **sweeps**: wind speed (gust = speed / 5), position noise, loss and latency, one at a time;
+* **detection**: 10 % of the followers drifting (1 m/s) or static from t = 5 s, awareness
+  ``detected``, under 0.1 m noise and 20 % loss with 0.2 s latency: precision and recall of the
+  flags; and fault-free flights with detection on under the same conditions: false flags.
+
+Every (scenario, condition, seed) episode is a row of ``OUT/rows.csv`` (a
+:class:`~swarm_cover_env.results.ResultsFile`: appended as it ends, keyed by the experiment,
+so a killed run resumes where it stopped with ``--resume``); then ``OUT/summary.md`` and
+``OUT/robustness.png`` (rate against each sweep axis) are written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from swarm_cover_env.config import seed_list
+from swarm_cover_env.core.mission import run_missions
+from swarm_cover_env.core.world import world_from_settings
+from swarm_cover_env.results import ResultsFile, write_atomic
+
+SCENARIOS = ("paper-s1", "paper-s2")
+CELLS: dict[str, dict[str, float]] = {
+    "ideal": {},
+    "wind 5 m/s, gust 1": {"wind.speed": 5.0, "wind.gust": 1.0},
+    "GPS noise 0.1 m": {"sensing.position_noise": 0.1},
+    "loss 20 %, latency 0.2 s": {"comms.loss": 0.2, "comms.latency": 0.2},
+    "all together": {
+        "wind.speed": 5.0,
+        "wind.gust": 1.0,
+        "sensing.position_noise": 0.1,
+        "comms.loss": 0.2,
+        "comms.latency": 0.2,
+    },
+}
+SWEEPS: dict[str, tuple[str, list[float]]] = {
+    "wind speed [m/s] (gust = speed / 5)": ("wind.speed", [0.0, 1.0, 2.0, 3.0, 5.0, 8.0]),
+    "GPS noise σ_p [m]": ("sensing.position_noise", [0.0, 0.05, 0.1, 0.2, 0.4]),
+    "packet loss": ("comms.loss", [0.0, 0.2, 0.4, 0.6, 0.8]),
+    "latency [s]": ("comms.latency", [0.0, 0.1, 0.2, 0.5, 1.0]),
+}
+DETECTION_WORLD = {"sensing.position_noise": 0.1, "comms.loss": 0.2, "comms.latency": 0.2}
+DETECTION_CASES = {
+    "drift 10 % at 5 s": ["drift:0.1@5:detected"],
+    "static 10 % at 5 s": ["static:0.1@5:detected"],
+    "fault-free": [],
+}
+FIELDS = ["case", "scenario", "seed", "rate", "min_separation", "flags", "true_flags", "faulty"]
+
+
+def _settings(axis: str, value: float) -> dict[str, float]:
+    if axis == "wind.speed":
+        return {"wind.speed": value, "wind.gust": value / 5.0} if value else {}
+    return {axis: value} if value else {}
+
+
+def _jobs() -> list[tuple[str, dict[str, float], list[str]]]:
+    jobs = [(f"cell: {name}", settings, []) for name, settings in CELLS.items()]
+    for label, (axis, values) in SWEEPS.items():
+        jobs += [(f"sweep: {label} = {v:g}", _settings(axis, v), []) for v in values]
+    jobs += [(f"detect: {n}", DETECTION_WORLD, f) for n, f in DETECTION_CASES.items()]
+    return jobs
+
+
+def main() -> None:
+    """Fly every job, append the rows, write the summary and the picture."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("results/robustness"))
+    parser.add_argument("--seeds", type=seed_list, default=seed_list("900-919"))
+    parser.add_argument("--resume", action="store_true")
+    args = parser.parse_args()
+    jobs = _jobs()
+    experiment = {
+        "scenarios": list(SCENARIOS),
+        "seeds": args.seeds,
+        "jobs": [[name, settings, faults] for name, settings, faults in jobs],
+    }
+    out = args.out
+    with ResultsFile(out / "rows.csv", FIELDS, ("case", "scenario", "seed"), experiment) as rows:
+        if rows.rows and not args.resume:
+            raise SystemExit(f"{out / 'rows.csv'} has rows: pass --resume to continue it")
+        done = rows.done()
+        todo = [
+            (name, settings, faults, scenario)
+            for name, settings, faults in jobs
+            for scenario in SCENARIOS
+            if any((name, scenario, str(s)) not in done for s in args.seeds)
+        ]
+        for name, settings, faults, scenario in tqdm(todo, desc="robustness"):
+            fault_free_detect = name == "detect: fault-free"
+            results = run_missions(
+                scenario,
+                args.seeds,
+                duration=25.0,
+                world=world_from_settings(settings),
+                faults=faults,
+                detect=fault_free_detect,
+            )
+            for r in results:
+                if (name, scenario, str(r.seed)) in done:
+                    continue
+                flagged = {e.agent for e in r.detections}
+                rows.append(
+                    {
+                        "case": name,
+                        "scenario": scenario,
+                        "seed": r.seed,
+                        "rate": r.rate,
+                        "min_separation": r.min_separation,
+                        "flags": len(flagged),
+                        "true_flags": len(flagged & set(r.faulty.tolist())),
+                        "faulty": len(r.faulty),
+                    }
+                )
+        records = rows.records()
+    summary = _summary(records)
+    write_atomic(out / "summary.json", json.dumps(summary, indent=2))
+    write_atomic(out / "summary.md", _markdown(summary))
+    _plot(summary, out / "robustness.png")
+    print(_markdown(summary))
+
+
+def _summary(records: list[dict[str, Any]]) -> dict[str, Any]:
+    table: dict[str, Any] = {}
+    for scenario in SCENARIOS:
+        for name, _, _ in _jobs():
+            mine = [r for r in records if r["case"] == name and r["scenario"] == scenario]
+            if not mine:
+                continue
+            rates = np.array([float(r["rate"]) for r in mine])
+            flags = sum(int(r["flags"]) for r in mine)
+            true = sum(int(r["true_flags"]) for r in mine)
+            faulty = sum(int(r["faulty"]) for r in mine)
+            table.setdefault(name, {})[scenario] = {
+                "rate_mean": float(rates.mean()),
+                "rate_min": float(rates.min()),
+                "min_separation": float(min(float(r["min_separation"]) for r in mine)),
+                "flags": flags,
+                "false_flags": flags - true,
+                "precision": true / flags if flags else float("nan"),
+                "recall": true / faulty if faulty else float("nan"),
+                "episodes": len(mine),
+            }
+    return table
+
+
+def _markdown(summary: dict[str, Any]) -> str:
+    lines = [
+        "| case | " + " | ".join(f"{s} rate (min) | {s} min sep [m]" for s in SCENARIOS) + " |",
+        "|---|" + "---|---|" * len(SCENARIOS),
+    ]
+    for name, cells in summary.items():
+        if name.startswith("detect"):
+            continue
+        parts = []
+        for s in SCENARIOS:
+            c = cells.get(s)
+            parts += (
+                [f"{c['rate_mean']:.3f} ({c['rate_min']:.3f})", f"{c['min_separation']:.2f}"]
+                if c
+                else ["-", "-"]
+            )
+        lines.append(f"| {name} | " + " | ".join(parts) + " |")
+    lines += ["", "| detection case | scenario | rate | flags | false flags | precision | recall |"]
+    lines.append("|---|---|---|---|---|---|---|")
+    for name, cells in summary.items():
+        if not name.startswith("detect"):
+            continue
+        for s, c in cells.items():
+            lines.append(
+                f"| {name[8:]} | {s} | {c['rate_mean']:.3f} | {c['flags']} | {c['false_flags']} "
+                f"| {c['precision']:.3f} | {c['recall']:.3f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _plot(summary: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(SWEEPS), figsize=(4.2 * len(SWEEPS), 3.6), sharey=True)
+    for ax, (label, (_, values)) in zip(axes, SWEEPS.items(), strict=True):
+        for scenario in SCENARIOS:
+            points = [
+                (v, summary[name][scenario])
+                for v in values
+                if (name := f"sweep: {label} = {v:g}") in summary and scenario in summary[name]
+            ]
+            if points:
+                xs = [p[0] for p in points]
+                ax.plot(xs, [p[1]["rate_mean"] for p in points], "o-", label=f"{scenario} mean")
+                ax.plot(
+                    xs,
+                    [p[1]["rate_min"] for p in points],
+                    "x--",
+                    alpha=0.6,
+                    label=f"{scenario} worst",
+                )
+        ax.axhline(0.95, color="0.6", lw=0.8, ls=":")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("convergence rate (DNN)")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

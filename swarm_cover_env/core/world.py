@@ -1,0 +1,508 @@
+"""The imperfect world: wind and turbulence, sensor noise, lossy and late broadcasts.
+
+Every model is off by default (a :class:`WorldConfig` with nothing set changes no number the
+simulator computes), batched over B swarms × N agents, and seeded per swarm, so a swarm flies
+the same whatever batch it is in. The simulator draws each model once per control period and
+holds the draw over the period's RK4 steps (sensors and radios run at the control rate).
+
+* **Wind** (:class:`WindConfig`): a mean wind plus turbulence from Dryden shaping filters on
+  white noise (MIL-F-8785C forms: first order along the mean wind, second order across it and
+  vertically), one independent process per agent, acting as linear drag ``a = k_d (w − v)`` on
+  the 14-state dynamics. The filters are sampled exactly (the discrete process has the
+  continuous filter's autocorrelation at the sample times).
+* **Sensing** (:class:`SensingConfig`): each agent measures its position with white noise plus
+  a random-walk bias (GPS-like) and its velocity with white noise. The controller and the
+  broadcasts use the measurement; metrics keep the truth. In the tracking law position and
+  velocity enter only through ``k4 (r_d − r) − k3 ṙ``, so the measurement error acts exactly as
+  a shift of the desired position by ``−(n_p + (k3/k4) n_v)``: that is how it is applied.
+* **Communication** (:class:`CommsConfig`): every mentor → mentee link delivers the mentor's
+  broadcast ``latency`` seconds (whole control periods) late, or loses it, independently per
+  link and period (Bernoulli) or in bursts (a two-state Gilbert–Elliott channel). A mentee
+  holds the last value it received; its age is known (:meth:`CommsChannel.age`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import linalg
+
+__all__ = [
+    "CommsChannel",
+    "CommsConfig",
+    "DrydenFilter",
+    "SensingConfig",
+    "WindConfig",
+    "WindField",
+    "WorldConfig",
+    "dryden_autocorrelation",
+    "mil_low_altitude_scales",
+    "world_from_settings",
+]
+
+
+def _finite(value: Any, name: str, *, low: float = 0.0, high: float = math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    if not (math.isfinite(value) and low <= value <= high):
+        raise ValueError(f"{name} must be finite and in [{low:g}, {high:g}], got {value!r}")
+    return float(value)
+
+
+def mil_low_altitude_scales(altitude: float) -> tuple[np.ndarray, np.ndarray]:
+    """Turbulence length scales and intensity ratios of MIL-F-8785C at low altitude.
+
+    For altitude h (ft in the standard; the forms are dimensionless ratios once h is in the
+    same unit as the scales, here metres, clamped to h >= 1 m):
+    ``L_w = h``, ``L_u = L_v = h / (0.177 + 0.000823 h)^1.2``, and
+    ``σ_u / σ_w = σ_v / σ_w = 1 / (0.177 + 0.000823 h)^0.4``.
+
+    Returns
+    -------
+    (lengths, ratios)
+        ``(3,)`` length scales (m) along, across and vertical, and ``(3,)`` intensity ratios
+        ``σ_axis / σ_u`` (1, 1, σ_w/σ_u).
+    """
+    h = max(1.0, float(altitude))
+    base = 0.177 + 0.000823 * h
+    horizontal = h / base**1.2
+    ratio_w = base**0.4  # σ_w / σ_u
+    return np.array([horizontal, horizontal, h]), np.array([1.0, 1.0, ratio_w])
+
+
+def dryden_autocorrelation(
+    lag: np.ndarray, sigma: float, length: float, airspeed: float, order: int
+) -> np.ndarray:
+    """Closed-form autocorrelation of the Dryden gust at time lags ``lag`` (s).
+
+    Order 1 (along the mean wind): ``σ² exp(−τ/T)``; order 2 (across, vertical):
+    ``σ² (1 − τ/(2T)) exp(−τ/T)``, with ``T = L / V`` (Taylor's frozen turbulence).
+
+    Raises
+    ------
+    ValueError
+        If ``order`` is not 1 or 2.
+    """
+    tau = np.abs(np.asarray(lag, dtype=np.float64)) / (length / airspeed)
+    if order == 1:
+        return sigma**2 * np.exp(-tau)
+    if order == 2:
+        return sigma**2 * (1.0 - tau / 2.0) * np.exp(-tau)
+    raise ValueError(f"order must be 1 or 2, got {order}")
+
+
+class DrydenFilter:
+    """One axis of Dryden turbulence as an exactly sampled linear filter on white noise.
+
+    Order 1 realises ``H(s) ∝ 1 / (1 + T s)``; order 2 realises
+    ``H(s) ∝ (1 + √3 T s) / (1 + T s)²`` (MIL-F-8785C), ``T = L / V``. The output is scaled
+    to the stationary standard deviation ``sigma``; the state starts in its stationary
+    distribution, and one step of ``dt`` adds exactly the covariance the continuous filter
+    accumulates, so the samples have :func:`dryden_autocorrelation` at lags ``k dt``.
+
+    Parameters
+    ----------
+    sigma
+        Intensity (m/s), >= 0.
+    length
+        Length scale L (m), > 0.
+    airspeed
+        Taylor speed V (m/s), > 0.
+    order
+        1 or 2.
+    dt
+        Sample period (s), > 0.
+    """
+
+    def __init__(self, sigma: float, length: float, airspeed: float, order: int, dt: float) -> None:
+        if order not in (1, 2):
+            raise ValueError(f"order must be 1 or 2, got {order}")
+        self.sigma = _finite(sigma, "sigma")
+        self.order = order
+        big_t = _finite(length, "length", low=1e-9) / _finite(airspeed, "airspeed", low=1e-9)
+        if order == 1:
+            a = np.array([[-1.0 / big_t]])
+            b = np.array([[1.0]])
+            c = np.array([1.0])
+        else:
+            a = np.array([[0.0, 1.0], [-1.0 / big_t**2, -2.0 / big_t]])
+            b = np.array([[0.0], [1.0]])
+            # (c0 + c1 s) / (s + 1/T)²  ∝  (1 + √3 T s) / (1 + T s)²
+            c = np.array([1.0, math.sqrt(3.0) * big_t])
+        stationary = linalg.solve_continuous_lyapunov(a, -b @ b.T)
+        c = c * (1.0 / math.sqrt(float(c @ stationary @ c)))
+        self.transition = linalg.expm(a * dt)
+        step_cov = stationary - self.transition @ stationary @ self.transition.T
+        self._step_factor = np.linalg.cholesky(step_cov + 1e-15 * np.eye(len(c)))
+        self._start_factor = np.linalg.cholesky(stationary)
+        self.output = c * self.sigma
+
+    @property
+    def n_states(self) -> int:
+        """States per process (1 or 2)."""
+        return self.order
+
+    def start(self, noise: np.ndarray) -> np.ndarray:
+        """States ``(..., n_states)`` drawn from the stationary law, given unit normals."""
+        return noise @ self._start_factor.T
+
+    def advance(self, states: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        """States one ``dt`` later, given unit normals ``(..., n_states)``."""
+        return states @ self.transition.T + noise @ self._step_factor.T
+
+    def value(self, states: np.ndarray) -> np.ndarray:
+        """Gust velocity ``(...)`` (m/s) of the states."""
+        return states @ self.output
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    """A mean wind with Dryden turbulence, acting through linear drag.
+
+    Attributes
+    ----------
+    speed
+        Mean wind speed (m/s), >= 0.
+    direction
+        Direction the wind blows toward, in degrees from +x toward +y.
+    gust
+        Turbulence intensity σ_u along the mean wind (m/s), >= 0; across it σ_v = σ_u and
+        vertically σ_w from MIL-F-8785C's low-altitude ratio at ``altitude``.
+    altitude
+        Altitude (m) that sets the low-altitude length scales and ratios
+        (:func:`mil_low_altitude_scales`); 10 m is the paper's planar altitude.
+    airspeed
+        Speed V (m/s) of Taylor's frozen-turbulence hypothesis, T = L / V; None: the mean wind
+        speed, at least 1 m/s (hovering agents see the turbulence advected by the wind).
+    drag
+        Linear drag per unit mass k_d (1/s): the wind accelerates an agent by
+        ``k_d (w − v)``. 0.3 /s is a small quadrotor's order of magnitude (a 30 g frame with
+        rotor drag of about 0.01 N s/m).
+    """
+
+    speed: float = 0.0
+    direction: float = 0.0
+    gust: float = 0.0
+    altitude: float = 10.0
+    airspeed: float | None = None
+    drag: float = 0.3
+
+    def __post_init__(self) -> None:
+        _finite(self.speed, "WindConfig.speed", high=100.0)
+        _finite(self.direction, "WindConfig.direction", low=-360.0, high=360.0)
+        _finite(self.gust, "WindConfig.gust", high=50.0)
+        _finite(self.altitude, "WindConfig.altitude", high=1e4)
+        if self.airspeed is not None:
+            _finite(self.airspeed, "WindConfig.airspeed", low=1e-3, high=100.0)
+        _finite(self.drag, "WindConfig.drag", high=100.0)
+
+    @property
+    def mean(self) -> np.ndarray:
+        """``(3,)`` mean wind velocity (m/s)."""
+        angle = math.radians(self.direction)
+        return np.array([math.cos(angle), math.sin(angle), 0.0]) * self.speed
+
+    @property
+    def taylor_speed(self) -> float:
+        """The V of T = L / V (m/s)."""
+        return self.airspeed if self.airspeed is not None else max(1.0, self.speed)
+
+    def filters(self, dt: float) -> tuple[DrydenFilter, DrydenFilter, DrydenFilter]:
+        """The three Dryden filters (along, across, vertical) sampled every ``dt`` s."""
+        lengths, ratios = mil_low_altitude_scales(self.altitude)
+        v = self.taylor_speed
+        return tuple(  # type: ignore[return-value]
+            DrydenFilter(self.gust * ratios[k], lengths[k], v, 1 if k == 0 else 2, dt)
+            for k in range(3)
+        )
+
+
+@dataclass(frozen=True)
+class SensingConfig:
+    """GPS-like position and velocity measurement errors.
+
+    Attributes
+    ----------
+    position_noise
+        White position noise σ_p per axis (m), >= 0; 0.1 m is a good RTK-less GNSS fix.
+    velocity_noise
+        White velocity noise σ_v per axis (m/s), >= 0.
+    bias_walk
+        Random-walk bias of the position, σ_b per axis and √s (m/√s), >= 0: after t seconds
+        the bias has standard deviation σ_b √t.
+    """
+
+    position_noise: float = 0.0
+    velocity_noise: float = 0.0
+    bias_walk: float = 0.0
+
+    def __post_init__(self) -> None:
+        _finite(self.position_noise, "SensingConfig.position_noise", high=100.0)
+        _finite(self.velocity_noise, "SensingConfig.velocity_noise", high=100.0)
+        _finite(self.bias_walk, "SensingConfig.bias_walk", high=100.0)
+
+    @property
+    def active(self) -> bool:
+        """Whether any error is set."""
+        return bool(self.position_noise or self.velocity_noise or self.bias_walk)
+
+
+@dataclass(frozen=True)
+class CommsConfig:
+    """Mentor → mentee broadcasts that arrive late or not at all.
+
+    Attributes
+    ----------
+    latency
+        Delay of every delivered broadcast (s), >= 0; rounded to whole control periods
+        (an error if it is not one, within 1e-6).
+    loss
+        Long-run probability that a broadcast is lost on a link, in [0, 1).
+    burst
+        None: losses are independent (Bernoulli per link and period). A number >= 1: the
+        mean length (in periods) of a loss burst of a Gilbert–Elliott channel per link (a
+        good state that delivers and a bad state that loses, with the transition
+        probabilities that give the long-run ``loss``).
+    """
+
+    latency: float = 0.0
+    loss: float = 0.0
+    burst: float | None = None
+
+    def __post_init__(self) -> None:
+        _finite(self.latency, "CommsConfig.latency", high=60.0)
+        _finite(self.loss, "CommsConfig.loss", high=0.999)
+        if self.burst is not None:
+            _finite(self.burst, "CommsConfig.burst", low=1.0, high=1e6)
+
+    @property
+    def active(self) -> bool:
+        """Whether the channel differs from the ideal one."""
+        return bool(self.latency or self.loss)
+
+    def latency_periods(self, period: float) -> int:
+        """The latency in whole control periods of ``period`` s.
+
+        Raises
+        ------
+        ValueError
+            If the latency is not a whole number of periods.
+        """
+        periods = self.latency / period
+        if abs(periods - round(periods)) > 1e-6:
+            raise ValueError(
+                f"CommsConfig.latency={self.latency:g} s is not a whole number of control "
+                f"periods of {period:g} s"
+            )
+        return round(periods)
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Wind, sensing and communication models; None or default fields: the ideal world.
+
+    Attributes
+    ----------
+    wind
+        :class:`WindConfig`, or None for still air (and no drag).
+    sensing
+        :class:`SensingConfig` (default: exact measurements).
+    comms
+        :class:`CommsConfig` (default: instant, lossless broadcasts).
+    """
+
+    wind: WindConfig | None = None
+    sensing: SensingConfig = field(default_factory=SensingConfig)
+    comms: CommsConfig = field(default_factory=CommsConfig)
+
+    @property
+    def ideal(self) -> bool:
+        """True when no model is on: the simulator is then exactly the ideal one."""
+        return self.wind is None and not self.sensing.active and not self.comms.active
+
+
+class WindField:
+    """The wind of B swarms × N agents, one turbulence process per agent, drawn per period.
+
+    Parameters
+    ----------
+    config
+        The wind.
+    rngs
+        One generator per swarm (its draws depend on nothing else).
+    n_agents
+        Agents per swarm.
+    period
+        Sample period (s).
+    """
+
+    def __init__(
+        self, config: WindConfig, rngs: list[np.random.Generator], n_agents: int, period: float
+    ) -> None:
+        self.config = config
+        self.rngs = rngs
+        self.n_agents = n_agents
+        self.filters = config.filters(period)
+        self._slices = []
+        start = 0
+        for f in self.filters:
+            self._slices.append(slice(start, start + f.n_states))
+            start += f.n_states
+        self._n_states = start
+        self.states = np.concatenate([self._draw_start(rng) for rng in rngs])
+        angle = math.radians(config.direction)
+        # columns: along, across, vertical in the world frame
+        self._axes = np.array(
+            [
+                [math.cos(angle), -math.sin(angle), 0.0],
+                [math.sin(angle), math.cos(angle), 0.0],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        self.mean = config.mean
+
+    def _draw_start(self, rng: np.random.Generator) -> np.ndarray:
+        noise = rng.standard_normal((self.n_agents, self._n_states))
+        return np.concatenate(
+            [f.start(noise[:, s]) for f, s in zip(self.filters, self._slices, strict=True)], axis=1
+        )
+
+    def advance(self) -> None:
+        """Move every agent's turbulence one period on."""
+        noise = np.concatenate(
+            [rng.standard_normal((self.n_agents, self._n_states)) for rng in self.rngs]
+        )
+        for f, s in zip(self.filters, self._slices, strict=True):
+            self.states[:, s] = f.advance(self.states[:, s], noise[:, s])
+
+    def velocity(self) -> np.ndarray:
+        """``(3, B·N)`` wind velocity at every agent (m/s)."""
+        gusts = np.stack(
+            [f.value(self.states[:, s]) for f, s in zip(self.filters, self._slices, strict=True)]
+        )
+        return self._axes @ gusts + self.mean[:, None]
+
+
+class CommsChannel:
+    """Per-link delivery of broadcasts: latency, Bernoulli or Gilbert–Elliott losses, holds.
+
+    Links are the columns of a ``(L,)`` flat link index (mentor slot × mentee of the
+    reference's gather); the caller hands in, every period, the sent values of every link.
+
+    Parameters
+    ----------
+    config
+        The channel.
+    rngs
+        One generator per swarm.
+    links_per_swarm
+        Links of one swarm (the gather's (n+1)·N); the links of swarm b are the columns
+        ``b·links_per_swarm …`` (swarm-major).
+    latency_periods
+        Delay in periods.
+    initial
+        ``(d, L)`` values every link holds before its first delivery (the initial formation).
+    """
+
+    def __init__(
+        self,
+        config: CommsConfig,
+        rngs: list[np.random.Generator],
+        links_per_swarm: int,
+        latency_periods: int,
+        initial: np.ndarray,
+    ) -> None:
+        self.config = config
+        self.rngs = rngs
+        self.links_per_swarm = links_per_swarm
+        self.latency = latency_periods
+        self.received = np.array(initial, dtype=np.float64)
+        self._age = np.zeros(self.received.shape[1], dtype=np.int64)
+        self._sent: list[np.ndarray] = []
+        self._bad = np.zeros(self.received.shape[1], dtype=bool)  # Gilbert–Elliott state
+        if config.burst is not None:
+            to_good = 1.0 / config.burst
+            self._to_good = to_good
+            self._to_bad = config.loss * to_good / (1.0 - config.loss)
+            # start in the stationary law
+            self._bad = np.concatenate([rng.random(links_per_swarm) < config.loss for rng in rngs])
+
+    def age(self) -> np.ndarray:
+        """``(L,)`` periods since the value a link holds was sent."""
+        return self._age.copy()
+
+    def _losses(self) -> np.ndarray:
+        draws = np.concatenate([rng.random(self.links_per_swarm) for rng in self.rngs])
+        if self.config.burst is None:
+            return draws < self.config.loss
+        flip = np.where(self._bad, draws < self._to_good, draws < self._to_bad)
+        self._bad ^= flip
+        return self._bad.copy()
+
+    def deliver(self, sent: np.ndarray) -> np.ndarray:
+        """Send this period's values ``(d, L)``; returns what every link holds now ``(d, L)``."""
+        self._sent.append(np.array(sent, dtype=np.float64))
+        self._age += 1
+        if len(self._sent) > self.latency:
+            arriving = self._sent.pop(0)
+            if self.config.loss:
+                delivered = ~self._losses()
+                self.received[:, delivered] = arriving[:, delivered]
+                self._age[delivered] = self.latency
+            else:
+                self.received[:] = arriving
+                self._age[:] = self.latency
+        return self.received
+
+    def reset_links(self, current: np.ndarray) -> None:
+        """New links (a rebuilt network): every link holds ``current (d, L)``, age 0."""
+        self.received = np.array(current, dtype=np.float64)
+        self._age[:] = 0
+        self._sent = [np.array(current, dtype=np.float64) for _ in self._sent]
+
+
+# "model.field" -> the model's class, for flat settings (CLI flags, grid axes, TOML keys)
+WORLD_FIELDS: dict[str, type] = {"wind": WindConfig, "sensing": SensingConfig, "comms": CommsConfig}
+
+
+def world_from_settings(settings: dict[str, Any]) -> WorldConfig:
+    """A :class:`WorldConfig` from flat ``{"wind.speed": 5, "comms.loss": 0.2, ...}`` settings.
+
+    None values are left at their defaults; wind is on when any ``wind.*`` value is given.
+    Nested dicts (``{"wind": {"speed": 5}}``) are accepted too.
+
+    Raises
+    ------
+    ValueError
+        On an unknown model or field (the known ones are listed) or a value out of range
+        (the field is named).
+    TypeError
+        On a value that is not a number.
+    """
+    grouped: dict[str, dict[str, Any]] = {name: {} for name in WORLD_FIELDS}
+    flat: dict[str, Any] = {}
+    for key, value in settings.items():
+        if isinstance(value, dict):
+            flat.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            flat[key] = value
+    for key, value in flat.items():
+        model, _, name = key.partition(".")
+        cls = WORLD_FIELDS.get(model)
+        names = {f.name for f in dataclasses.fields(cls)} if cls else set()
+        if cls is None or name not in names:
+            known = sorted(
+                f"{m}.{f.name}" for m, c in WORLD_FIELDS.items() for f in dataclasses.fields(c)
+            )
+            raise ValueError(f"unknown world setting {key!r}; known: {', '.join(known)}")
+        if value is not None:
+            grouped[model][name] = value
+    return WorldConfig(
+        wind=WindConfig(**grouped["wind"]) if grouped["wind"] else None,
+        sensing=SensingConfig(**grouped["sensing"]),
+        comms=CommsConfig(**grouped["comms"]),
+    )
