@@ -378,12 +378,37 @@ def _has_own_uncooperative(scenario: str) -> bool:
     return bool(make_scenario(scenario, seed=0).uncooperative)
 
 
+class _FrozenTable(tuple):
+    """A nested ``[env]`` table (``[env.world.sensing]``, ...) as sorted, hashable pairs."""
+
+    __slots__ = ()
+
+
+def _freeze(value: Any) -> Any:
+    if isinstance(value, dict):
+        return _FrozenTable(sorted((k, _freeze(v)) for k, v in value.items()))
+    if isinstance(value, list):
+        return tuple(_freeze(v) for v in value)
+    return value
+
+
+def _thaw(value: Any) -> Any:
+    if isinstance(value, _FrozenTable):
+        return {k: _thaw(v) for k, v in value}
+    return value
+
+
+def _frozen_env(grid: Grid) -> tuple[tuple[str, Any], ...]:
+    """The grid's ``[env]`` settings, hashable (tasks and worlds are keyed by them)."""
+    return tuple(sorted((k, _freeze(v)) for k, v in grid.env.items()))
+
+
 def expand(grid: Grid) -> list[Task]:
     """Every episode of the grid, fault-free cells once per (scenario, policy, seed).
 
     Order: scenario, fault cell, policy, seed; the rows do not depend on it.
     """
-    env = tuple(sorted(grid.env.items()))
+    env = _frozen_env(grid)
     tasks: list[Task] = []
     for scenario in grid.scenarios:
         own = _has_own_uncooperative(scenario)
@@ -424,7 +449,11 @@ def _world(task: Task, factory: PolicyFactory | None) -> tuple[Any, Any]:
     if key not in _WORLDS:
         policy = (factory or make_policy)(task.policy)
         overrides = dict(getattr(policy, "env_overrides", None) or {})
-        settings = {**dict(task.env), **overrides, "uncooperative_awareness": aware}
+        settings = {
+            **{k: _thaw(v) for k, v in task.env},
+            **overrides,
+            "uncooperative_awareness": aware,
+        }
         _WORLDS[key] = (config_from_kwargs(None, {"scenario": task.scenario, **settings}), policy)
     return _WORLDS[key]
 
@@ -801,7 +830,7 @@ def estimate(
     for scenario in grid.scenarios:
         for policy in grid.policies:
             task = Task(scenario, policy, "none", 0, 0.0, "known", grid.seeds[0], grid.speed,
-                        tuple(sorted(grid.env.items())))  # fmt: skip
+                        _frozen_env(grid))  # fmt: skip
             _world(task, policy_factory)  # build outside the timing, as a worker does once
             start = time.perf_counter()
             run_task(task, policy_factory)

@@ -7,7 +7,10 @@ formations (seeds 900-919 by default, which no test uses) of paper-s1 and paper-
 
 * **cells**: the ideal world; 5 m/s mean wind with 1 m/s gusts; 0.1 m GPS noise; 20 % packet
   loss with 0.2 s latency; all of them together;
-* **sweeps**: wind speed (gust = speed / 5), position noise, loss and latency, one at a time;
+* **sweeps**: wind speed (gust = speed / 5), white position noise, the position bias's random
+  walk, loss and latency, one at a time;
+* **the disturbance observer**: the wind cells and the wind sweep again with the agents'
+  acceleration-disturbance observer (τ = 1 s, ``SimConfig.disturbance_observer``);
 * **detection**: 10 % of the followers drifting (1 m/s) or static from t = 5 s, awareness
   ``detected``, under 0.1 m noise and 20 % loss with 0.2 s latency: precision and recall of the
   flags; and fault-free flights with detection on under the same conditions: false flags.
@@ -30,6 +33,7 @@ from tqdm import tqdm
 
 from swarm_cover_env.config import seed_list
 from swarm_cover_env.core.mission import run_missions
+from swarm_cover_env.core.sim import SimConfig
 from swarm_cover_env.core.world import world_from_settings
 from swarm_cover_env.results import ResultsFile, write_atomic
 
@@ -50,9 +54,13 @@ CELLS: dict[str, dict[str, float]] = {
 SWEEPS: dict[str, tuple[str, list[float]]] = {
     "wind speed [m/s] (gust = speed / 5)": ("wind.speed", [0.0, 1.0, 2.0, 3.0, 5.0, 8.0]),
     "GPS noise σ_p [m]": ("sensing.position_noise", [0.0, 0.05, 0.1, 0.2, 0.4]),
+    "GPS bias walk σ_b [m/√s]": ("sensing.bias_walk", [0.0, 0.02, 0.05, 0.1, 0.2]),
     "packet loss": ("comms.loss", [0.0, 0.2, 0.4, 0.6, 0.8]),
     "latency [s]": ("comms.latency", [0.0, 0.1, 0.2, 0.5, 1.0]),
 }
+# the same worlds flown with the agents' disturbance observer (SimConfig.disturbance_observer)
+OBSERVER = 1.0  # s
+OBSERVED_CELLS = ("wind 5 m/s, gust 1", "all together")
 DETECTION_WORLD = {"sensing.position_noise": 0.1, "comms.loss": 0.2, "comms.latency": 0.2}
 DETECTION_CASES = {
     "drift 10 % at 5 s": ["drift:0.1@5:detected"],
@@ -70,8 +78,13 @@ def _settings(axis: str, value: float) -> dict[str, float]:
 
 def _jobs() -> list[tuple[str, dict[str, float], list[str]]]:
     jobs = [(f"cell: {name}", settings, []) for name, settings in CELLS.items()]
+    jobs += [(f"cell: {name}, observer", CELLS[name], []) for name in OBSERVED_CELLS]
     for label, (axis, values) in SWEEPS.items():
         jobs += [(f"sweep: {label} = {v:g}", _settings(axis, v), []) for v in values]
+    wind_label, (wind_axis, wind_values) = next(iter(SWEEPS.items()))
+    jobs += [
+        (f"observer sweep: {wind_label} = {v:g}", _settings(wind_axis, v), []) for v in wind_values
+    ]
     jobs += [(f"detect: {n}", DETECTION_WORLD, f) for n, f in DETECTION_CASES.items()]
     return jobs
 
@@ -102,10 +115,12 @@ def main() -> None:
         ]
         for name, settings, faults, scenario in tqdm(todo, desc="robustness"):
             fault_free_detect = name == "detect: fault-free"
+            observer = OBSERVER if "observer" in name else 0.0
             results = run_missions(
                 scenario,
                 args.seeds,
                 duration=25.0,
+                config=SimConfig(disturbance_observer=observer),
                 world=world_from_settings(settings),
                 faults=faults,
                 detect=fault_free_detect,
@@ -114,6 +129,9 @@ def main() -> None:
                 if (name, scenario, str(r.seed)) in done:
                     continue
                 flagged = {e.agent for e in r.detections}
+                # the scenario's own uncooperative agents are known (paper Scenario 2): only
+                # the injected faults are the detector's to find
+                hidden = set(r.faulty.tolist()) - {int(a) for a in r.scenario.uncooperative}
                 rows.append(
                     {
                         "case": name,
@@ -122,8 +140,8 @@ def main() -> None:
                         "rate": r.rate,
                         "min_separation": r.min_separation,
                         "flags": len(flagged),
-                        "true_flags": len(flagged & set(r.faulty.tolist())),
-                        "faulty": len(r.faulty),
+                        "true_flags": len(flagged & hidden),
+                        "faulty": len(hidden),
                     }
                 )
         records = rows.records()
@@ -195,20 +213,43 @@ def _plot(summary: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(SWEEPS), figsize=(4.2 * len(SWEEPS), 3.6), sharey=True)
+    colors = dict(zip(SCENARIOS, ("tab:blue", "tab:orange"), strict=True))
     for ax, (label, (_, values)) in zip(axes, SWEEPS.items(), strict=True):
         for scenario in SCENARIOS:
+            color = colors[scenario]
             points = [
                 (v, summary[name][scenario])
                 for v in values
                 if (name := f"sweep: {label} = {v:g}") in summary and scenario in summary[name]
             ]
+            observed = [
+                (v, summary[name][scenario])
+                for v in values
+                if (name := f"observer sweep: {label} = {v:g}") in summary
+                and scenario in summary[name]
+            ]
+            if observed:
+                ax.plot(
+                    [p[0] for p in observed],
+                    [p[1]["rate_mean"] for p in observed],
+                    "s-.",
+                    color=color,
+                    label=f"{scenario} mean, observer τ = {OBSERVER:g} s",
+                )
             if points:
                 xs = [p[0] for p in points]
-                ax.plot(xs, [p[1]["rate_mean"] for p in points], "o-", label=f"{scenario} mean")
+                ax.plot(
+                    xs,
+                    [p[1]["rate_mean"] for p in points],
+                    "o-",
+                    color=color,
+                    label=f"{scenario} mean",
+                )
                 ax.plot(
                     xs,
                     [p[1]["rate_min"] for p in points],
                     "x--",
+                    color=color,
                     alpha=0.6,
                     label=f"{scenario} worst",
                 )

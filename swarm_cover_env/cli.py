@@ -255,7 +255,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from swarm_cover_env.core.sim import SimConfig
 
     seeds = args.seeds if args.seeds is not None else [args.seed]
-    config = SimConfig(dt=args.dt, reference=args.reference, safety_distance=_safety_of(args))
+    try:
+        config = SimConfig(
+            dt=args.dt,
+            reference=args.reference,
+            safety_distance=_safety_of(args),
+            disturbance_observer=args.disturbance_observer,
+        )
+    except ValueError as exc:
+        raise CLIError(str(exc).replace("SimConfig.", "--").replace("_", "-")) from None
     steps = args.duration / config.period
     if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
         raise CLIError(
@@ -450,7 +458,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             on_result=advance,
             batch_size=args.batch_size,
             flights=flights,
-            env_kwargs={} if world.ideal else {"world": world},
+            env_kwargs={
+                **({} if world.ideal else {"world": world}),
+                **(
+                    {"disturbance_observer": args.disturbance_observer}
+                    if args.disturbance_observer
+                    else {}
+                ),
+            },
         )
     summary = summarize(rows)
     title = (
@@ -673,6 +688,8 @@ WORLD_FLAGS = {
     "--latency": "comms.latency",
     "--packet-loss": "comms.loss",
     "--burst": "comms.burst",
+    "--thrust-max": "actuators.thrust_max",
+    "--tilt-limit": "actuators.max_tilt",
 }
 
 
@@ -694,6 +711,14 @@ def _add_world_options(parser: argparse.ArgumentParser) -> None:
             metavar="X",
             help=f"{field_help(cls)[name]}{shown}",
         )
+    group.add_argument(
+        "--disturbance-observer",
+        type=_nonneg_float,
+        default=0.0,
+        metavar="TAU",
+        help="time constant (s) of the agents' acceleration-disturbance observer, which "
+        "cancels the steady error of a steady wind (0: the paper's controller)",
+    )
 
 
 def _world_of(args: argparse.Namespace) -> Any:

@@ -211,6 +211,10 @@ class EnvConfig:
         Wind, sensing and communication models
         (:class:`~swarm_cover_env.core.world.WorldConfig`, or its settings as a dict such as
         ``{"wind": {"speed": 5}, "comms": {"loss": 0.2}}``); default: the ideal world.
+    disturbance_observer
+        Time constant (s) of the agents' acceleration-disturbance observer, which cancels the
+        steady error a steady wind leaves (``SimConfig.disturbance_observer``); 0: the paper's
+        controller.
     """
 
     scenario: str | Path | Scenario = "small"
@@ -234,6 +238,7 @@ class EnvConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     faults: tuple[Any, ...] = ()
     world: WorldConfig = field(default_factory=WorldConfig)
+    disturbance_observer: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.world, dict):
@@ -266,6 +271,7 @@ class EnvConfig:
                 reference="hold",
                 lam=self.lam,
                 safety_distance=self.safety_distance,
+                disturbance_observer=self.disturbance_observer,
             )
             return EpisodeConfig(
                 sim=sim,
@@ -330,6 +336,8 @@ def env_config_to_dict(config: EnvConfig) -> dict[str, Any]:
     data = dataclasses.asdict(config)
     data["scenario"] = str(config.scenario)
     data["faults"] = [dataclasses.asdict(f) for f in config.faults]
+    if not config.disturbance_observer:
+        del data["disturbance_observer"]  # the default, as below
     if config.world.ideal:
         # the ideal world is the default: leaving it out keeps every file and experiment
         # key written before the world models existed

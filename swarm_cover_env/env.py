@@ -465,13 +465,18 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         return self._batch.state()[0]
 
     def team_metrics(self) -> dict[str, float]:
-        """Convergence rate (cooperative agents of the current DNN), coverage cost, min sep."""
+        """Convergence rate (cooperative agents of the current DNN), coverage cost, min sep.
+
+        Also ``saturated_steps``: RK stages in which an agent's input was clipped by actuator
+        limits, summed over the agents and the episode so far (0 without limits).
+        """
         batch = self._batch
         return {
             "time": self.time,
             "convergence_rate": float(batch.convergence_rates()[0]),
             "coverage_cost": float(batch.coverage_costs()[0]),
             "min_separation": float(batch.frame.min_separation[0]),
+            "saturated_steps": float(batch.running().sim.saturated_steps[0].sum()),
         }
 
     @property

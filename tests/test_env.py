@@ -490,7 +490,14 @@ def test_infos_are_numeric_with_stable_keys_and_shapes():
     assert seen_fault
     assert env.fault_names[-1] != "none"  # -1 is "no fault", not an index the code uses
     team = env.team_metrics()
-    assert set(team) == {"time", "convergence_rate", "coverage_cost", "min_separation"}
+    assert set(team) == {
+        "time",
+        "convergence_rate",
+        "coverage_cost",
+        "min_separation",
+        "saturated_steps",
+    }
+    assert team["saturated_steps"] == 0  # no actuator limits in this world
 
 
 @given(

@@ -348,3 +348,22 @@ def test_a_chunk_of_matched_episodes_gives_the_rows_of_its_tasks_alone(tmp_path)
                 assert a[key] == b[key], key
     with pytest.raises(ValueError, match="share a world"):
         faultbench.run_chunk([chunks[0][0], chunks[-1][-1]])
+
+
+def test_a_grid_flies_in_the_world_its_env_table_names(tmp_path):
+    """``[env.world.*]`` tables (nested, so not hashable as they come) reach every episode."""
+    from baselines import faultbench
+
+    path = tmp_path / "noisy.toml"
+    path.write_text(
+        'name = "noisy"\nscenarios = ["small"]\npolicies = ["dnn"]\nmodes = ["drift"]\n'
+        'faulty = [0.1]\nonsets = [1.0]\nawareness = ["detected"]\nseeds = "3"\n'
+        "[env]\nmission_time = 6.0\n[env.world.sensing]\nposition_noise = 0.1\n"
+        "[env.world.comms]\nloss = 0.2\n"
+    )
+    grid = faultbench.load_grid(path)
+    (task,) = faultbench.expand(grid)
+    config, _ = faultbench._world(task, None)
+    assert config.world.sensing.position_noise == 0.1 and config.world.comms.loss == 0.2
+    row = faultbench.run_task(task)
+    assert row["true_flags"] >= 1 and row["false_flags"] == 0

@@ -282,3 +282,48 @@ def test_the_cli_flies_an_imperfect_world_and_refuses_impossible_values():
         proc = run_cli("run", "small", "--duration", "1", *flags)
         assert proc.returncode == 2
         assert message in proc.stderr and proc.stderr.count("\n") == 1, proc.stderr
+
+
+# Actuator limits -------------------------------------------------------------------------------
+def test_wide_actuator_limits_change_nothing_and_tight_ones_saturate_and_hold():
+    from swarm_cover_env.core.dynamics import EULER
+    from swarm_cover_env.core.world import ActuatorConfig
+
+    net = _network(6)
+    config = SimConfig(dt=0.02)
+    ideal = Simulator([net], config)
+    free = ideal.run(8.0)
+    wide = Simulator([net], config, world=WorldConfig(actuators=ActuatorConfig(0.01, 50.0, 79.0)))
+    np.testing.assert_array_equal(wide.run(8.0).positions, free.positions)
+    assert wide.saturated_steps.sum() == 0
+    tight = Simulator([net], config, world=WorldConfig(actuators=ActuatorConfig(max_tilt=1.0)))
+    worst = 0.0
+    for _ in range(300):
+        tight.step()
+        worst = max(worst, float(np.abs(tight.state[..., EULER][..., :2]).max()))
+    assert tight.saturated_steps.sum() > 0
+    assert np.degrees(worst) < 1.02  # unlimited, this flight tilts 1.11°; the wall holds 1°
+    assert np.all(np.isfinite(tight.positions))
+
+
+# The disturbance observer ----------------------------------------------------------------------
+def test_the_disturbance_observer_removes_the_steady_wind_error_and_changes_nothing_in_still_air():
+    net = _network()
+    wind = WorldConfig(wind=WindConfig(speed=3.0, direction=90.0, drag=0.3))
+    leader = int(net.boundary[0])
+    target = np.array([*net.final_positions[leader], 10.0])
+    plain = Simulator([net], SimConfig(dt=0.02), world=wind)
+    plain.run(40.0)
+    observed = Simulator([net], SimConfig(dt=0.02, disturbance_observer=1.0), world=wind)
+    observed.run(40.0)
+    assert np.linalg.norm(plain.positions[0, leader] - target) > 1.0  # (k2/k4) k_d w = 1.35 m
+    assert np.linalg.norm(observed.positions[0, leader] - target) < 0.02
+    np.testing.assert_allclose(
+        observed.disturbance_estimate()[0, leader], 0.3 * wind.wind.mean, atol=0.01
+    )
+    # no disturbance: the estimate stays at rounding level and the flight is the paper's
+    still = Simulator([net], SimConfig(dt=0.02, disturbance_observer=1.0)).run(6.0)
+    ideal = Simulator([net], SimConfig(dt=0.02)).run(6.0)
+    np.testing.assert_allclose(still.positions, ideal.positions, atol=1e-9)
+    with pytest.raises(ValueError, match="shorter than the control period"):
+        SimConfig(dt=0.05, control_period=0.1, disturbance_observer=0.05)

@@ -46,7 +46,7 @@ from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.safety import PredictiveSeparation
 from swarm_cover_env.core.transport import TransportNetwork
 from swarm_cover_env.core.validation import as_finite_array, check_positive
-from swarm_cover_env.core.world import CommsChannel, WindField, WorldConfig
+from swarm_cover_env.core.world import BlockDraws, CommsChannel, WindField, WorldConfig
 
 __all__ = [
     "MAX_LAMBDA_DT",
@@ -90,6 +90,13 @@ class SimConfig:
         When > 0 (m), every desired position the agents track (DNN reference or a policy's)
         passes the pairwise-separation filter of :mod:`~swarm_cover_env.core.safety`, with
         agents under overrides as fixed obstacles; 0 (default) is the paper's controller.
+    disturbance_observer
+        When > 0, the time constant τ (s, >= the control period) of an acceleration-disturbance
+        observer: each agent compares its measured velocity change over a period with what its
+        thrust model predicts, low-passes the difference into ``â``, and tracks
+        ``r_d − (k2/k4) â``, which cancels the steady error ``(k2/k4) a`` that a constant
+        unmodelled acceleration (a steady wind) leaves in the paper's law; 0 (default) is the
+        paper's controller.
 
     Raises
     ------
@@ -107,9 +114,11 @@ class SimConfig:
     params: QuadParams = field(default_factory=QuadParams)
     singular: Literal["flag", "raise"] = "flag"
     safety_distance: float = 0.0
+    disturbance_observer: float = 0.0
 
     def __post_init__(self) -> None:
         check_positive(self.safety_distance, "SimConfig.safety_distance", allow_zero=True)
+        check_positive(self.disturbance_observer, "SimConfig.disturbance_observer", allow_zero=True)
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"SimConfig.dt must be finite and > 0, got {self.dt!r}")
         Gains.from_poles(self.lam, self.lam_yaw)
@@ -134,6 +143,11 @@ class SimConfig:
         if self.singular not in ("flag", "raise"):
             raise ValueError(f"SimConfig.singular must be 'flag' or 'raise', got {self.singular!r}")
         Gains.from_poles(self.lam, self.lam_yaw)
+        if 0 < self.disturbance_observer < self.period - 1e-12:
+            raise ValueError(
+                f"SimConfig.disturbance_observer={self.disturbance_observer!r} s is shorter "
+                f"than the control period {self.period:g} s"
+            )
 
     @property
     def period(self) -> float:
@@ -408,9 +422,19 @@ class Simulator:
         self._sensing = None
         self._wind_velocity: np.ndarray | None = None
         self._measure_error: np.ndarray | None = None  # (3, B·N) position error this period
-        self._desired_shift: np.ndarray | None = None  # −(n_p + k3/k4 n_v)
+        self._desired_shift: np.ndarray | None = None  # the sum of the two below
+        self._sensing_shift: np.ndarray | None = None  # −(n_p + k3/k4 n_v)
+        self._observer_shift: np.ndarray | None = None  # −(k2/k4) â
+        self._velocity_error: np.ndarray | None = None
+        self._setup_observer()
+        self._actuators = None if self.world is None else self.world.actuators
         if self.world is None:
             return
+        if self._actuators is not None:
+            g = self._params.g
+            self._thrust_low = self._actuators.thrust_min * g
+            self._thrust_high = self._actuators.thrust_max * g
+            self._tilt = np.deg2rad(self._actuators.max_tilt)
         if rngs is None:
             rngs = [np.random.default_rng(b) for b in range(self.n_envs)]
         if len(rngs) != self.n_envs:
@@ -422,7 +446,7 @@ class Simulator:
             self._wind_velocity = self._wind.velocity()
         if self.world.sensing.active:
             self._sensing = self.world.sensing
-            self._sensing_rngs = list(sensing_rngs)
+            self._sensing_draws = BlockDraws(list(sensing_rngs), (3, 3, self.n_agents))
             self._bias = np.zeros((3, self._x.shape[1]))
             self._draw_measurement()
         if self.world.comms.active:
@@ -454,14 +478,20 @@ class Simulator:
     def _draw_measurement(self) -> None:
         sensing = self._sensing
         assert sensing is not None
-        noise = np.concatenate(
-            [rng.standard_normal((3, 3, self.n_agents)) for rng in self._sensing_rngs], axis=2
-        )
+        # (B, 3 kinds, 3 axes, N) -> (kinds, axes, B·N)
+        noise = np.moveaxis(self._sensing_draws.next(), 0, 2).reshape(3, 3, -1)
         error = self._bias + sensing.position_noise * noise[0]
         velocity_error = sensing.velocity_noise * noise[1]
         self._bias += sensing.bias_walk * np.sqrt(self.config.period) * noise[2]
         self._measure_error = error
-        self._desired_shift = -(error + (self._gains.k3 / self._gains.k4) * velocity_error)
+        self._velocity_error = velocity_error
+        self._sensing_shift = -(error + (self._gains.k3 / self._gains.k4) * velocity_error)
+        self._combine_shifts()
+
+    def _combine_shifts(self) -> None:
+        """The desired-position shift of the tracking law: measurement errors, observer."""
+        parts = [p for p in (self._sensing_shift, self._observer_shift) if p is not None]
+        self._desired_shift = None if not parts else parts[0] if len(parts) == 1 else sum(parts)
 
     def _world_period(self) -> None:
         """Draw this control period's wind, measurement errors and deliveries."""
@@ -475,6 +505,63 @@ class Simulator:
             self._wind.advance()
         if self._sensing is not None:
             self._draw_measurement()
+
+    def _setup_observer(self) -> None:
+        tau = self.config.disturbance_observer
+        self._observer_on = tau > 0
+        if not self._observer_on:
+            return
+        n_total = self._x.shape[1]
+        self._disturbance = np.zeros((3, n_total))  # â (m/s²)
+        self._model_accel = [np.zeros((3, n_total)) for _ in range(4)]  # per RK stage
+        self._model_dv = np.zeros((3, n_total))  # Δv the thrust model predicts this period
+        self._observer_shift = np.zeros((3, n_total))
+
+    def _measured_velocity(self) -> np.ndarray:
+        v = self._x[VEL]
+        return v + self._velocity_error if self._velocity_error is not None else v.copy()
+
+    def _observe_period(self, start_velocity: np.ndarray) -> None:
+        """â ← â + (T/τ)(Δv_measured / T − Δv_model / T − â); the shift −(k2/k4) â."""
+        period = self.config.period
+        innovation = (self._measured_velocity() - start_velocity - self._model_dv) / period
+        innovation -= self._disturbance
+        self._disturbance += (period / self.config.disturbance_observer) * innovation
+        np.multiply(self._disturbance, -self._gains.k2 / self._gains.k4, out=self._observer_shift)
+        self._model_dv.fill(0.0)
+        self._combine_shifts()
+
+    def disturbance_estimate(self) -> np.ndarray:
+        """``(B, N, 3)`` the observer's acceleration-disturbance estimate â (m/s²); zeros off."""
+        if not self._observer_on:
+            return np.zeros((self.n_envs, self.n_agents, 3))
+        return self._disturbance.T.reshape(self.n_envs, self.n_agents, 3).copy()
+
+    def _limit_inputs(self, x: np.ndarray, out: np.ndarray) -> None:
+        """Clip u1 (thrust), u2, u3 (roll, pitch) to critically damped walls at the bounds."""
+        bounds = self._actuators
+        assert bounds is not None
+        omega = bounds.wall_rate
+        clipped = np.zeros(x.shape[1], dtype=bool)
+        scale = self._params.thrust_scale
+        for row, state, rate, low, high in (
+            (13, THRUST, THRUST_RATE, self._thrust_low, self._thrust_high),
+            (9, 6, 9, -self._tilt, self._tilt),
+            (10, 7, 10, -self._tilt, self._tilt),
+        ):
+            value, speed = x[state], x[rate]
+            if row == 13 and scale != 1.0:
+                value, speed = value * scale, speed * scale
+            upper = -2.0 * omega * speed - omega**2 * (value - high)
+            lower = -2.0 * omega * speed - omega**2 * (value - low)
+            wanted = out[row] * scale if row == 13 and scale != 1.0 else out[row]
+            limited = np.minimum(np.maximum(wanted, lower), upper)
+            changed = limited != wanted
+            if changed.any():
+                clipped |= changed
+                out[row] = limited / scale if row == 13 and scale != 1.0 else limited
+        if clipped.any():
+            self.saturated_steps += clipped.reshape(self.n_envs, self.n_agents)
 
     def wind_velocity(self) -> np.ndarray:
         """``(B, N, 3)`` wind at every agent this period (m/s); zeros in still air."""
@@ -665,8 +752,12 @@ class Simulator:
         _, bad, saturated, _ = closed_loop_rates(
             x, desired, self._gains, self._params, singular=self.config.singular, out=out
         )
+        if self._observer_on:
+            self._model_accel[self._stage_index][:] = out[3:6]
         if self._wind_velocity is not None:
             out[3:6] += self.world.wind.drag * (self._wind_velocity - x[3:6])  # type: ignore[union-attr]
+        if self._actuators is not None:
+            self._limit_inputs(x, out)
         if bad.any():
             self.singular |= bad.reshape(self.n_envs, self.n_agents)
         if saturated is not None:
@@ -773,16 +864,24 @@ class Simulator:
 
     def _rk4(self, dt: float, held: np.ndarray | None) -> None:
         x, (k1, k2, k3, k4), stage, t = self._x, self._k, self._stage, self.t
+        self._stage_index = 0
         self._rates(x, t, held, k1)
         np.multiply(k1, 0.5 * dt, out=stage)
         stage += x
+        self._stage_index = 1
         self._rates(stage, t + 0.5 * dt, held, k2)
         np.multiply(k2, 0.5 * dt, out=stage)
         stage += x
+        self._stage_index = 2
         self._rates(stage, t + 0.5 * dt, held, k3)
         np.multiply(k3, dt, out=stage)
         stage += x
+        self._stage_index = 3
         self._rates(stage, t + dt, held, k4)
+        if self._observer_on:
+            # the velocity change the thrust model accounts for, with RK4's own weights
+            a1, a2, a3, a4 = self._model_accel
+            self._model_dv += (dt / 6.0) * (a1 + 2.0 * (a2 + a3) + a4)
         k2 += k3
         k2 *= 2.0
         k1 += k2
@@ -824,11 +923,14 @@ class Simulator:
         elif self.config.reference == "hold":
             held = self._reference_now(self._x, self.t, out=np.empty((3, self._x.shape[1])))
         self.last_held = held
+        start_velocity = self._measured_velocity() if self._observer_on else None
         for _ in range(self.config.substeps):
             self._rk4(dt, held)
             self.t += dt
         if self.world is not None:
             self._world_after_period()
+        if start_velocity is not None:
+            self._observe_period(start_velocity)
         if not np.all(np.isfinite(self._x)):
             cols = np.flatnonzero(~np.all(np.isfinite(self._x), axis=0))
             raise FloatingPointError(

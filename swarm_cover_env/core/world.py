@@ -32,6 +32,8 @@ import numpy as np
 from scipy import linalg
 
 __all__ = [
+    "ActuatorConfig",
+    "BlockDraws",
     "CommsChannel",
     "CommsConfig",
     "DrydenFilter",
@@ -302,6 +304,40 @@ class CommsConfig:
 
 
 @dataclass(frozen=True)
+class ActuatorConfig:
+    """Thrust bounds and a tilt limit that the feedback-linearizing controller cannot exceed.
+
+    The thrust p and the roll and pitch angles are states of the 14-state model, driven by
+    the inputs u1 = p̈ and u2 = φ̈, u3 = θ̈. Near a bound each input is clipped to a critically
+    damped wall, ``u ≤ −2ω ẋ − ω² (x − x_max)`` (and the mirror image at the lower bound),
+    so the state settles on the bound instead of crossing it; every RK stage in which an
+    agent's input is clipped counts in ``Simulator.saturated_steps``. Tracking is no longer
+    exact while an agent saturates.
+
+    Attributes
+    ----------
+    thrust_min, thrust_max
+        Specific-thrust bounds as multiples of g (0.2 and 2.0: a thrust-to-weight ratio of 2,
+        a small quadrotor's order).
+    max_tilt
+        Roll and pitch limit (degrees), in (0, 80).
+    wall_rate
+        ω of the walls (1/s), > 0.
+    """
+
+    thrust_min: float = 0.2
+    thrust_max: float = 2.0
+    max_tilt: float = 35.0
+    wall_rate: float = 20.0
+
+    def __post_init__(self) -> None:
+        _finite(self.thrust_min, "ActuatorConfig.thrust_min", high=1.0)
+        _finite(self.thrust_max, "ActuatorConfig.thrust_max", low=1.0, high=100.0)
+        _finite(self.max_tilt, "ActuatorConfig.max_tilt", low=1.0, high=79.0)
+        _finite(self.wall_rate, "ActuatorConfig.wall_rate", low=1e-3, high=1e3)
+
+
+@dataclass(frozen=True)
 class WorldConfig:
     """Wind, sensing and communication models; None or default fields: the ideal world.
 
@@ -313,16 +349,78 @@ class WorldConfig:
         :class:`SensingConfig` (default: exact measurements).
     comms
         :class:`CommsConfig` (default: instant, lossless broadcasts).
+    actuators
+        :class:`ActuatorConfig`, or None for unbounded thrust and attitude.
     """
 
     wind: WindConfig | None = None
     sensing: SensingConfig = field(default_factory=SensingConfig)
     comms: CommsConfig = field(default_factory=CommsConfig)
+    actuators: ActuatorConfig | None = None
 
     @property
     def ideal(self) -> bool:
         """True when no model is on: the simulator is then exactly the ideal one."""
-        return self.wind is None and not self.sensing.active and not self.comms.active
+        return (
+            self.wind is None
+            and not self.sensing.active
+            and not self.comms.active
+            and self.actuators is None
+        )
+
+
+class BlockDraws:
+    """Per-swarm random draws for one period at a time, drawn ``block`` periods at once.
+
+    Swarm b's values for period k are the k-th slice of its own generator's stream, so they
+    do not depend on the batch; drawing many periods per call keeps the per-call cost of B
+    generators off the step.
+
+    Parameters
+    ----------
+    rngs
+        One generator per swarm.
+    shape
+        Shape of one swarm's draw per period.
+    kind
+        ``"normal"`` (standard normal) or ``"uniform"`` ([0, 1)).
+    block
+        Periods drawn per call, >= 1.
+
+    Raises
+    ------
+    ValueError
+        On an unknown kind.
+    """
+
+    def __init__(
+        self,
+        rngs: list[np.random.Generator],
+        shape: tuple[int, ...],
+        kind: str = "normal",
+        block: int = 64,
+    ) -> None:
+        if kind not in ("normal", "uniform"):
+            raise ValueError(f"kind must be 'normal' or 'uniform', got {kind!r}")
+        self.rngs, self.shape, self.kind, self.block = rngs, shape, kind, int(block)
+        self._buffer: np.ndarray | None = None
+        self._next = self.block
+
+    def next(self) -> np.ndarray:
+        """``(B, *shape)`` this period's draws."""
+        if self._next == self.block:
+            size = (self.block, *self.shape)
+            # single precision: half the cost of the draws, and noise needs no more digits
+            if self.kind == "normal":
+                blocks = [rng.standard_normal(size, dtype=np.float32) for rng in self.rngs]
+            else:
+                blocks = [rng.random(size, dtype=np.float32) for rng in self.rngs]
+            self._buffer = np.stack(blocks, axis=1)
+            self._next = 0
+        assert self._buffer is not None
+        out = self._buffer[self._next]
+        self._next += 1
+        return out
 
 
 class WindField:
@@ -354,6 +452,7 @@ class WindField:
             start += f.n_states
         self._n_states = start
         self.states = np.concatenate([self._draw_start(rng) for rng in rngs])
+        self._noise = BlockDraws(rngs, (n_agents, self._n_states))
         angle = math.radians(config.direction)
         # columns: along, across, vertical in the world frame
         self._axes = np.array(
@@ -373,9 +472,7 @@ class WindField:
 
     def advance(self) -> None:
         """Move every agent's turbulence one period on."""
-        noise = np.concatenate(
-            [rng.standard_normal((self.n_agents, self._n_states)) for rng in self.rngs]
-        )
+        noise = self._noise.next().reshape(-1, self._n_states)
         for f, s in zip(self.filters, self._slices, strict=True):
             self.states[:, s] = f.advance(self.states[:, s], noise[:, s])
 
@@ -430,13 +527,14 @@ class CommsChannel:
             self._to_bad = config.loss * to_good / (1.0 - config.loss)
             # start in the stationary law
             self._bad = np.concatenate([rng.random(links_per_swarm) < config.loss for rng in rngs])
+        self._draws = BlockDraws(rngs, (links_per_swarm,), "uniform")
 
     def age(self) -> np.ndarray:
         """``(L,)`` periods since the value a link holds was sent."""
         return self._age.copy()
 
     def _losses(self) -> np.ndarray:
-        draws = np.concatenate([rng.random(self.links_per_swarm) for rng in self.rngs])
+        draws = self._draws.next().reshape(-1)
         if self.config.burst is None:
             return draws < self.config.loss
         flip = np.where(self._bad, draws < self._to_good, draws < self._to_bad)
@@ -466,7 +564,12 @@ class CommsChannel:
 
 
 # "model.field" -> the model's class, for flat settings (CLI flags, grid axes, TOML keys)
-WORLD_FIELDS: dict[str, type] = {"wind": WindConfig, "sensing": SensingConfig, "comms": CommsConfig}
+WORLD_FIELDS: dict[str, type] = {
+    "wind": WindConfig,
+    "sensing": SensingConfig,
+    "comms": CommsConfig,
+    "actuators": ActuatorConfig,
+}
 
 
 def world_from_settings(settings: dict[str, Any]) -> WorldConfig:
@@ -486,6 +589,8 @@ def world_from_settings(settings: dict[str, Any]) -> WorldConfig:
     grouped: dict[str, dict[str, Any]] = {name: {} for name in WORLD_FIELDS}
     flat: dict[str, Any] = {}
     for key, value in settings.items():
+        if key in WORLD_FIELDS and value is None:
+            continue  # a model saved as off (dataclasses.asdict of a WorldConfig)
         if isinstance(value, dict):
             flat.update({f"{key}.{k}": v for k, v in value.items()})
         else:
@@ -505,4 +610,5 @@ def world_from_settings(settings: dict[str, Any]) -> WorldConfig:
         wind=WindConfig(**grouped["wind"]) if grouped["wind"] else None,
         sensing=SensingConfig(**grouped["sensing"]),
         comms=CommsConfig(**grouped["comms"]),
+        actuators=ActuatorConfig(**grouped["actuators"]) if grouped["actuators"] else None,
     )
