@@ -451,29 +451,28 @@ class Simulator:
             self._draw_measurement()
         if self.world.comms.active:
             latency = self.world.comms.latency_periods(period)
+            self._comms_links_of_swarm()
             self._comms = CommsChannel(
                 self.world.comms,
                 list(comms_rngs),
                 (self.reference.dim + 1) * self.n_agents,
                 latency,
                 self._link_values(),
+                link_order=self._slot_major,
             )
-            self._received = self._comms.received[:, self._slot_major]
+            self._received = self._comms.received
 
     def _comms_links_of_swarm(self) -> None:
-        # The channel draws per swarm, with a swarm's links contiguous; the reference's links
-        # are slot-major ((n+1) × B·N), so they are permuted into swarm-major order and back.
+        # The channel draws per swarm, a swarm's links contiguous (swarm-major); the
+        # reference's links are slot-major ((n+1) × B·N): the draws are taken in that order.
         slots, n_total = self.reference.dim + 1, self._x.shape[1]
         index = np.arange(slots * n_total).reshape(slots, self.n_envs, self.n_agents)
-        self._swarm_major = index.transpose(1, 0, 2).ravel()
-        self._slot_major = np.argsort(self._swarm_major)
+        swarm_major = index.transpose(1, 0, 2).ravel()  # swarm-major position -> link
+        self._slot_major = np.argsort(swarm_major)  # link -> swarm-major position
 
     def _link_values(self) -> np.ndarray:
-        """What every link would carry now, swarm-major: the mentors' measured positions."""
-        links = self.reference.links(self._seen_positions(self._x))
-        if not hasattr(self, "_swarm_major"):
-            self._comms_links_of_swarm()
-        return links[:, self._swarm_major]
+        """What every link would carry now (slot-major): the mentors' measured positions."""
+        return self.reference.links(self._seen_positions(self._x))
 
     def _draw_measurement(self) -> None:
         sensing = self._sensing
@@ -498,7 +497,7 @@ class Simulator:
         if self._wind is not None:
             self._wind_velocity = self._wind.velocity()
         if self._comms is not None:
-            self._received = self._comms.deliver(self._link_values())[:, self._slot_major]
+            self._received = self._comms.deliver(self._link_values())
 
     def _world_after_period(self) -> None:
         if self._wind is not None:
@@ -583,7 +582,7 @@ class Simulator:
         slots = self.reference.dim + 1
         if self._comms is None:
             return np.zeros((self.n_envs, self.n_agents, slots), dtype=np.int64)
-        age = self._comms.age()[self._slot_major].reshape(slots, self.n_envs, self.n_agents)
+        age = self._comms.age().reshape(slots, self.n_envs, self.n_agents)
         age = age.transpose(1, 2, 0).copy()
         virtual = self.reference.virtual_links.reshape(slots, self.n_envs, self.n_agents)
         age[virtual.transpose(1, 2, 0)] = 0
@@ -714,7 +713,7 @@ class Simulator:
         if self._comms is not None:
             # the new network's links start from what each mentor broadcasts now
             self._comms.reset_links(self._link_values())
-            self._received = self._comms.received[:, self._slot_major]
+            self._received = self._comms.received
 
     # State views ---------------------------------------------------------------------
     @property

@@ -497,12 +497,15 @@ class CommsChannel:
     rngs
         One generator per swarm.
     links_per_swarm
-        Links of one swarm (the gather's (n+1)·N); the links of swarm b are the columns
-        ``b·links_per_swarm …`` (swarm-major).
+        Links of one swarm (the gather's (n+1)·N).
     latency_periods
         Delay in periods.
     initial
         ``(d, L)`` values every link holds before its first delivery (the initial formation).
+    link_order
+        ``(L,)``: the draw of link j is entry ``link_order[j]`` of the swarm-major draws
+        (swarm b's links ``b·links_per_swarm …``), so that a swarm's losses come from its own
+        generator whatever the caller's layout; None: the caller's links are swarm-major.
     """
 
     def __init__(
@@ -512,8 +515,10 @@ class CommsChannel:
         links_per_swarm: int,
         latency_periods: int,
         initial: np.ndarray,
+        link_order: np.ndarray | None = None,
     ) -> None:
         self.config = config
+        self._order = link_order
         self.rngs = rngs
         self.links_per_swarm = links_per_swarm
         self.latency = latency_periods
@@ -526,15 +531,20 @@ class CommsChannel:
             self._to_good = to_good
             self._to_bad = config.loss * to_good / (1.0 - config.loss)
             # start in the stationary law
-            self._bad = np.concatenate([rng.random(links_per_swarm) < config.loss for rng in rngs])
+            self._bad = self._ordered(
+                np.concatenate([rng.random(links_per_swarm) < config.loss for rng in rngs])
+            )
         self._draws = BlockDraws(rngs, (links_per_swarm,), "uniform")
 
     def age(self) -> np.ndarray:
         """``(L,)`` periods since the value a link holds was sent."""
         return self._age.copy()
 
+    def _ordered(self, swarm_major: np.ndarray) -> np.ndarray:
+        return swarm_major if self._order is None else swarm_major[self._order]
+
     def _losses(self) -> np.ndarray:
-        draws = self._draws.next().reshape(-1)
+        draws = self._ordered(self._draws.next().reshape(-1))
         if self.config.burst is None:
             return draws < self.config.loss
         flip = np.where(self._bad, draws < self._to_good, draws < self._to_bad)
@@ -542,15 +552,18 @@ class CommsChannel:
         return self._bad.copy()
 
     def deliver(self, sent: np.ndarray) -> np.ndarray:
-        """Send this period's values ``(d, L)``; returns what every link holds now ``(d, L)``."""
-        self._sent.append(np.array(sent, dtype=np.float64))
+        """Send this period's values ``(d, L)``; returns what every link holds now ``(d, L)``.
+
+        ``sent`` is kept until it arrives: the caller must not write into it afterwards.
+        """
+        self._sent.append(np.asarray(sent, dtype=np.float64))  # the caller hands a new array
         self._age += 1
         if len(self._sent) > self.latency:
             arriving = self._sent.pop(0)
             if self.config.loss:
                 delivered = ~self._losses()
-                self.received[:, delivered] = arriving[:, delivered]
-                self._age[delivered] = self.latency
+                np.copyto(self.received, arriving, where=delivered)
+                np.copyto(self._age, self.latency, where=delivered)
             else:
                 self.received[:] = arriving
                 self._age[:] = self.latency
