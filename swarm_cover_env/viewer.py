@@ -5,10 +5,10 @@ The page holds everything it needs: the viewer (three.js bundled into
 and the flights as JSON. It needs no server and no network, so it opens from ``file://``,
 offline, and can be mailed or attached to a report. It draws the target zone (its outline in
 2D, the hull of the target samples D as a mesh in 3D), the agents coloured by role with a
-legend, the injected faulty agents ringed in black, the agents flagged by online detection
-ringed in amber, departed (crashed) agents in grey, the DNN's mentor-mentee edges (toggled),
-and a time slider with play; 2D missions are seen from above (pan, zoom), 3D missions turn
-around (orbit).
+legend, the faulty agents (the scenario's own and injected) ringed in black, the agents
+flagged by online detection ringed in amber, departed (crashed) agents in grey, the DNN's
+mentor-mentee edges (toggled), and a time slider with play; 2D missions are seen from above
+(pan, zoom), 3D missions turn around (orbit).
 
 Data layout (format ``"swarm-cover-flight"``, version 1): ``{"format", "version", "flights":
 [...]}``; each flight has ``title``, ``dim``, ``n_frames`` F, ``n_agents`` N, ``times`` (F,)
@@ -82,7 +82,8 @@ class Flight:
     detected
         ``(F, N)`` bool, flagged by online detection by that time.
     faulty
-        Injected faulty agents (ground truth), ringed in black.
+        Faulty agents, the scenario's own uncooperative ones and injected ones (ground truth),
+        ringed in black.
     edges
         ``((frame, pairs), ...)``: from record ``frame`` on, the network's ``(E, 2)`` (mentor,
         mentee) pairs; the first entry's frame is 0.

@@ -382,7 +382,7 @@ function main() {
     ui.legend.replaceChildren(
       ...f.roleNames.map((name, r) => legendRow(`#${f.roleColors[r].getHexString()}`, `${name} (${c.roles[r]})`, "dot")),
       legendRow(DEPARTED_COLOR, `departed (${c.departed})`, "dot"),
-      legendRow(FAULTY_COLOR, `faulty, injected (${c.faulty})`, "ring"),
+      legendRow(FAULTY_COLOR, `faulty, ground truth (${c.faulty})`, "ring"),
       legendRow(DETECTED_COLOR, `detected online (${c.detected})`, "ring"),
       legendRow(ZONE_COLOR, f.dim === 2 ? "target zone (dashed: + margin)" : "target zone (hull of D)", "area"),
     );
