@@ -25,19 +25,7 @@ from baselines.harness import record_flight
 from baselines.policies import make_policy
 from swarm_cover_env.config import EnvConfig
 from swarm_cover_env.core.mission import run_missions
-from swarm_cover_env.viewer import Flight, write_html
-
-ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from swarm_cover_env.viewer import HEADLESS_CHROMIUM_ARGS, Flight, write_html
 
 
 def _cases(folder: Path) -> dict[str, tuple[Path, float]]:
@@ -71,7 +59,9 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as folder, sync_playwright() as driver:
         cases = _cases(Path(folder))
-        browser = driver.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
+        browser = driver.chromium.launch(
+            executable_path="/usr/bin/chromium", args=list(HEADLESS_CHROMIUM_ARGS)
+        )
         for name, (path, write_s) in cases.items():
             opened = []
             for _ in range(args.rounds):

@@ -43,6 +43,7 @@ if TYPE_CHECKING:
 __all__ = [
     "FLIGHT_FORMAT",
     "FLIGHT_VERSION",
+    "HEADLESS_CHROMIUM_ARGS",
     "Flight",
     "FlightRecorder",
     "flight_payload",
@@ -52,6 +53,19 @@ __all__ = [
 FLIGHT_FORMAT = "swarm-cover-flight"
 FLIGHT_VERSION = 1
 _DEFAULT_MAX_FRAMES = 300
+# Flags that open the page in headless Chromium with no GPU and no network (CI, screenshots):
+# WebGL on SwiftShader, and none of the background connections a closed network refuses.
+HEADLESS_CHROMIUM_ARGS = (
+    "--headless=new",
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
 
 
 def _int_array(value: Any, name: str, ndim: int) -> np.ndarray:

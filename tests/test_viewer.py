@@ -25,21 +25,10 @@ from baselines.policies import make_policy
 from swarm_cover_env.config import EnvConfig
 from swarm_cover_env.core.mission import run_missions
 from swarm_cover_env.core.roles import ROLE_NAMES, Role
-from swarm_cover_env.viewer import FLIGHT_FORMAT, Flight, write_html
+from swarm_cover_env.viewer import FLIGHT_FORMAT, HEADLESS_CHROMIUM_ARGS, Flight, write_html
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--use-angle=swiftshader",  # WebGL on the CPU: the CI machine has no GPU
-    "--enable-unsafe-swiftshader",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",  # the machine's closed network refuses them
-    "--disable-component-update",
-    "--disable-sync",
-]
 MAX_BYTES = 5_000_000
 
 
@@ -230,7 +219,9 @@ def browser():
     except ImportError:
         _missing("playwright (pip install playwright)")
     with sync_playwright() as driver:
-        chromium = driver.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        chromium = driver.chromium.launch(
+            executable_path=str(CHROMIUM), args=list(HEADLESS_CHROMIUM_ARGS)
+        )
         yield chromium
         chromium.close()
 

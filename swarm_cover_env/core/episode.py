@@ -433,8 +433,7 @@ class Episode:
         )
         wind = self.config.world.wind
         if wind is not None:
-            sigmas = [f.sigma for f in wind.filters(sim.period)]
-            margin += wind_margin(sim.gains, wind.drag, wind.speed, np.array(sigmas))
+            margin += wind_margin(sim.gains, wind.drag, wind.speed, wind.sigmas)
         self.detector = ResidualDetector(
             chain, sim.gains, sim.period, held=sim.reference == "hold", margin=margin
         )

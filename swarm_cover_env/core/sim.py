@@ -394,6 +394,7 @@ class Simulator:
         self._stale = np.zeros(n_total, dtype=bool)  # agents whose broadcast is frozen
         self._broadcast = np.zeros((3, n_total))
         self._seen = np.empty((3, n_total))
+        self._shifted = np.empty((3, n_total))  # desired + measurement/observer shift
         self._any_override = False  # cached mask.any(): checked at every RK stage
         self._env_index = np.repeat(np.arange(self.n_envs), self.n_agents)
         self._safety = (
@@ -747,7 +748,7 @@ class Simulator:
         desired = held if held is not None else self._reference_now(x, t, stage=True)
         if self._desired_shift is not None:
             # measured, not true, position and velocity in the tracking law (core/world.py)
-            desired = desired + self._desired_shift
+            desired = np.add(desired, self._desired_shift, out=self._shifted)
         _, bad, saturated, _ = closed_loop_rates(
             x, desired, self._gains, self._params, singular=self.config.singular, out=out
         )

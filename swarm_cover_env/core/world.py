@@ -213,13 +213,17 @@ class WindConfig:
         """The V of T = L / V (m/s)."""
         return self.airspeed if self.airspeed is not None else max(1.0, self.speed)
 
+    @property
+    def sigmas(self) -> np.ndarray:
+        """``(3,)`` gust intensities (m/s) along, across and vertical."""
+        return self.gust * mil_low_altitude_scales(self.altitude)[1]
+
     def filters(self, dt: float) -> tuple[DrydenFilter, DrydenFilter, DrydenFilter]:
         """The three Dryden filters (along, across, vertical) sampled every ``dt`` s."""
-        lengths, ratios = mil_low_altitude_scales(self.altitude)
-        v = self.taylor_speed
+        lengths = mil_low_altitude_scales(self.altitude)[0]
+        sigmas, v = self.sigmas, self.taylor_speed
         return tuple(  # type: ignore[return-value]
-            DrydenFilter(self.gust * ratios[k], lengths[k], v, 1 if k == 0 else 2, dt)
-            for k in range(3)
+            DrydenFilter(sigmas[k], lengths[k], v, 1 if k == 0 else 2, dt) for k in range(3)
         )
 
 
