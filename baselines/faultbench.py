@@ -2,7 +2,9 @@
 
 A *grid* (TOML, see ``baselines/grids/faults-quick.toml``; shipped grids load by name) names
 scenarios, policies, fault modes, numbers (or fractions) of faulty agents, onsets, awarenesses
-(``known``, ``unknown``, ``detected``) and seeds. :func:`expand` turns it into one
+(``known``, ``unknown``, ``detected``), seeds and optionally named worlds (``[worlds.NAME]``
+tables of :func:`~swarm_cover_env.core.world.world_from_settings` settings, so that "10 % drift
+faults under 0.1 m noise and 20 % loss" is one cell). :func:`expand` turns it into one
 :class:`Task` per episode:
 
 * every policy meets the same formation and the same faulty agents for a given
@@ -75,7 +77,7 @@ __all__ = [
     "write_summary",
 ]
 
-PROTOCOL = 3  # bump when a row's meaning changes; part of the results file's experiment
+PROTOCOL = 4  # bump when a row's meaning changes; part of the results file's experiment
 ENGINES = ("local", "ray")
 # Distance from a scored agent's start to the nearest faulty agent's, in formation spacings
 # (median nearest-neighbour distance): bin edges of the locality plot.
@@ -92,9 +94,12 @@ GRID_KEYS = {
     "seeds": "seeds: a list of ints or a range text such as '100-119'",
     "speed": "speed scale of drift, random-walk and adversarial faults in m/s (number)",
     "env": "EnvConfig fields for every episode (table)",
+    "worlds": "named worlds, an axis of the grid: [worlds.NAME] tables of world settings "
+    "such as 'sensing.position_noise' = 0.1 (default: one world, 'default', the [env] one)",
     "trust_models": "load model files with their frameworks' own loaders, which run code "
     "from them (bool, default false)",
 }
+DEFAULT_WORLD = "default"  # a grid without [worlds]: the [env] table's world
 MAX_EPISODES = 1_000_000  # episodes one grid may hold: its tasks are expanded in memory
 _REQUIRED = ("scenarios", "policies", "modes", "faulty", "onsets", "awareness", "seeds")
 
@@ -119,6 +124,9 @@ class Grid:
     env: dict[str, Any] = dataclasses.field(default_factory=dict)
     description: str = ""
     trust_models: bool = False
+    worlds: dict[str, dict[str, Any]] = dataclasses.field(
+        default_factory=lambda: {DEFAULT_WORLD: {}}
+    )
 
 
 @dataclass(frozen=True)
@@ -126,7 +134,8 @@ class Task:
     """One episode of the grid: the row key, and everything it needs to run.
 
     ``mode`` is ``"none"`` (and ``onset`` 0) for the fault-free cell; ``faulty`` is a count
-    (int) or a fraction (float) of the eligible agents.
+    (int) or a fraction (float) of the eligible agents; ``world`` names the grid's world, whose
+    settings are in ``env`` (as its ``world`` field).
     """
 
     scenario: str
@@ -138,6 +147,7 @@ class Task:
     seed: int
     speed: float
     env: tuple[tuple[str, Any], ...]
+    world: str = DEFAULT_WORLD
 
     @property
     def fault(self) -> str | None:
@@ -150,6 +160,7 @@ class Task:
         """The row key columns."""
         return {
             "scenario": self.scenario,
+            "world": self.world,
             "policy": self.policy,
             "mode": self.mode,
             "faulty": self.faulty,
@@ -164,7 +175,7 @@ def _amount_text(amount: int | float) -> str:
     return repr(float(amount)) if isinstance(amount, float) else str(amount)
 
 
-KEY_FIELDS = ("scenario", "policy", "mode", "faulty", "onset", "awareness", "seed")
+KEY_FIELDS = ("scenario", "world", "policy", "mode", "faulty", "onset", "awareness", "seed")
 METRIC_FIELDS = tuple(METRICS)  # the harness's metrics, in its order
 # "detections": JSON [[agent, time s, [observers]], ...], who was flagged, when, by whom.
 ROW_FIELDS = [
@@ -277,12 +288,13 @@ def load_grid(path: str | Path) -> Grid:
             f"{late[0]:g} s is not within the mission (0 to {mission_time:g} s): "
             "the fault would never fire",
         )
+    worlds = _worlds(path, data.get("worlds"), env)
     trust = data.get("trust_models", False)
     if not isinstance(trust, bool):
         raise _fail(path, "trust_models", f"must be true or false, got {trust!r}")
     cells = sum(1 for a in faulty if a != 0) * len(modes) * len(onsets) * len(awareness)
     cells += len(awareness) if any(a == 0 for a in faulty) else 0
-    episodes = len(scenarios) * len(policies) * cells * len(seeds)
+    episodes = len(scenarios) * len(worlds) * len(policies) * cells * len(seeds)
     if episodes > MAX_EPISODES:
         raise _fail(
             path, "seeds", f"the grid holds {episodes:,} episodes, more than {MAX_EPISODES:,}"
@@ -300,7 +312,30 @@ def load_grid(path: str | Path) -> Grid:
         speed=float(speed),
         env=dict(env),
         trust_models=trust,
+        worlds=worlds,
     )
+
+
+def _worlds(path: Path, raw: Any, env: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The grid's ``[worlds]`` axis, each world checked whole (one line naming it)."""
+    from swarm_cover_env.core.world import world_from_settings
+
+    if raw is None:
+        return {DEFAULT_WORLD: {}}
+    if "world" in env:
+        raise _fail(path, "worlds", "give the world in [worlds] or in [env.world], not both")
+    if not isinstance(raw, dict) or not raw:
+        raise _fail(path, "worlds", f"must be a non-empty table ({GRID_KEYS['worlds']})")
+    for name, settings in raw.items():
+        if not isinstance(settings, dict):
+            raise _fail(path, f"worlds.{name}", f"must be a table, got {settings!r}")
+        if not name or any(c in name for c in ",\n\r"):
+            raise _fail(path, f"worlds.{name}", "a world name must be non-empty, without commas")
+        try:
+            world_from_settings(settings)
+        except (TypeError, ValueError) as exc:
+            raise _fail(path, f"worlds.{name}", str(exc)) from None
+    return {str(name): dict(settings) for name, settings in raw.items()}
 
 
 def _check_policy_name(path: Path, policy: str) -> None:
@@ -398,9 +433,12 @@ def _thaw(value: Any) -> Any:
     return value
 
 
-def _frozen_env(grid: Grid) -> tuple[tuple[str, Any], ...]:
-    """The grid's ``[env]`` settings, hashable (tasks and worlds are keyed by them)."""
-    return tuple(sorted((k, _freeze(v)) for k, v in grid.env.items()))
+def _frozen_env(grid: Grid, world: str = DEFAULT_WORLD) -> tuple[tuple[str, Any], ...]:
+    """The grid's ``[env]`` settings with ``world``'s, hashable (tasks are keyed by them)."""
+    env = dict(grid.env)
+    if grid.worlds.get(world):
+        env["world"] = grid.worlds[world]
+    return tuple(sorted((k, _freeze(v)) for k, v in env.items()))
 
 
 def expand(grid: Grid) -> list[Task]:
@@ -408,9 +446,9 @@ def expand(grid: Grid) -> list[Task]:
 
     Order: scenario, fault cell, policy, seed; the rows do not depend on it.
     """
-    env = _frozen_env(grid)
     tasks: list[Task] = []
-    for scenario in grid.scenarios:
+    for scenario, world in ((s, w) for s in grid.scenarios for w in grid.worlds):
+        env = _frozen_env(grid, world)
         own = _has_own_uncooperative(scenario)
         cells: list[tuple[str, int | float, float, str]] = []
         if any(a == 0 for a in grid.faulty):
@@ -427,7 +465,18 @@ def expand(grid: Grid) -> list[Task]:
             for policy in grid.policies:
                 for seed in grid.seeds:
                     tasks.append(
-                        Task(scenario, policy, mode, amount, onset, aware, seed, grid.speed, env)
+                        Task(
+                            scenario,
+                            policy,
+                            mode,
+                            amount,
+                            onset,
+                            aware,
+                            seed,
+                            grid.speed,
+                            env,
+                            world,
+                        )
                     )
     return tasks
 
@@ -567,8 +616,13 @@ def run_chunk(tasks: Sequence[Task], factory: PolicyFactory | None = None) -> li
 
 # Running the grid --------------------------------------------------------------------------
 def experiment_of(grid: Grid) -> dict[str, Any]:
-    """What every row of a grid's results file shares: protocol, speed and env settings."""
-    return {"protocol": PROTOCOL, "speed": grid.speed, "env": dict(sorted(grid.env.items()))}
+    """What every row of a grid's results file shares: protocol, speed, env settings, worlds."""
+    return {
+        "protocol": PROTOCOL,
+        "speed": grid.speed,
+        "env": dict(sorted(grid.env.items())),
+        "worlds": {name: grid.worlds[name] for name in sorted(grid.worlds)},
+    }
 
 
 def _results(grid: Grid, out: Path) -> ResultsFile:
@@ -821,7 +875,7 @@ def estimate(
     out: dict[str, Any] = {
         "episodes": len(tasks),
         "cells": len(
-            {(t.scenario, t.mode, t.faulty, t.onset, t.awareness, t.policy) for t in tasks}
+            {(t.scenario, t.world, t.mode, t.faulty, t.onset, t.awareness, t.policy) for t in tasks}
         ),
     }
     if not probe:
@@ -829,8 +883,9 @@ def estimate(
     seconds: dict[str, float] = {}
     for scenario in grid.scenarios:
         for policy in grid.policies:
+            world = next(iter(grid.worlds))
             task = Task(scenario, policy, "none", 0, 0.0, "known", grid.seeds[0], grid.speed,
-                        _frozen_env(grid))  # fmt: skip
+                        _frozen_env(grid, world), world)  # fmt: skip
             _world(task, policy_factory)  # build outside the timing, as a worker does once
             start = time.perf_counter()
             run_task(task, policy_factory)
@@ -841,11 +896,11 @@ def estimate(
 
 
 # Tables and pictures -----------------------------------------------------------------------
-CELL_FIELDS = ("scenario", "mode", "faulty", "onset", "awareness", "policy")
+CELL_FIELDS = ("scenario", "world", "mode", "faulty", "onset", "awareness", "policy")
 
 
 def summarize_grid(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One summary row per cell (scenario, mode, faulty, onset, awareness, policy).
+    """One summary row per cell (scenario, world, mode, faulty, onset, awareness, policy).
 
     Each has ``n`` (seeds), mean and 95 % t-interval half-width (``*_ci``) of rate, coverage,
     time_to_90, w2, min_separation and collisions, mean ``n_faulty``, and detection ``precision``
@@ -884,7 +939,7 @@ def recovery(summary: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     for s in summary:
         if s["mode"] == "none":
             continue
-        key = (s["scenario"], s["mode"], s["faulty"], s["onset"], s["policy"])
+        key = (s["scenario"], s["world"], s["mode"], s["faulty"], s["onset"], s["policy"])
         by.setdefault(key, {})[s["awareness"]] = s["rate"]
     out = []
     for key, rates in by.items():
@@ -894,7 +949,11 @@ def recovery(summary: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         share = (rates["detected"] - rates["unknown"]) / gap if gap >= 0.005 else float("nan")
         out.append(
             {
-                **dict(zip(("scenario", "mode", "faulty", "onset", "policy"), key, strict=True)),
+                **dict(
+                    zip(
+                        ("scenario", "world", "mode", "faulty", "onset", "policy"), key, strict=True
+                    )
+                ),
                 "known": rates["known"],
                 "unknown": rates["unknown"],
                 "detected": rates["detected"],
@@ -929,13 +988,14 @@ def write_summary(rows: Sequence[dict[str, Any]], out: str | Path) -> dict[str, 
     csv_path = out / "summary.csv"
     write_atomic(csv_path, buffer.getvalue())
     lines = [
-        "| scenario | mode | faulty | onset | awareness | policy | n | rate | H_T/H_0 | "
+        "| scenario | world | mode | faulty | onset | awareness | policy | n | rate | H_T/H_0 | "
         "t90 [s] | pairs < 1 m | precision | recall | delay [s] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in summary:
         lines.append(
-            f"| {s['scenario']} | {s['mode']} | {_fmt(s['faulty'])} | {_fmt(s['onset'])} | "
+            f"| {s['scenario']} | {s['world']} | {s['mode']} | {_fmt(s['faulty'])} | "
+            f"{_fmt(s['onset'])} | "
             f"{s['awareness']} | {s['policy']} | {s['n']} | "
             f"{s['rate']:.3f} ± {s['rate_ci']:.3f} | {_fmt(s['coverage'])} | "
             f"{_fmt(s['time_to_90'])} | {_fmt(s['collisions'])} | {_fmt(s['precision'])} | "
@@ -947,19 +1007,27 @@ def write_summary(rows: Sequence[dict[str, Any]], out: str | Path) -> dict[str, 
             "",
             "Gap recovered by online detection: (detected − unknown) / (known − unknown).",
             "",
-            "| scenario | mode | faulty | onset | policy | known | unknown | detected "
+            "| scenario | world | mode | faulty | onset | policy | known | unknown | detected "
             "| recovered |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for g in gaps:
             lines.append(
-                f"| {g['scenario']} | {g['mode']} | {_fmt(g['faulty'])} | {_fmt(g['onset'])} | "
+                f"| {g['scenario']} | {g['world']} | {g['mode']} | {_fmt(g['faulty'])} | "
+                f"{_fmt(g['onset'])} | "
                 f"{g['policy']} | {g['known']:.3f} | {g['unknown']:.3f} | {g['detected']:.3f} | "
                 f"{_fmt(g['recovered'], 2)} |"
             )
     md_path = out / "summary.md"
     write_atomic(md_path, "\n".join(lines) + "\n")
     return {"csv": csv_path, "markdown": md_path}
+
+
+def _by_world(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows whose policy names the world too when there are several (one line per pair)."""
+    if len({r["world"] for r in rows}) < 2:
+        return list(rows)
+    return [{**r, "policy": f"{r['policy']} @ {r['world']}"} for r in rows]
 
 
 def _label(policy: str, awareness: str) -> str:
@@ -976,7 +1044,7 @@ def plot_resilience(rows: Sequence[dict[str, Any]], path: str | Path, scenario: 
     from swarm_cover_env.render import _pyplot
 
     plt = _pyplot()
-    summary = [s for s in summarize_grid(rows) if s["scenario"] == scenario]
+    summary = _by_world([s for s in summarize_grid(rows) if s["scenario"] == scenario])
     modes = sorted({s["mode"] for s in summary} - {"none"}, key=FAULT_MODES.index)
     metrics = (("rate", "convergence rate"), ("coverage", "H_T / H_0"), ("time_to_90", "t90 [s]"))
     fig, axes = plt.subplots(
@@ -1042,7 +1110,7 @@ def plot_locality(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
 
     plt = _pyplot()
     pooled: dict[tuple[str, str], np.ndarray] = {}
-    for row in rows:
+    for row in _by_world(rows):
         if row["mode"] == "none":
             continue
         counts = json.loads(row["locality"])

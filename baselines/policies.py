@@ -250,8 +250,8 @@ class DNNCentroidPolicy(_DesiredPolicy):
         return self.nets[b]  # type: ignore[return-value]
 
     def desired(self) -> np.ndarray:
-        """Σ_j w_ij(t) r_j from the actual positions with the centroid-rule weights."""
-        pos, t = self.batch.positions(), self.batch.time
+        """Σ_j w_ij(t) r_j from the measured positions with the centroid-rule weights."""
+        pos, t = self.batch.measured_positions(), self.batch.time
         return np.stack(  # one network per swarm (not per agent)
             [self._network(b).reference(pos[b], t) for b in range(self.batch.n_envs)]
         )
@@ -394,7 +394,7 @@ class AssignmentPolicy(_DesiredPolicy):
     def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
         """Cluster, assign and store the paths (one assignment per swarm)."""
         super().reset_batch(batch, seeds)
-        start = batch.positions()
+        start = batch.measured_positions()
         self.start = start
         self.goal = start.copy()
         controlled = batch.controlled
@@ -434,7 +434,7 @@ class HoverPolicy(_DesiredPolicy):
     def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
         """Remember the initial positions."""
         super().reset_batch(batch, seeds)
-        self.start = batch.positions()
+        self.start = batch.measured_positions()
 
     def desired(self) -> np.ndarray:
         """The initial positions."""

@@ -252,10 +252,14 @@ class SwarmBatch:
         """``(B, N, n)`` copy of the actual positions (m), planar missions x-y only."""
         return self.running().sim.positions[..., : self.dim].copy()
 
+    def measured_positions(self) -> np.ndarray:
+        """``(B, N, n)`` positions as the agents measure them (m); :meth:`positions` when exact."""
+        return self.running().sim.measured_state()[..., : self.dim].copy()
+
     def reference_actions(self) -> np.ndarray:
         """``(B, N, n)`` float32 actions reproducing the DNN reference (clipped to [-1, 1])."""
         ref = self.reference()[..., : self.dim]
-        return self.action_map.actions(ref, self.positions(), ref)
+        return self.action_map.actions(ref, self.measured_positions(), ref)
 
     def action_for_desired(self, desired: np.ndarray) -> np.ndarray:
         """``(B, N, n)`` float32 actions that command ``desired (B, N, n)`` positions.
@@ -270,7 +274,8 @@ class SwarmBatch:
         if want.shape != shape or not np.all(np.isfinite(want)):
             raise ValueError(f"desired must be a finite {shape} array, got shape {want.shape}")
         ref = self.reference()[..., : self.dim]
-        return self.action_map.actions(want, self.positions(), ref)
+        # relative to the measured position, as step() reads the action back
+        return self.action_map.actions(want, self.measured_positions(), ref)
 
     def fault_codes(self) -> np.ndarray:
         """``(B, N)`` int64 active fault mode (index in ``FAULT_MODES``), NO_FAULT for none."""
@@ -305,7 +310,9 @@ class SwarmBatch:
         self.last_actions = actions
         reference = self.reference()
         desired = reference.copy()
-        commanded = self.action_map.desired(actions, self.positions(), reference[..., : self.dim])
+        # an action is relative to where the agent believes it is (the measured position)
+        measured = self.measured_positions()
+        commanded = self.action_map.desired(actions, measured, reference[..., : self.dim])
         desired[..., : self.dim] = np.where(ctrl[..., None], commanded, reference[..., : self.dim])
         episode.step(desired)
         self.step_count += 1
@@ -324,7 +331,7 @@ class SwarmBatch:
         sim = self.running().sim
         return self.observer.observe(
             self.frame,
-            sim.state,
+            sim.measured_state(),  # what the agents know: measured, not true, motion
             sim.config.params,
             self.mentors(),
             self.roles,
@@ -363,8 +370,14 @@ class SwarmBatch:
 
 
 def batch_infos(batch: SwarmBatch) -> dict[str, np.ndarray]:
-    """Per-agent info arrays ``(B, N, ...)`` now: masks, roles, faults, flags, DNN actions."""
+    """Per-agent info arrays ``(B, N, ...)`` now: masks, roles, faults, flags, DNN actions.
+
+    Also the world's: ``broadcast_age`` ``(B, N, n+1)`` control periods since each held
+    mentor broadcast was sent (zeros on the ideal channel) and ``saturated_steps`` ``(B, N)``
+    RK stages so far in which the actuator limits clipped an agent's inputs.
+    """
     roles = batch.roles
+    sim = batch.running().sim
     return {
         "controlled": (roles == Role.COOPERATIVE) & batch.alive,
         "alive": batch.alive.copy(),
@@ -372,6 +385,8 @@ def batch_infos(batch: SwarmBatch) -> dict[str, np.ndarray]:
         "fault": batch.fault_codes(),
         "detected": batch.detected(),
         "reference_action": batch.reference_actions(),
+        "broadcast_age": sim.broadcast_age(),
+        "saturated_steps": sim.saturated_steps.copy(),
     }
 
 

@@ -696,7 +696,7 @@ WORLD_FLAGS = {
 def _add_world_options(parser: argparse.ArgumentParser) -> None:
     """The world models' flags (off by default: the ideal world)."""
     from agents.settings import field_defaults, field_help
-    from swarm_cover_env.core.world import WORLD_FIELDS
+    from swarm_cover_env.core.world import GUST_FIELDS, WORLD_FIELDS
 
     group = parser.add_argument_group("the world (wind, sensing, broadcasts; all off by default)")
     for flag, setting in WORLD_FLAGS.items():
@@ -712,6 +712,12 @@ def _add_world_options(parser: argparse.ArgumentParser) -> None:
             help=f"{field_help(cls)[name]}{shown}",
         )
     group.add_argument(
+        "--gust-field",
+        choices=GUST_FIELDS,
+        default=None,
+        help=f"{field_help(WORLD_FIELDS['wind'])['field']} (default frozen once wind is on)",
+    )
+    group.add_argument(
         "--disturbance-observer",
         type=_nonneg_float,
         default=0.0,
@@ -726,6 +732,9 @@ def _world_of(args: argparse.Namespace) -> Any:
     from swarm_cover_env.core.world import world_from_settings
 
     settings = {s: getattr(args, f[2:].replace("-", "_")) for f, s in WORLD_FLAGS.items()}
+    if any(v is not None for k, v in settings.items() if k.startswith("wind.")):
+        # the field alone does not turn the wind (and its drag) on
+        settings["wind.field"] = getattr(args, "gust_field", None)
     try:
         return world_from_settings(settings)
     except (TypeError, ValueError) as exc:

@@ -111,7 +111,16 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
     ``reference_action``    float32    ``(n,)`` the action that reproduces the DNN transport
     ``fault``               int64      active fault mode, ``env.fault_names[code]``; -1 for none
     ``detected``            bool       flagged by its mentees' online detection (``detect``)
+    ``broadcast_age``       int64      ``(n+1,)`` control periods since each mentor broadcast it
+                                       holds was sent (``EnvConfig.world``'s channel; zeros when
+                                       ideal or without a mentor)
+    ``saturated_steps``     int64      RK stages so far in which the actuator limits clipped its
+                                       inputs (``world.actuators``; 0 without limits)
     ======================  =========  ==========================================================
+
+    With ``EnvConfig.world``'s sensing model on, observations, actions and the scripted
+    baselines use the measured, not the true, positions and velocities (white noise plus a
+    random-walk bias); rewards and metrics use the truth.
 
     ## Starting State
     Agents hover at the scenario's formation (a new formation per reset seed when
@@ -490,6 +499,8 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         ref = batch.reference_actions()[0]
         fault_code = batch.fault_codes()[0]
         detected = batch.detected()[0]
+        sim = batch.running().sim
+        age, saturated = sim.broadcast_age()[0], sim.saturated_steps[0]
         return {
             name: {
                 "role": np.int64(roles[i]),
@@ -498,6 +509,8 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
                 "reference_action": ref[i],
                 "fault": fault_code[i],
                 "detected": detected[i],
+                "broadcast_age": age[i],
+                "saturated_steps": np.int64(saturated[i]),
             }
             for i, name in enumerate(self.possible_agents)
         }

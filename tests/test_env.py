@@ -472,6 +472,7 @@ def test_infos_are_numeric_with_stable_keys_and_shapes():
     env = SwarmCoverEnv(scenario="small", faults=("freeze:2@0.5:detected",))
     _, infos = env.reset(seed=4)
     keys = {"role", "controlled", "action_overridden", "reference_action", "fault", "detected"}
+    keys |= {"broadcast_age", "saturated_steps"}
     seen_fault = False
     for _ in range(30):
         for name, info in infos.items():
@@ -482,6 +483,8 @@ def test_infos_are_numeric_with_stable_keys_and_shapes():
             assert isinstance(info["detected"], np.bool_)
             assert info["reference_action"].shape == (env.dim,)
             assert info["reference_action"].dtype == np.float32
+            assert info["broadcast_age"].shape == (env.dim + 1,)
+            assert not info["broadcast_age"].any() and info["saturated_steps"] == 0  # ideal
             if info["fault"] >= 0:
                 seen_fault = True
                 assert env.fault_names[info["fault"]] == "freeze"

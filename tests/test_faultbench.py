@@ -367,3 +367,73 @@ def test_a_grid_flies_in_the_world_its_env_table_names(tmp_path):
     assert config.world.sensing.position_noise == 0.1 and config.world.comms.loss == 0.2
     row = faultbench.run_task(task)
     assert row["true_flags"] >= 1 and row["false_flags"] == 0
+
+
+WORLDS = """
+name = "worlds"
+scenarios = ["small"]
+policies = ["dnn"]
+modes = ["drift"]
+faulty = [0, 0.1]
+onsets = [1.0]
+awareness = ["detected"]
+seeds = "905-906"
+[env]
+mission_time = 6.0
+[worlds.ideal]
+[worlds.noisy-lossy]
+"sensing.position_noise" = 0.1
+comms = { loss = 0.2, latency = 0.2 }
+"""
+
+
+def test_worlds_are_an_axis_of_the_grid_and_of_its_summary(tmp_path, capsys):
+    """'10 % drift under 0.1 m noise and 20 % loss' is one cell, beside the ideal world's."""
+    grid = faultbench.load_grid(_grid(tmp_path, WORLDS))
+    assert list(grid.worlds) == ["ideal", "noisy-lossy"]
+    tasks = faultbench.expand(grid)
+    assert len(tasks) == 2 * 2 * 2  # worlds × (fault-free, drift) × seeds
+    by_world = {w: [t for t in tasks if t.world == w] for w in grid.worlds}
+    # the same formations and faulty agents in both worlds; only the world differs
+    assert [t.key() | {"world": ""} for t in by_world["ideal"]] == [
+        t.key() | {"world": ""} for t in by_world["noisy-lossy"]
+    ]
+    noisy = faultbench._world(by_world["noisy-lossy"][0], None)[0].world
+    assert noisy.sensing.position_noise == 0.1 and noisy.comms.loss == 0.2
+    assert faultbench._world(by_world["ideal"][0], None)[0].world.ideal
+    out = tmp_path / "out"
+    assert main(["bench", "faults", "--grid", str(tmp_path / "grid.toml"), "--out", str(out),
+                 "--workers", "1"]) == 0  # fmt: skip
+    capsys.readouterr()
+    rows = _rows(out)
+    assert {k[1] for k in rows} == {"ideal", "noisy-lossy"}
+    summary = {(s["world"], s["mode"]): s for s in faultbench.summarize_grid(list(rows.values()))}
+    assert set(summary) == {(w, m) for w in grid.worlds for m in ("none", "drift")}
+    cell = summary[("noisy-lossy", "drift")]
+    assert cell["precision"] == 1.0 and cell["recall"] == 1.0  # the detector under noise
+    text = (out / "summary.md").read_text()
+    assert "| small | noisy-lossy | drift |" in text
+    # a rerun of the same grid with another world is another experiment
+    other = WORLDS.replace('position_noise" = 0.1', 'position_noise" = 0.2')
+    with pytest.raises(ValueError, match="experiment"):
+        faultbench.run_grid(faultbench.load_grid(_grid(tmp_path, other, "o.toml")), out,
+                            workers=1, resume=True)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "old,new,message",
+    [
+        ('"sensing.position_noise"', '"sensing.position_nois"', "unknown world setting"),
+        ('"sensing.position_noise" = 0.1', '"sensing.position_noise" = -1', "must be finite"),
+        (
+            "mission_time = 6.0",
+            "mission_time = 6.0\nworld = { comms = { loss = 0.1 } }",
+            "not both",
+        ),
+        ("[worlds.ideal]", "[worlds.ideal]\nwind = 3", "unknown world setting 'wind'"),
+    ],
+)
+def test_bad_worlds_are_named(tmp_path, old, new, message):
+    with pytest.raises(faultbench.GridError, match=message) as info:
+        faultbench.load_grid(_grid(tmp_path, WORLDS.replace(old, new)))
+    assert "\n" not in str(info.value) and "worlds" in str(info.value)

@@ -8,9 +8,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.distance import pdist
 
+from swarm_cover_env.core.episode import EpisodeConfig
 from swarm_cover_env.core.formations import polygon_formation
 from swarm_cover_env.core.registry import available_scenarios, make_scenario
 from swarm_cover_env.core.scenario_files import load_scenario_file
+from swarm_cover_env.core.world import world_from_settings
 from swarm_cover_env.core.zones import (
     Ball,
     Box,
@@ -176,9 +178,76 @@ def test_shipped_scenario_files_load_and_fly(tmp_path, capsys):
         scen = load_scenario_file(path, seed=0)
         dims[stem] = scen.dim
         out = tmp_path / f"{stem}.json"
-        assert main(["run", str(path), "--duration", "20", "--json", str(out)]) == 0
+        # the windy file's wind needs the disturbance observer (the file says so)
+        observer = ["--disturbance-observer", "1"] if not scen.world.ideal else []
+        assert main(["run", str(path), "--duration", "20", "--json", str(out), *observer]) == 0
         data = json.loads(out.read_text())
         assert data["scenario"] == stem and 0.5 <= data["distribution"]["mean"] <= 1.0
     capsys.readouterr()
     assert dims["ball-3d"] == 3 and dims["irregular-offcentre"] == 2
     assert len(load_scenario_file(files["hexagon-uncooperative"]).uncooperative) == 3
+
+
+def test_world_table_is_the_scenarios_world_and_flags_replace_it(tmp_path, capsys):
+    import json
+
+    from swarm_cover_env.cli import main
+    from swarm_cover_env.core.episode import Episode
+    from swarm_cover_env.core.scenario_files import example_files
+    from swarm_cover_env.core.world import CommsConfig, SensingConfig, WindConfig
+
+    path = example_files()["hexagon-windy"]
+    scen = load_scenario_file(path, seed=0)
+    assert scen.world.wind == WindConfig(speed=5.0, direction=0.0, gust=1.0)
+    assert scen.world.sensing == SensingConfig(position_noise=0.1)
+    assert scen.world.comms == CommsConfig(latency=0.2, loss=0.2)
+    assert scen.world.actuators is None
+    # the episode flies it in the file's world; a configured world replaces it whole
+    assert Episode(scen).config.world == scen.world
+    calm = EpisodeConfig(world=world_from_settings({"sensing.position_noise": 0.05}))
+    assert Episode(scen, calm).config.world == calm.world
+    rates = {}
+    for label, flags in {
+        "file": [],
+        "observer": ["--disturbance-observer", "1"],
+        "calmer": ["--gps-noise", "0.05"],  # a world of flags replaces the file's whole
+    }.items():
+        out = tmp_path / f"{label}.json"
+        argv = ["run", str(path), "--seeds", "0-1", "--duration", "25", "--json", str(out)]
+        assert main([*argv, *flags]) == 0
+        rates[label] = json.loads(out.read_text())["distribution"]["mean"]
+    capsys.readouterr()
+    # the wind pushes agents past the small zone's margin; the observer takes the push out
+    assert rates["file"] < 0.8 and rates["observer"] == 1.0 and rates["calmer"] == 1.0
+
+
+def test_world_table_errors_name_the_key(tmp_path):
+    base = TOML + "\n[world.wind]\nspeed = 5.0\n"
+    cases = [
+        (base.replace("speed = 5.0", "sped = 5.0"), "unknown world setting 'wind.sped'"),
+        (base.replace("speed = 5.0", 'speed = "x"'), "'world.wind.speed' must be a number"),
+        (base.replace("speed = 5.0", "speed = -1.0"), r"WindConfig.speed must be finite"),
+        (base.replace("[world.wind]\nspeed = 5.0", "[world]\nwind = 3"), "must be a table"),
+        (base.replace("[world.wind]", "[world.rain]"), "unknown key"),
+        (base.replace("speed = 5.0", "speed = true"), "must be a number"),
+    ]
+    for k, (text, message) in enumerate(cases):
+        path = tmp_path / f"bad{k}.toml"
+        path.write_text(text)
+        with pytest.raises(ValueError, match=message) as info:
+            load_scenario_file(path)
+        assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_scenarios_of_one_episode_share_one_world():
+    import dataclasses
+
+    from swarm_cover_env.core.episode import Episode
+    from swarm_cover_env.core.registry import make_scenario
+
+    scen = make_scenario("small", seed=0)
+    windy = dataclasses.replace(scen, world=world_from_settings({"wind.speed": 3.0}))
+    with pytest.raises(ValueError, match=r"scenarios\[1\] carries another world"):
+        Episode([scen, windy])
+    with pytest.raises(TypeError, match="world must be a WorldConfig"):
+        dataclasses.replace(scen, world={"wind.speed": 3.0})

@@ -327,3 +327,97 @@ def test_the_disturbance_observer_removes_the_steady_wind_error_and_changes_noth
     np.testing.assert_allclose(still.positions, ideal.positions, atol=1e-9)
     with pytest.raises(ValueError, match="shorter than the control period"):
         SimConfig(dt=0.05, control_period=0.1, disturbance_observer=0.05)
+
+
+def test_agents_observe_and_act_on_measured_positions_and_infos_carry_the_world():
+    from swarm_cover_env.core.world import ActuatorConfig
+    from swarm_cover_env.env import SwarmCoverEnv
+
+    noisy = WorldConfig(
+        sensing=SensingConfig(position_noise=0.5),
+        comms=CommsConfig(latency=0.2, loss=0.5),
+        actuators=ActuatorConfig(thrust_max=1.05, max_tilt=3.0),
+    )
+    env = SwarmCoverEnv(scenario="small", mission_time=3.0, world=noisy)
+    exact = SwarmCoverEnv(scenario="small", mission_time=3.0)
+    _, infos = env.reset(seed=2)
+    exact.reset(seed=2)
+    batch, sim = env._batch, env._batch.running().sim
+    error = sim.measurement_error()[0, :, :2]
+    assert np.abs(error).max() > 0.1  # the noise is there to be seen
+    # the observation's position block is the measured position (scaled), not the true one
+    obs = batch.observe()[0]
+    center, scale = batch.observer.center[0, 0], batch.scale[0]
+    measured = (batch.positions()[0] + error - center) / scale
+    np.testing.assert_allclose(obs[:, :2], measured, atol=1e-6)
+    truth = (batch.positions()[0] - center) / scale
+    assert np.abs(obs[:, :2] - truth).max() > 0.1 / scale
+    # an absolute desired position survives the action round trip with a noisy fix
+    want = batch.reference()[..., :2] + 0.05  # well inside the action bounds
+    acts = batch.action_for_desired(want)
+    commanded = batch.action_map.desired(acts, batch.measured_positions(), want)
+    np.testing.assert_allclose(commanded, want, atol=1e-4)  # float32 actions; noise 0.5 m
+    ages, saturated = set(), 0
+    for k in range(25):
+        step = env.step({a: infos[a]["reference_action"] for a in env.agents})
+        infos = step[4]
+        for info in infos.values():
+            assert info["broadcast_age"].shape == (3,) and info["broadcast_age"].min() >= 0
+            if k >= 3:  # past the first deliveries (the initial formation is held until then)
+                ages.update(info["broadcast_age"].tolist())
+        saturated = sum(int(info["saturated_steps"]) for info in infos.values())
+    # two periods late when delivered, older when lost (0: no mentor on that slot)
+    assert 1 not in ages and 2 in ages and max(ages) >= 3
+    assert saturated == int(env.team_metrics()["saturated_steps"]) > 0
+
+
+def test_frozen_turbulence_reaches_a_downwind_agent_s_over_v_later():
+    from swarm_cover_env.core.world import WindField
+
+    config = WindConfig(speed=5.0, direction=90.0, gust=1.0)  # blowing toward +y
+    period, n = 0.1, 4
+    # agents 0 and 1 side by side (across the wind), 2 one period's advection downwind,
+    # 3 ten periods downwind
+    positions = np.array([[0.0, 0.0, 10.0], [7.0, 0.0, 10.0], [0.0, 0.5, 10.0], [0.0, 5.0, 10.0]]).T
+    field = WindField(config, [np.random.default_rng(1)], n, period, positions)
+    seen = []
+    for _ in range(60):
+        seen.append(field.velocity(positions) - config.mean[:, None])
+        field.advance()
+    gust = np.stack(seen)  # (T, 3, N)
+    np.testing.assert_array_equal(gust[:, :, 0], gust[:, :, 1])  # side by side: the same gust
+    np.testing.assert_allclose(gust[1:, :, 2], gust[:-1, :, 0], atol=1e-12)  # 0.5 m / 5 m/s
+    np.testing.assert_allclose(gust[10:, :, 3], gust[:-10, :, 0], atol=1e-12)  # 5 m / 5 m/s
+    assert np.abs(gust[:, :, 0]).max() > 0.05  # there is turbulence to see
+    # the independent field gives neighbours their own gusts
+    loose = WindField(
+        WindConfig(speed=5.0, direction=90.0, gust=1.0, field="independent"),
+        [np.random.default_rng(1)],
+        n,
+        period,
+    )
+    first = loose.velocity()
+    assert not np.allclose(first[:, 0], first[:, 1])
+    with pytest.raises(ValueError, match=r"WindConfig\.field must be one of"):
+        WindConfig(field="swirl")
+    with pytest.raises(ValueError, match="needs the agents' initial positions"):
+        WindField(config, [np.random.default_rng(1)], n, period)
+
+
+def test_every_agent_of_a_frozen_field_sees_the_dryden_variance():
+    from swarm_cover_env.core.world import WindField
+
+    config = WindConfig(speed=5.0, gust=1.0)
+    rngs = [np.random.default_rng(s) for s in range(40)]
+    positions = np.tile(np.array([[0.0, 0.0, 10.0], [30.0, 0.0, 10.0]]).T, (1, 40))
+    field = WindField(config, rngs, 2, 0.1, positions)
+    samples = []
+    for _ in range(400):
+        samples.append(field.velocity(positions) - config.mean[:, None])
+        for _ in range(5):
+            field.advance()
+    gust = np.stack(samples).reshape(400, 3, 40, 2)
+    sigma = config.sigmas
+    for agent in range(2):
+        measured = gust[:, :, :, agent].std(axis=(0, 2))
+        np.testing.assert_allclose(measured, sigma, rtol=0.12)

@@ -154,6 +154,26 @@ def _as_specs(faults: Any) -> list[FaultSpec]:
     return [parse_fault_spec(f) for f in faults]
 
 
+def _with_scenario_world(config: EpisodeConfig, scenarios: Sequence[Scenario]) -> EpisodeConfig:
+    """``config`` flown in the scenarios' own world when it names none (the ideal world).
+
+    Raises
+    ------
+    ValueError
+        If the scenarios of one batch carry different worlds (one simulator flies them all).
+    """
+    worlds = [s.world for s in scenarios]
+    for k, world in enumerate(worlds):
+        if world != worlds[0]:
+            raise ValueError(
+                f"scenarios[{k}] carries another world than scenarios[0]: the swarms of one "
+                "episode share one world"
+            )
+    if not config.world.ideal or worlds[0].ideal:
+        return config
+    return dataclasses.replace(config, world=worlds[0])
+
+
 class Episode:
     """B swarms flown together, with their networks and faults.
 
@@ -222,7 +242,7 @@ class Episode:
             rngs = [np.random.default_rng(0) for _ in scens]
         if len(rngs) != len(scens):
             raise ValueError(f"rngs must hold {len(scens)} generators, got {len(rngs)}")
-        self.config = config or EpisodeConfig()
+        self.config = _with_scenario_world(config or EpisodeConfig(), scens)
         self.scenarios = scens
         self.rngs = list(rngs)
         self.n_envs, self.n_agents, self.dim = len(scens), first.n_agents, first.dim

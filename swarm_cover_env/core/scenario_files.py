@@ -27,6 +27,13 @@ numpy or scipy exception reaches the caller. The format (all lengths in metres):
     [uncooperative]
     count = 2                      # drawn with the seed among interior non-core agents
     # indices = [3, 7]             # or named explicitly
+    [world.wind]                   # optional: the world it is flown in (core/world.py)
+    speed = 5.0                    # m/s; also direction, gust, altitude, airspeed, drag, field
+    [world.sensing]                # position_noise (m), velocity_noise (m/s), bias_walk
+    position_noise = 0.1
+    [world.comms]                  # latency (s), loss, burst
+    loss = 0.2
+    [world.actuators]              # thrust_min, thrust_max (g), max_tilt (deg), wall_rate
 
 Shipped examples live in ``swarm_cover_env/scenario_files/`` (see :func:`example_files`).
 """
@@ -43,6 +50,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from swarm_cover_env.core.formations import POLYTOPES, polygon_formation, polytope_formation
 from swarm_cover_env.core.scenarios import DEFAULT_ALTITUDE, Scenario, pick_uncooperative
+from swarm_cover_env.core.world import WORLD_FIELDS, WorldConfig, world_from_settings
 from swarm_cover_env.core.zones import (
     Ball,
     Box,
@@ -71,7 +79,17 @@ MAX_COUNT = 2_000_000
 MAX_MAGNITUDE = 1e6
 
 _KEYS: dict[str, set[str]] = {
-    "": {"name", "dim", "altitude", "description", "formation", "zone", "samples", "uncooperative"},
+    "": {
+        "name",
+        "dim",
+        "altitude",
+        "description",
+        "formation",
+        "zone",
+        "samples",
+        "uncooperative",
+        "world",
+    },
     "formation": {
         "kind",
         "n_agents",
@@ -101,6 +119,7 @@ _KEYS: dict[str, set[str]] = {
     },
     "samples": {"kind", "spacing", "count", "points"},
     "uncooperative": {"count", "indices"},
+    "world": set(WORLD_FIELDS),
 }
 
 _ZONE_KINDS_2D = ("disc", "ellipse", "polygon", "convex-polygon", "star", "l-shape")
@@ -348,6 +367,19 @@ def _uncooperative(
     )
 
 
+def _world(table: _Table) -> WorldConfig:
+    """The ``[world]`` table: one sub-table per model, its keys the model's fields."""
+    for model, value in table.data.items():
+        if not isinstance(value, dict):
+            table.fail(model, f"must be a table ([world.{model}]), got {value!r}")
+        for key, item in value.items():
+            if (model, key) == ("wind", "field"):
+                continue  # a name, checked by WindConfig
+            if isinstance(item, bool) or not isinstance(item, int | float):
+                table.fail(f"{model}.{key}", f"must be a number, got {item!r}")
+    return table.wrap(lambda: world_from_settings(table.data))
+
+
 def load_scenario_file(path: str | Path, seed: int = 0) -> Scenario:
     """Load a scenario from a TOML file (format in the module docstring).
 
@@ -390,6 +422,7 @@ def load_scenario_file(path: str | Path, seed: int = 0) -> Scenario:
     zone = _zone(_Table(top.raw("zone", required=True), "zone", file), dim)
     samples = _Table(top.raw("samples", {}), "samples", file)
     targets = _samples(samples, zone, dim, rng)
+    world = _world(_Table(top.raw("world", {}), "world", file))
     unc_table = _Table(top.raw("uncooperative", {}), "uncooperative", file)
     uncooperative = _uncooperative(unc_table, positions, n_boundary, targets, rng)
     return top.wrap(
@@ -401,6 +434,7 @@ def load_scenario_file(path: str | Path, seed: int = 0) -> Scenario:
             uncooperative=uncooperative,
             altitude=altitude,
             description=description,
+            world=world,
         )
     )
 

@@ -10,11 +10,12 @@ turns a scenario into a transport network. Named scenarios are in
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from swarm_cover_env.core.validation import as_finite_array, as_index_array, check_positive
+from swarm_cover_env.core.world import WorldConfig
 from swarm_cover_env.core.zones import TargetZone
 
 __all__ = ["DEFAULT_ALTITUDE", "Scenario", "pick_uncooperative"]
@@ -42,6 +43,10 @@ class Scenario:
         Common altitude h of a planar mission (m); unused in 3D.
     description
         One line for tables and plots.
+    world
+        The world the scenario is flown in by default
+        (:class:`~swarm_cover_env.core.world.WorldConfig`; a scenario file's ``[world]``
+        table). A configured world that is not the ideal one replaces it as a whole.
     """
 
     name: str
@@ -51,8 +56,11 @@ class Scenario:
     uncooperative: tuple[int, ...] = ()
     altitude: float = DEFAULT_ALTITUDE
     description: str = ""
+    world: WorldConfig = field(default_factory=WorldConfig)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.world, WorldConfig):
+            raise TypeError(f"world must be a WorldConfig, got {type(self.world).__name__}")
         positions = as_finite_array(self.positions, "positions", ndim=2, last_dim=(2, 3))
         targets = as_finite_array(self.targets, "targets", ndim=2, last_dim=positions.shape[1])
         if self.zone.dim != positions.shape[1]:

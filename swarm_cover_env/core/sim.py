@@ -443,8 +443,10 @@ class Simulator:
         wind_rngs, sensing_rngs, comms_rngs = zip(*(rng.spawn(3) for rng in rngs), strict=True)
         period = self.config.period
         if self.world.wind is not None:
-            self._wind = WindField(self.world.wind, list(wind_rngs), self.n_agents, period)
-            self._wind_velocity = self._wind.velocity()
+            self._wind = WindField(
+                self.world.wind, list(wind_rngs), self.n_agents, period, self._x[POS]
+            )
+            self._wind_velocity = self._wind.velocity(self._x[POS])
         if self.world.sensing.active:
             self._sensing = self.world.sensing
             self._sensing_draws = BlockDraws(list(sensing_rngs), (3, 3, self.n_agents))
@@ -496,7 +498,7 @@ class Simulator:
     def _world_period(self) -> None:
         """Draw this control period's wind, measurement errors and deliveries."""
         if self._wind is not None:
-            self._wind_velocity = self._wind.velocity()
+            self._wind_velocity = self._wind.velocity(self._x[POS])
         if self._comms is not None:
             self._received = self._comms.deliver(self._link_values())
 
@@ -721,6 +723,20 @@ class Simulator:
     def state(self) -> np.ndarray:
         """``(B, N, 14)`` view of the state (do not resize)."""
         return self._x.T.reshape(self.n_envs, self.n_agents, STATE_DIM)
+
+    def measured_state(self) -> np.ndarray:
+        """``(B, N, 14)`` the state as the agents measure it: position and velocity errors added.
+
+        A copy; the state itself when the sensing model is off (the ideal world), which the
+        caller must not change. The thrust and attitude states are the agent's own and exact.
+        """
+        if self._measure_error is None:
+            return self.state
+        x = self._x.copy()
+        x[POS] += self._measure_error
+        if self._velocity_error is not None:
+            x[VEL] += self._velocity_error
+        return x.T.reshape(self.n_envs, self.n_agents, STATE_DIM)
 
     @property
     def positions(self) -> np.ndarray:

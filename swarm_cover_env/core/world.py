@@ -32,6 +32,7 @@ import numpy as np
 from scipy import linalg
 
 __all__ = [
+    "GUST_FIELDS",
     "ActuatorConfig",
     "BlockDraws",
     "CommsChannel",
@@ -150,15 +151,37 @@ class DrydenFilter:
 
     def start(self, noise: np.ndarray) -> np.ndarray:
         """States ``(..., n_states)`` drawn from the stationary law, given unit normals."""
-        return noise @ self._start_factor.T
+        return _apply(self._start_factor, noise)
 
     def advance(self, states: np.ndarray, noise: np.ndarray) -> np.ndarray:
         """States one ``dt`` later, given unit normals ``(..., n_states)``."""
-        return states @ self.transition.T + noise @ self._step_factor.T
+        return _apply(self.transition, states) + _apply(self._step_factor, noise)
 
     def value(self, states: np.ndarray) -> np.ndarray:
         """Gust velocity ``(...)`` (m/s) of the states."""
-        return states @ self.output
+        out = states[..., 0] * self.output[0]
+        for k in range(1, len(self.output)):
+            out = out + states[..., k] * self.output[k]
+        return out
+
+
+def _apply(matrix: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """``vectors @ matrix.T`` for a 1×1 or 2×2 matrix, summed elementwise.
+
+    Not a matrix product: BLAS rounds a row differently with the number of rows, and a
+    swarm's turbulence must not depend on the batch it flies in.
+    """
+    columns = [
+        sum(vectors[..., j] * matrix[i, j] for j in range(matrix.shape[1]))
+        for i in range(matrix.shape[0])
+    ]
+    return np.stack(columns, axis=-1)
+
+
+GUST_FIELDS = ("frozen", "independent")
+# Periods of gust history a frozen field keeps (the longest delay it can give; beyond it the
+# delay is clamped): 20 000 periods of 0.1 s are 2000 s, past any mission.
+MAX_GUST_HISTORY = 20_000
 
 
 @dataclass(frozen=True)
@@ -184,6 +207,13 @@ class WindConfig:
         Linear drag per unit mass k_d (1/s): the wind accelerates an agent by
         ``k_d (w − v)``. 0.3 /s is a small quadrotor's order of magnitude (a 30 g frame with
         rotor drag of about 0.01 N s/m).
+    field
+        How the turbulence varies between the agents of a swarm. ``"frozen"`` (Taylor's
+        frozen turbulence, the default): one Dryden process per swarm, advected along the
+        mean wind at V, so an agent sees the gust that passed an agent s metres upwind of it
+        s / V seconds earlier (agents side by side see the same gust). ``"independent"``: one
+        process per agent, a worst case with no spatial correlation at all (neighbours 1 m
+        apart gust apart as if they were kilometres apart).
     """
 
     speed: float = 0.0
@@ -192,8 +222,11 @@ class WindConfig:
     altitude: float = 10.0
     airspeed: float | None = None
     drag: float = 0.3
+    field: str = "frozen"
 
     def __post_init__(self) -> None:
+        if self.field not in GUST_FIELDS:
+            raise ValueError(f"WindConfig.field must be one of {GUST_FIELDS}, got {self.field!r}")
         _finite(self.speed, "WindConfig.speed", high=100.0)
         _finite(self.direction, "WindConfig.direction", low=-360.0, high=360.0)
         _finite(self.gust, "WindConfig.gust", high=50.0)
@@ -428,7 +461,14 @@ class BlockDraws:
 
 
 class WindField:
-    """The wind of B swarms × N agents, one turbulence process per agent, drawn per period.
+    """The wind of B swarms × N agents, drawn per period.
+
+    ``WindConfig.field`` ``"independent"``: one turbulence process per agent.
+    ``"frozen"``: one process per swarm whose samples are kept for as long as the turbulence
+    takes to cross the swarm; an agent whose along-wind coordinate is s sees the sample of
+    ``(s − s_0) / V`` seconds ago (linear between periods), s_0 a point upwind of the initial
+    formation by one formation span (an agent further upwind than s_0 sees the newest sample).
+    Every agent's gust is then the Dryden process of the swarm, delayed: the same statistics.
 
     Parameters
     ----------
@@ -440,14 +480,27 @@ class WindField:
         Agents per swarm.
     period
         Sample period (s).
+    positions
+        ``(3, B·N)`` initial positions (m), swarm-major; needed by a frozen field.
+
+    Raises
+    ------
+    ValueError
+        If a frozen field is given no positions.
     """
 
     def __init__(
-        self, config: WindConfig, rngs: list[np.random.Generator], n_agents: int, period: float
+        self,
+        config: WindConfig,
+        rngs: list[np.random.Generator],
+        n_agents: int,
+        period: float,
+        positions: np.ndarray | None = None,
     ) -> None:
         self.config = config
         self.rngs = rngs
         self.n_agents = n_agents
+        self.period = period
         self.filters = config.filters(period)
         self._slices = []
         start = 0
@@ -455,8 +508,11 @@ class WindField:
             self._slices.append(slice(start, start + f.n_states))
             start += f.n_states
         self._n_states = start
-        self.states = np.concatenate([self._draw_start(rng) for rng in rngs])
-        self._noise = BlockDraws(rngs, (n_agents, self._n_states))
+        self.frozen = config.field == "frozen"
+        processes = 1 if self.frozen else n_agents
+        self._processes = processes
+        self.states = np.concatenate([self._draw_start(rng, processes) for rng in rngs])
+        self._noise = BlockDraws(rngs, (processes, self._n_states))
         angle = math.radians(config.direction)
         # columns: along, across, vertical in the world frame
         self._axes = np.array(
@@ -467,25 +523,106 @@ class WindField:
             ]
         )
         self.mean = config.mean
+        if self.frozen:
+            if positions is None:
+                raise ValueError("a frozen gust field needs the agents' initial positions")
+            self._start_history(np.asarray(positions, dtype=np.float64))
 
-    def _draw_start(self, rng: np.random.Generator) -> np.ndarray:
-        noise = rng.standard_normal((self.n_agents, self._n_states))
+    def _draw_start(self, rng: np.random.Generator, processes: int) -> np.ndarray:
+        noise = rng.standard_normal((processes, self._n_states))
         return np.concatenate(
             [f.start(noise[:, s]) for f, s in zip(self.filters, self._slices, strict=True)], axis=1
         )
 
-    def advance(self) -> None:
-        """Move every agent's turbulence one period on."""
+    def _gusts(self) -> np.ndarray:
+        """``(processes·B, 3)`` along, across, vertical gusts of the current states."""
+        return np.stack(
+            [f.value(self.states[:, s]) for f, s in zip(self.filters, self._slices, strict=True)],
+            axis=1,
+        )
+
+    def _along(self, positions: np.ndarray) -> np.ndarray:
+        """``(B, N)`` along-wind coordinates (m) of ``(3, B·N)`` positions."""
+        # elementwise, not a matrix product: BLAS may round a column differently with the
+        # batch's size, and a swarm's wind must not depend on its batch
+        cos, sin = self._axes[0, 0], self._axes[1, 0]
+        return (cos * positions[0] + sin * positions[1]).reshape(-1, self.n_agents)
+
+    def _world_frame(self, gusts: np.ndarray) -> np.ndarray:
+        """``(3, K)`` mean wind plus ``(K, 3)`` along, across, vertical gusts, world frame."""
+        cos, sin = self._axes[0, 0], self._axes[1, 0]
+        along, across, vertical = gusts[:, 0], gusts[:, 1], gusts[:, 2]
+        return (
+            np.stack([cos * along - sin * across, sin * along + cos * across, vertical + 0.0])
+            + self.mean[:, None]
+        )
+
+    def _start_history(self, positions: np.ndarray) -> None:
+        along = self._along(positions)
+        span = along.max(axis=1) - along.min(axis=1)
+        pad = span + 10.0  # room for a swarm moving upwind by its own size
+        self._upwind = along.min(axis=1) - pad  # s_0 per swarm
+        self._speed = self.config.taylor_speed
+        # each swarm's history covers its own reach (so a swarm's gusts and draws do not
+        # depend on the other swarms of a batch)
+        reach = span + 2.0 * pad
+        depth = np.ceil(reach / (self._speed * self.period)).astype(np.int64) + 2
+        self._depths = np.minimum(depth, MAX_GUST_HISTORY)
+        self._depth = int(self._depths.max())
+        n_swarms = len(self.rngs)
+        # The process's past, run up from the start draw (it is stationary): swarm b's
+        # history starts depth_b − 1 periods ago, with normals of its own generator.
+        warm = np.zeros((self._depth, n_swarms, self._n_states))
+        for b, rng in enumerate(self.rngs):
+            d = int(self._depths[b])
+            warm[self._depth - d + 1 :, b] = rng.standard_normal((d - 1, self._n_states))
+        self._history = np.zeros((self._depth, n_swarms, 3))
+        for k in range(self._depth - 1, -1, -1):
+            live = (self._depths > k)[:, None]
+            self._history[k] = np.where(live, self._gusts(), 0.0)
+            if k:
+                noise = warm[self._depth - k]
+                for f, sl in zip(self.filters, self._slices, strict=True):
+                    moved = f.advance(self.states[:, sl], noise[:, sl])
+                    # a swarm's run-up starts at its own depth: earlier steps leave it alone
+                    self.states[:, sl] = np.where(
+                        self._depths[:, None] > k, moved, self.states[:, sl]
+                    )
+        self._newest = 0  # index of the current sample; older ones follow (mod depth)
+
+    def _step(self) -> None:
         noise = self._noise.next().reshape(-1, self._n_states)
         for f, s in zip(self.filters, self._slices, strict=True):
             self.states[:, s] = f.advance(self.states[:, s], noise[:, s])
 
-    def velocity(self) -> np.ndarray:
-        """``(3, B·N)`` wind velocity at every agent (m/s)."""
-        gusts = np.stack(
-            [f.value(self.states[:, s]) for f, s in zip(self.filters, self._slices, strict=True)]
-        )
-        return self._axes @ gusts + self.mean[:, None]
+    def advance(self) -> None:
+        """Move the turbulence one period on."""
+        self._step()
+        if self.frozen:
+            self._newest = (self._newest - 1) % self._depth
+            self._history[self._newest] = self._gusts()
+
+    def velocity(self, positions: np.ndarray | None = None) -> np.ndarray:
+        """``(3, B·N)`` wind velocity at every agent (m/s), at ``(3, B·N)`` positions (m).
+
+        Raises
+        ------
+        ValueError
+            If a frozen field is given no positions.
+        """
+        if not self.frozen:
+            return self._world_frame(self._gusts())
+        if positions is None:
+            raise ValueError("a frozen gust field needs the agents' positions")
+        lag = (self._along(positions) - self._upwind[:, None]) / (self._speed * self.period)
+        lag = np.clip(lag, 0.0, (self._depths - 1.0)[:, None])
+        older = np.minimum(np.floor(lag).astype(np.int64), (self._depths - 2)[:, None])
+        frac = (lag - older)[..., None]
+        swarm = np.arange(len(self.rngs))[:, None]
+        first = self._history[(self._newest + older) % self._depth, swarm]
+        second = self._history[(self._newest + older + 1) % self._depth, swarm]
+        gusts = (1.0 - frac) * first + frac * second  # (B, N, 3)
+        return self._world_frame(gusts.reshape(-1, 3))
 
 
 class CommsChannel:
