@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import functools
 import io
 import itertools
@@ -152,6 +153,13 @@ class MappoArgs(RunArgs):
         :func:`~swarm_cover_env.core.faults.parse_fault_spec`) or ``"none"``. Empty (the
         default): every swarm has the env's configured faults. Training under unknown faults
         is how a policy learns to leave a mentor that does not fly the schedule.
+    world_mix
+        Worlds of the training iterations, cycled: every swarm of iteration k flies
+        ``world_mix[k % len(world_mix)]`` (one simulator flies a batch in one world), and
+        DAgger round r flies ``world_mix[r % len(world_mix)]``; each a world text, ``"ideal"``
+        or ``"wind.speed=5,wind.gust=1,sensing.position_noise=0.1"``
+        (:func:`~swarm_cover_env.core.world.world_from_text`). Empty (the default): the
+        env's world throughout. Domain randomization over the imperfect world.
     teacher
         A scripted policy of the harness (e.g. ``"dnn-lloyd"``) distilled into the actor by
         DAgger before the first iteration of a fresh run (:func:`dagger_warm_start`); the
@@ -200,6 +208,7 @@ class MappoArgs(RunArgs):
     action_mode: str = "residual"
     env: dict[str, Any] = field(default_factory=dict)
     fault_mix: tuple[str, ...] = ()
+    world_mix: tuple[str, ...] = ()
     teacher: str | None = None
     dagger_rounds: int = 3
     dagger_episodes: int = 4
@@ -247,11 +256,39 @@ class MappoArgs(RunArgs):
                 except ValueError as exc:
                     raise ValueError(f"fault_mix[{k}]: {exc}") from exc
 
-    def reset_options(self) -> list[dict[str, Any]] | None:
-        """Per-swarm reset options carrying ``fault_mix`` (None when it is empty)."""
-        if not self.fault_mix:
+        from swarm_cover_env.core.world import world_from_text
+
+        for k, text in enumerate(self.world_mix):
+            if not isinstance(text, str):
+                raise TypeError(f"world_mix[{k}] must be a string, got {type(text).__name__}")
+            try:
+                world_from_text(text)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"world_mix[{k}]: {exc}") from None
+
+    def reset_options(self, iteration: int = 0) -> list[dict[str, Any]] | None:
+        """Per-swarm reset options of ``iteration``: ``fault_mix`` and ``world_mix`` cycled.
+
+        None when both mixes are empty.
+        """
+        if not self.fault_mix and not self.world_mix:
             return None
-        return [{"faults": self.episode_faults(b)} for b in range(self.n_envs)]
+        world = self.world_of(iteration)
+        return [
+            {
+                **({"faults": self.episode_faults(b)} if self.fault_mix else {}),
+                **({"world": world} if world is not None else {}),
+            }
+            for b in range(self.n_envs)
+        ]
+
+    def world_of(self, index: int) -> Any:
+        """The world of iteration (or DAgger round) ``index``, None without a ``world_mix``."""
+        from swarm_cover_env.core.world import world_from_text
+
+        if not self.world_mix:
+            return None
+        return world_from_text(self.world_mix[index % len(self.world_mix)])
 
     def episode_faults(self, index: int) -> list[str] | None:
         """The faults of DAgger episode ``index`` of a round, ``fault_mix`` cycled.
@@ -416,7 +453,9 @@ def _loss_module(actor: Any, critic: Any, args: MappoArgs) -> Any:
 def _rollout(env: Any, actor: Any, args: MappoArgs, iteration: int) -> dict[str, Any]:
     """One episode in each swarm with actions sampled from ``actor``; ``(T, B, N, ...)`` arrays."""
     torch = _torch()
-    obs, infos = env.reset(seed=args.formation_seeds(iteration), options=args.reset_options())
+    obs, infos = env.reset(
+        seed=args.formation_seeds(iteration), options=args.reset_options(iteration)
+    )
     steps = env.batch.max_cycles
     rows: dict[str, list[Any]] = {k: [] for k in ("obs", "state", "act", "mask", "rew", "term")}
     episode: dict[str, Any] = {}
@@ -636,9 +675,10 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
     controlled agent is labelled with the teacher's action (:func:`agents.dagger.teacher_batch`,
     a round's episodes as one batch of swarms; episode e of a round flies
     :meth:`MappoArgs.episode_faults`, so that the teacher shows what to do under the faults
-    that training will meet). The observation statistics are fitted on round 0 and
-    then frozen, as a fresh MAPPO run fits them on its first rollout. After each round the
-    actor's mean is fitted to the aggregated labels (mean squared error, Adam); σ is left alone.
+    that training will meet; round r flies :meth:`MappoArgs.world_of`). The observation
+    statistics are fitted on round 0 and then frozen, as a fresh MAPPO run fits them on its
+    first rollout. After each round the actor's mean is fitted to the aggregated labels (mean
+    squared error, Adam); σ is left alone.
     """
     torch = _torch()
     from agents.dagger import fit_mean, teacher_batch
@@ -661,8 +701,9 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
     for round_index in range(args.dagger_rounds):
         first = DAGGER_SEED_BASE + 1_000_003 * args.seed + round_index * args.dagger_episodes
         episodes = range(args.dagger_episodes)
+        world = args.world_of(round_index)
         x, y = teacher_batch(  # the round's episodes as one batch of swarms
-            config,
+            config if world is None else dataclasses.replace(config, world=world),
             teacher,
             None if round_index == 0 else learner,
             [first + e for e in episodes],

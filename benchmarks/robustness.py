@@ -15,10 +15,17 @@ formations (seeds 900-919 by default, which no test uses) of paper-s1 and paper-
   ``detected``, under 0.1 m noise and 20 % loss with 0.2 s latency: precision and recall of the
   flags; and fault-free flights with detection on under the same conditions: false flags.
 
-Every (scenario, condition, seed) episode is a row of ``OUT/rows.csv`` (a
-:class:`~swarm_cover_env.results.ResultsFile`: appended as it ends, keyed by the experiment,
-so a killed run resumes where it stopped with ``--resume``); then ``OUT/summary.md`` and
-``OUT/robustness.png`` (rate against each sweep axis) are written.
+* **the other controllers**: every cell and sweep point again for ``--policies`` (default
+  dnn, dnn-zone-safe, dnn-lloyd-rejoin, assignment and the scenario's shipped learned model,
+  ``mappo-SCENARIO``) through :func:`baselines.harness.evaluate` on the env (its
+  25 s mission, its evaluation margin), on ``--policy-seeds`` (900-909): rate, H_T/H_0, the
+  smallest separation and pairs < 1 m against each axis.
+
+Every (scenario, condition, seed) episode is a row of ``OUT/rows.csv`` (the controllers' of
+``OUT/policies.csv``; :class:`~swarm_cover_env.results.ResultsFile`: appended as it ends,
+keyed by the experiment, so a killed run resumes where it stopped with ``--resume``); then
+``OUT/summary.md``, ``OUT/robustness.png`` (the DNN's rate against each sweep axis) and
+``OUT/policies-SCENARIO.png`` are written.
 """
 
 from __future__ import annotations
@@ -68,6 +75,9 @@ DETECTION_CASES = {
     "fault-free": [],
 }
 FIELDS = ["case", "scenario", "seed", "rate", "min_separation", "flags", "true_flags", "faulty"]
+POLICIES = ("dnn", "dnn-zone-safe", "dnn-lloyd-rejoin", "assignment", "mappo-{scenario}")
+POLICY_FIELDS = ["case", "scenario", "policy", "seed", "rate", "coverage", "min_separation",
+                 "collisions"]  # fmt: skip
 
 
 def _settings(axis: str, value: float) -> dict[str, float]:
@@ -95,6 +105,12 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("results/robustness"))
     parser.add_argument("--seeds", type=seed_list, default=seed_list("900-919"))
     parser.add_argument("--resume", action="store_true")
+    parser.add_argument(
+        "--policies",
+        default=",".join(POLICIES),
+        help="controllers of the second part ({scenario} is replaced; empty: skip it)",
+    )
+    parser.add_argument("--policy-seeds", type=seed_list, default=seed_list("900-909"))
     args = parser.parse_args()
     jobs = _jobs()
     experiment = {
@@ -146,10 +162,161 @@ def main() -> None:
                 )
         records = rows.records()
     summary = _summary(records)
-    write_atomic(out / "summary.json", json.dumps(summary, indent=2))
-    write_atomic(out / "summary.md", _markdown(summary))
+    policies = [p for p in args.policies.split(",") if p]
+    table = _policy_table(_fly_policies(out, policies, args.policy_seeds, args.resume))
+    text = _markdown(summary) + _policy_markdown(table)
+    write_atomic(out / "summary.json", json.dumps({"dnn": summary, "policies": table}, indent=2))
+    write_atomic(out / "summary.md", text)
     _plot(summary, out / "robustness.png")
-    print(_markdown(summary))
+    for scenario in SCENARIOS:
+        _plot_policies(table, scenario, out / f"policies-{scenario}.png")
+    print(text)
+
+
+def _conditions() -> list[tuple[str, dict[str, float]]]:
+    """The controllers' conditions: every cell, then every sweep point (ideal ones once)."""
+    jobs = [(f"cell: {name}", settings) for name, settings in CELLS.items()]
+    for label, (axis, values) in SWEEPS.items():
+        jobs += [(f"sweep: {label} = {v:g}", _settings(axis, v)) for v in values if v]
+    return jobs
+
+
+def _fly_policies(
+    out: Path, policies: list[str], seeds: list[int], resume: bool
+) -> list[dict[str, Any]]:
+    """Every (condition, scenario, policy) on ``seeds``; rows appended as each call ends."""
+    from agents.loading import load_policy
+    from baselines.catalogue import shipped_models
+    from baselines.harness import evaluate
+    from baselines.policies import POLICIES as SCRIPTED
+
+    conditions = _conditions()
+    known = set(SCRIPTED) | {m.name for m in shipped_models()}
+    experiment = {
+        "scenarios": list(SCENARIOS),
+        "conditions": [[n, s] for n, s in conditions],
+        "mission_time": 25.0,
+    }
+    # rows are keyed by policy and seed: more of either continues the same file
+    key = ("case", "scenario", "policy", "seed")
+    with ResultsFile(out / "policies.csv", POLICY_FIELDS, key, experiment) as rows:
+        if rows.rows and not resume:
+            raise SystemExit(f"{out / 'policies.csv'} has rows: pass --resume to continue it")
+        done = rows.done()
+        flown = [(s, t) for s in SCENARIOS for t in policies]
+        for scenario, template in flown:
+            if template.format(scenario=scenario) not in known and ":" not in template:
+                print(f"skipped on {scenario}: {template.format(scenario=scenario)} is neither "
+                      "a scripted policy nor a shipped model")  # fmt: skip
+        todo = [
+            (name, settings, scenario, template.format(scenario=scenario))
+            for name, settings in conditions
+            for scenario in SCENARIOS
+            for template in policies
+            if (template.format(scenario=scenario) in known or ":" in template)
+            and any(
+                (name, scenario, template.format(scenario=scenario), str(s)) not in done
+                for s in seeds
+            )
+        ]
+        for name, settings, scenario, policy in tqdm(todo, desc="controllers"):
+            world = world_from_settings(settings)
+            env = {"mission_time": 25.0, **({} if world.ideal else {"world": world})}
+            results = evaluate(scenario, [load_policy(policy)], seeds, env_kwargs=env)
+            for r in results:
+                if (name, scenario, policy, str(r["seed"])) in done:
+                    continue
+                rows.append(
+                    {"case": name, "scenario": scenario, "policy": policy}
+                    | {k: r[k] for k in ("seed", "rate", "coverage", "min_separation")}
+                    | {"collisions": r["collisions"]}
+                )
+        return rows.records()
+
+
+def _policy_table(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Means per (scenario, case, policy): rate, H_T/H_0, min separation, pairs < 1 m."""
+    table: dict[str, Any] = {}
+    for r in records:
+        cell = table.setdefault(r["scenario"], {}).setdefault(r["case"], {})
+        cell.setdefault(r["policy"], []).append(r)
+    for cases in table.values():
+        for case, by_policy in cases.items():
+            for policy, mine in by_policy.items():
+                by_policy[policy] = {
+                    "rate": float(np.mean([float(r["rate"]) for r in mine])),
+                    "coverage": float(np.mean([float(r["coverage"]) for r in mine])),
+                    "min_separation": float(min(float(r["min_separation"]) for r in mine)),
+                    "pairs": float(np.mean([float(r["collisions"]) for r in mine])),
+                    "episodes": len(mine),
+                }
+            cases[case] = by_policy
+    return table
+
+
+def _policy_markdown(table: dict[str, Any]) -> str:
+    lines = []
+    for scenario, cases in table.items():
+        policies = list(next(iter(cases.values())))
+        lines += [
+            "",
+            f"{scenario}: rate / H_T/H_0 / pairs < 1 m (mean over seeds)",
+            "",
+            "| case | " + " | ".join(policies) + " |",
+            "|---|" + "---|" * len(policies),
+        ]
+        for case, by_policy in cases.items():
+            if not case.startswith("cell"):
+                continue
+            parts = [
+                f"{c['rate']:.3f} / {c['coverage']:.3f} / {c['pairs']:.1f}"
+                if (c := by_policy.get(p))
+                else "-"
+                for p in policies
+            ]
+            lines.append(f"| {case[6:]} | " + " | ".join(parts) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_policies(table: dict[str, Any], scenario: str, path: Path) -> None:
+    """Rate, H_T/H_0 and min separation against each sweep axis, one line per controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = table.get(scenario)
+    if not cases:
+        return
+    policies = list(next(iter(cases.values())))
+    metrics = (("rate", "convergence rate"), ("coverage", "H_T / H_0"),
+               ("min_separation", "min separation [m]"))  # fmt: skip
+    fig, axes = plt.subplots(
+        len(metrics), len(SWEEPS), figsize=(3.6 * len(SWEEPS), 8.4), sharex="col", squeeze=False
+    )
+    ideal = cases.get("cell: ideal", {})
+    for col, (label, (_, values)) in enumerate(SWEEPS.items()):
+        for policy in policies:
+            xs, ys = [], {m: [] for m, _ in metrics}
+            for v in values:
+                cell = ideal if not v else cases.get(f"sweep: {label} = {v:g}", {})
+                if policy in cell:
+                    xs.append(v)
+                    for m, _ in metrics:
+                        ys[m].append(cell[policy][m])
+            for row, (m, _) in enumerate(metrics):
+                axes[row, col].plot(xs, ys[m], "o-", ms=3, label=policy)
+        for row, (_, name) in enumerate(metrics):
+            axes[row, col].grid(alpha=0.3)
+            if col == 0:
+                axes[row, col].set_ylabel(name)
+        axes[-1, col].set_xlabel(label)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{scenario}: the controllers in an imperfect world")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _summary(records: list[dict[str, Any]]) -> dict[str, Any]:

@@ -17,6 +17,7 @@ seeds, bit for bit. All B swarms share the clock, so they start and end their ep
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -31,6 +32,7 @@ from swarm_cover_env.core.registry import make_scenario
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.transport import TransportNetwork, quintic
+from swarm_cover_env.core.world import as_world
 from swarm_cover_env.observations import (
     OBS_BOUND,
     CoverageTracker,
@@ -116,7 +118,11 @@ class SwarmBatch:
             drawing from the current one.
         options
             Per swarm: ``{"faults": [spec, ...]}`` replaces the configured faults for this
-            episode; ``{"formation_seed": s}`` fixes the formation. Other keys are ignored.
+            episode; ``{"formation_seed": s}`` fixes the formation; ``{"world": w}`` flies
+            this episode in world ``w`` (a :class:`~swarm_cover_env.core.world.WorldConfig`,
+            its settings dict or its text, :func:`~swarm_cover_env.core.world.world_from_text`;
+            every swarm of the batch must name the same one, since one simulator flies them).
+            Other keys are ignored.
 
         Raises
         ------
@@ -132,9 +138,10 @@ class SwarmBatch:
         scenarios = [self._scenario(b, opts[b]) for b in range(B)]
         faults = [opts[b].get("faults", self.config.faults) for b in range(B)]
         self.scenarios = scenarios
-        self.episode = Episode(
-            scenarios, self.config.episode_config(), swarm_faults=faults, rngs=self.rngs
-        )
+        episode_config = self.config.episode_config()
+        if "world" in opts[0]:
+            episode_config = dataclasses.replace(episode_config, world=opts[0]["world"])
+        self.episode = Episode(scenarios, episode_config, swarm_faults=faults, rngs=self.rngs)
         self.step_count = 0
         self.alive = np.ones((B, self.n_agents), dtype=bool)
         centers = np.stack([s.zone.center for s in scenarios])
@@ -422,8 +429,8 @@ def check_reset_arguments(
         If a seed is not a whole number or None (``True`` included), an option is not a dict,
         or ``faults`` is not a list of fault specs; the swarm index is named.
     ValueError
-        If a seed is negative, a fault spec is malformed, or the sequences do not have
-        ``n_envs`` entries.
+        If a seed is negative, a fault spec or a world is malformed, the swarms name
+        different worlds, or the sequences do not have ``n_envs`` entries.
     """
     seed_list = [None] * n_envs if seeds is None else list(seeds)
     raw = [None] * n_envs if options is None else list(options)
@@ -460,7 +467,19 @@ def check_reset_arguments(
                 option["faults"] = tuple(parse_fault_spec(f) for f in faults)
             except (TypeError, ValueError) as exc:
                 raise type(exc)(f"options['faults']{where(b)}: {exc}") from None
+        if "world" in option:
+            try:
+                option["world"] = as_world(option["world"])
+            except (TypeError, ValueError) as exc:
+                raise type(exc)(f"options['world']{where(b)}: {exc}") from None
         opts.append(option)
+    worlds = [o.get("world") for o in opts]
+    if any(w != worlds[0] for w in worlds):
+        first = next(b for b, w in enumerate(worlds) if w != worlds[0])
+        raise ValueError(
+            f"options['world'] of swarm {first} differs from swarm 0's: the swarms of one "
+            "batch fly in one world"
+        )
     return seed_list, opts
 
 

@@ -293,6 +293,56 @@ def test_fault_mix_is_cycled_over_the_training_swarms():
         MappoArgs(fault_mix=("none", 3))
 
 
+def test_world_mix_is_cycled_over_the_training_iterations_and_dagger_rounds(tmp_path):
+    from swarm_cover_env.batch import SwarmCoverBatchEnv
+
+    mix = ("ideal", "sensing.position_noise=0.2,comms.loss=0.3")
+    args = MappoArgs(n_envs=2, world_mix=mix, fault_mix=("none", "static:1:unknown"))
+    assert args.world_of(0).ideal and args.world_of(2).ideal
+    noisy = args.world_of(1)
+    assert noisy.sensing.position_noise == 0.2 and noisy.comms.loss == 0.3
+    options = args.reset_options(1)
+    assert [o["faults"] for o in options] == [[], ["static:1:unknown"]]
+    assert all(o["world"] == noisy for o in options)
+    env = SwarmCoverBatchEnv(2, config=args.env_config())
+    env.reset(seed=args.formation_seeds(1), options=options)
+    assert env.batch.running().config.world == noisy
+    env.reset(seed=args.formation_seeds(2), options=args.reset_options(2))
+    assert env.batch.running().config.world.ideal
+    assert MappoArgs(n_envs=2).reset_options(1) is None
+    cases = [
+        (("comms.loss=2",), r"world_mix\[0\]: CommsConfig.loss"),
+        (("ideal", "wind"), r"world_mix\[1\]: world text item 'wind'"),
+    ]
+    for bad, message in cases:
+        with pytest.raises(ValueError, match=message):
+            MappoArgs(world_mix=bad)
+    # a short run under the mix trains and is reproducible
+    run = MappoArgs(
+        n_envs=2,
+        iterations=2,
+        epochs=1,
+        minibatch_size=256,
+        hidden=(16,),
+        checkpoint_every=1,
+        world_mix=mix,
+        teacher="dnn-lloyd",
+        dagger_rounds=2,
+        dagger_episodes=2,
+        out=str(tmp_path / "runs"),
+        eval_seeds=(900,),
+        env={"mission_time": 3.0},
+    )
+    rerun = dataclasses.replace(run, out=str(tmp_path / "again"))
+    first, again = train_mappo(run, progress=False), train_mappo(rerun, progress=False)
+    assert first["learned_coverage"] == again["learned_coverage"]
+    weights = [load_checkpoint(a.run_dir / "policy.pt")["actor"] for a in (run, rerun)]
+    for name, value in weights[0].items():
+        assert torch.equal(value, weights[1][name]), name
+    # the mix is saved with the run
+    assert load_checkpoint(run.run_dir / "policy.pt")["args"]["world_mix"] == list(mix)
+
+
 def test_dagger_warm_start_distils_the_teacher_then_mappo_trains_on(tmp_path):
     # DAgger(dnn-lloyd) before the first iteration: the actor is no longer the DNN (its mean
     # action moves toward the teacher's), its statistics come from the teacher's episodes and

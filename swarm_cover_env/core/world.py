@@ -42,9 +42,11 @@ __all__ = [
     "WindConfig",
     "WindField",
     "WorldConfig",
+    "as_world",
     "dryden_autocorrelation",
     "mil_low_altitude_scales",
     "world_from_settings",
+    "world_from_text",
 ]
 
 
@@ -765,4 +767,56 @@ def world_from_settings(settings: dict[str, Any]) -> WorldConfig:
         sensing=SensingConfig(**grouped["sensing"]),
         comms=CommsConfig(**grouped["comms"]),
         actuators=ActuatorConfig(**grouped["actuators"]) if grouped["actuators"] else None,
+    )
+
+
+def world_from_text(text: str) -> WorldConfig:
+    """A :class:`WorldConfig` from ``"ideal"`` or ``"wind.speed=5,wind.gust=1,comms.loss=0.2"``.
+
+    The compact form of command lines and training mixes: comma-separated ``model.field=value``
+    settings (numbers; ``wind.field`` takes a name).
+
+    Raises
+    ------
+    ValueError
+        On a malformed item (named) or as :func:`world_from_settings`.
+    """
+    if not isinstance(text, str):
+        raise TypeError(f"a world text must be a string, got {type(text).__name__}")
+    if text.strip() == "ideal":
+        return WorldConfig()
+    settings: dict[str, Any] = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        key, value = key.strip(), value.strip()
+        if not sep or not key or not value:
+            raise ValueError(
+                f"world text item {item!r} is not model.field=value (or the whole text 'ideal')"
+            )
+        if key == "wind.field":
+            settings[key] = value
+            continue
+        try:
+            settings[key] = float(value)
+        except ValueError:
+            raise ValueError(f"world text item {item!r}: {value!r} is not a number") from None
+    return world_from_settings(settings)
+
+
+def as_world(value: Any) -> WorldConfig:
+    """A :class:`WorldConfig`, its settings dict or its text (:func:`world_from_text`).
+
+    Raises
+    ------
+    TypeError
+        On anything else.
+    """
+    if isinstance(value, WorldConfig):
+        return value
+    if isinstance(value, dict):
+        return world_from_settings(value)
+    if isinstance(value, str):
+        return world_from_text(value)
+    raise TypeError(
+        f"a world must be a WorldConfig, a settings dict or a text, got {type(value).__name__}"
     )
