@@ -167,16 +167,17 @@ class RunArgs:
         return Path(self.out) / f"{stem}__{self.method}__s{self.seed}"
 
 
-# EnvConfig fields that belong to the evaluation, not to the model: where, what and which faults.
-_WORLD_FIELDS = ("scenario", "scenario_overrides", "randomize_formation", "faults")
+# EnvConfig fields that belong to the evaluation, not to the model: where, what, which faults
+# and in which world (wind, sensing, broadcasts: a model trained in one is evaluated in others).
+_EVALUATION_FIELDS = ("scenario", "scenario_overrides", "randomize_formation", "faults", "world")
 
 
 def model_env_overrides(config: Any | None) -> dict[str, Any]:
-    """EnvConfig fields a model must be evaluated with (all but the scenario and faults)."""
+    """EnvConfig fields a model must be evaluated with (all but scenario, faults and world)."""
     if config is None:
         return {}
     return {
         f.name: getattr(config, f.name)
         for f in dataclasses.fields(config)
-        if f.name not in _WORLD_FIELDS
+        if f.name not in _EVALUATION_FIELDS
     }

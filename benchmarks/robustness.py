@@ -15,6 +15,11 @@ formations (seeds 900-919 by default, which no test uses) of paper-s1 and paper-
   ``detected``, under 0.1 m noise and 20 % loss with 0.2 s latency: precision and recall of the
   flags; and fault-free flights with detection on under the same conditions: false flags.
 
+* **detection curves**: precision, recall and false flags of the detector for 10 % drifting or
+  static followers (and fault-free flights) against GPS noise, packet loss, latency and wind;
+* **separation**: the ideal world, every model on, and every model on with the observer,
+  flown with ``--separation 1.0`` (spread and safety filter at 1 m): the closest pair and
+  pairs < 1 m, on ``--separation-seeds`` (900-909);
 * **the other controllers**: every cell and sweep point again for ``--policies`` (default
   dnn, dnn-zone-safe, dnn-lloyd-rejoin, assignment and the scenario's shipped learned model,
   ``mappo-SCENARIO``) through :func:`baselines.harness.evaluate` on the env (its
@@ -36,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial.distance import pdist
 from tqdm import tqdm
 
 from swarm_cover_env.config import seed_list
@@ -74,6 +80,15 @@ DETECTION_CASES = {
     "static 10 % at 5 s": ["static:0.1@5:detected"],
     "fault-free": [],
 }
+# Detection against each axis: a base of 0.1 m noise, 20 % loss and 0.2 s latency with one
+# setting swept (the wind on top of it).
+DETECT_BASE = dict(DETECTION_WORLD)
+DETECT_SWEEPS: dict[str, tuple[str, list[float]]] = {
+    "GPS noise σ_p [m]": ("sensing.position_noise", [0.0, 0.05, 0.1, 0.2, 0.4]),
+    "packet loss": ("comms.loss", [0.0, 0.2, 0.4, 0.6]),
+    "latency [s]": ("comms.latency", [0.0, 0.2, 0.5, 1.0]),
+    "wind speed [m/s] (gust = speed / 5)": ("wind.speed", [0.0, 2.0, 5.0]),
+}
 FIELDS = ["case", "scenario", "seed", "rate", "min_separation", "flags", "true_flags", "faulty"]
 POLICIES = ("dnn", "dnn-zone-safe", "dnn-lloyd-rejoin", "assignment", "mappo-{scenario}")
 POLICY_FIELDS = ["case", "scenario", "policy", "seed", "rate", "coverage", "min_separation",
@@ -111,6 +126,7 @@ def main() -> None:
         help="controllers of the second part ({scenario} is replaced; empty: skip it)",
     )
     parser.add_argument("--policy-seeds", type=seed_list, default=seed_list("900-909"))
+    parser.add_argument("--separation-seeds", type=seed_list, default=seed_list("900-909"))
     args = parser.parse_args()
     jobs = _jobs()
     experiment = {
@@ -162,15 +178,257 @@ def main() -> None:
                 )
         records = rows.records()
     summary = _summary(records)
+    detection = _detection_table(_fly_detection(out, args.seeds, args.resume))
+    separation = _fly_separation(out, args.separation_seeds, args.resume)
     policies = [p for p in args.policies.split(",") if p]
     table = _policy_table(_fly_policies(out, policies, args.policy_seeds, args.resume))
-    text = _markdown(summary) + _policy_markdown(table)
-    write_atomic(out / "summary.json", json.dumps({"dnn": summary, "policies": table}, indent=2))
+    text = (
+        _markdown(summary)
+        + _detection_markdown(detection)
+        + _separation_markdown(separation)
+        + _policy_markdown(table)
+    )
+    everything = {
+        "dnn": summary,
+        "detection": detection,
+        "separation": separation,
+        "policies": table,
+    }
+    write_atomic(out / "summary.json", json.dumps(everything, indent=2))
     write_atomic(out / "summary.md", text)
     _plot(summary, out / "robustness.png")
+    _plot_detection(detection, out / "detection.png")
     for scenario in SCENARIOS:
         _plot_policies(table, scenario, out / f"policies-{scenario}.png")
     print(text)
+
+
+SEPARATION_CASES = {
+    "ideal world": ({}, 0.0),
+    "every model on": (CELLS["all together"], 0.0),
+    "every model on, observer": (CELLS["all together"], OBSERVER),
+}
+
+
+def _fly_separation(out: Path, seeds: list[int], resume: bool) -> dict[str, Any]:
+    """The separation cases with spread and safety filter at 1 m; the table by scenario."""
+    experiment = {"scenarios": list(SCENARIOS), "cases": SEPARATION_CASES, "separation": 1.0}
+    fields = ["case", "scenario", "seed", "rate", "min_separation", "pairs"]
+    with ResultsFile(
+        out / "separation.csv", fields, ("case", "scenario", "seed"), experiment
+    ) as rows:
+        if rows.rows and not resume:
+            raise SystemExit(f"{out / 'separation.csv'} has rows: pass --resume to continue it")
+        done = rows.done()
+        todo = [
+            (case, scenario)
+            for case in SEPARATION_CASES
+            for scenario in SCENARIOS
+            if any((case, scenario, str(s)) not in done for s in seeds)
+        ]
+        for case, scenario in tqdm(todo, desc="separation"):
+            settings, observer = SEPARATION_CASES[case]
+            results = run_missions(
+                scenario,
+                seeds,
+                duration=25.0,
+                config=SimConfig(safety_distance=1.0, disturbance_observer=observer),
+                separation=1.0,
+                world=world_from_settings(settings),
+            )
+            for r in results:
+                if (case, scenario, str(r.seed)) not in done:
+                    rows.append(
+                        {
+                            "case": case,
+                            "scenario": scenario,
+                            "seed": r.seed,
+                            "rate": r.rate,
+                            "min_separation": r.min_separation,
+                            "pairs": int((pdist(r.positions[-1]) < 1.0).sum()),
+                        }
+                    )
+        records = rows.records()
+    table: dict[str, Any] = {}
+    for case in SEPARATION_CASES:
+        for scenario in SCENARIOS:
+            mine = [r for r in records if r["case"] == case and r["scenario"] == scenario]
+            if mine:
+                seps = [float(r["min_separation"]) for r in mine]
+                pairs = [int(r["pairs"]) for r in mine]
+                table.setdefault(case, {})[scenario] = {
+                    "min_separation_min": min(seps),
+                    "min_separation_max": max(seps),
+                    "pairs_total": sum(pairs),
+                    "rate_mean": float(np.mean([float(r["rate"]) for r in mine])),
+                    "episodes": len(mine),
+                }
+    return table
+
+
+def _separation_markdown(table: dict[str, Any]) -> str:
+    lines = [
+        "",
+        "With --separation 1.0: closest pair over the flight (range over formations), pairs "
+        "< 1 m at the end (total), mean rate",
+        "",
+        "| case | " + " | ".join(f"{s} min sep [m] | pairs | rate" for s in SCENARIOS) + " |",
+        "|---|" + "---|---|---|" * len(SCENARIOS),
+    ]
+    for case, cells in table.items():
+        parts = []
+        for s in SCENARIOS:
+            c = cells.get(s)
+            parts += (
+                [
+                    f"{c['min_separation_min']:.2f}-{c['min_separation_max']:.2f}",
+                    str(c["pairs_total"]),
+                    f"{c['rate_mean']:.3f}",
+                ]
+                if c
+                else ["-", "-", "-"]
+            )
+        lines.append(f"| {case} | " + " | ".join(parts) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _detection_jobs() -> list[tuple[str, str, dict[str, float], list[str]]]:
+    """(axis label, case, world settings, faults) of every detection point."""
+    jobs = []
+    for label, (axis, values) in DETECT_SWEEPS.items():
+        for v in values:
+            settings = {**DETECT_BASE, **_settings(axis, v)}
+            if not v:
+                settings.pop(axis, None)
+            for name, faults in DETECTION_CASES.items():
+                jobs.append((f"{label} = {v:g}", name, settings, faults))
+    return jobs
+
+
+def _fly_detection(out: Path, seeds: list[int], resume: bool) -> list[dict[str, Any]]:
+    """Every detection point on ``seeds`` (run_missions, the paper's mission)."""
+    jobs = _detection_jobs()
+    experiment = {"scenarios": list(SCENARIOS), "jobs": [list(j) for j in jobs]}
+    fields = ["point", "case", "scenario", "seed", "rate", "flags", "true_flags", "faulty"]
+    key = ("point", "case", "scenario", "seed")
+    with ResultsFile(out / "detection.csv", fields, key, experiment) as rows:
+        if rows.rows and not resume:
+            raise SystemExit(f"{out / 'detection.csv'} has rows: pass --resume to continue it")
+        done = rows.done()
+        todo = [
+            (point, case, settings, faults, scenario)
+            for point, case, settings, faults in jobs
+            for scenario in SCENARIOS
+            if any((point, case, scenario, str(s)) not in done for s in seeds)
+        ]
+        for point, case, settings, faults, scenario in tqdm(todo, desc="detection"):
+            results = run_missions(
+                scenario,
+                seeds,
+                duration=25.0,
+                world=world_from_settings(settings),
+                faults=faults,
+                detect=not faults,
+            )
+            for r in results:
+                if (point, case, scenario, str(r.seed)) in done:
+                    continue
+                flagged = {e.agent for e in r.detections}
+                hidden = set(r.faulty.tolist()) - {int(a) for a in r.scenario.uncooperative}
+                rows.append(
+                    {
+                        "point": point,
+                        "case": case,
+                        "scenario": scenario,
+                        "seed": r.seed,
+                        "rate": r.rate,
+                        "flags": len(flagged),
+                        "true_flags": len(flagged & hidden),
+                        "faulty": len(hidden),
+                    }
+                )
+        return rows.records()
+
+
+def _detection_table(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per (scenario, point, case): flags, false flags, precision, recall, episodes."""
+    table: dict[str, Any] = {}
+    for r in records:
+        cell = table.setdefault(r["scenario"], {}).setdefault(r["point"], {})
+        cell.setdefault(r["case"], []).append(r)
+    for points in table.values():
+        for cases in points.values():
+            for case, mine in cases.items():
+                flags = sum(int(r["flags"]) for r in mine)
+                true = sum(int(r["true_flags"]) for r in mine)
+                faulty = sum(int(r["faulty"]) for r in mine)
+                cases[case] = {
+                    "flags": flags,
+                    "false_flags": flags - true,
+                    "precision": true / flags if flags else float("nan"),
+                    "recall": true / faulty if faulty else float("nan"),
+                    "episodes": len(mine),
+                }
+    return table
+
+
+def _detection_markdown(table: dict[str, Any]) -> str:
+    lines = [
+        "",
+        "Detection (10 % of the followers faulty from 5 s): precision / recall; false flags in "
+        "fault-free flights",
+        "",
+        "| point | scenario | drift P / R | static P / R | fault-free false flags |",
+        "|---|---|---|---|---|",
+    ]
+    for scenario, points in table.items():
+        for point, cases in points.items():
+            cells = []
+            for case in ("drift 10 % at 5 s", "static 10 % at 5 s"):
+                c = cases.get(case)
+                cells.append(f"{c['precision']:.3f} / {c['recall']:.3f}" if c else "-")
+            free = cases.get("fault-free")
+            cells.append(str(free["false_flags"]) if free else "-")
+            lines.append(f"| {point} | {scenario} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_detection(table: dict[str, Any], path: Path) -> None:
+    """Precision and recall against each swept axis, both scenarios, drift and static."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not table:
+        return
+    fig, axes = plt.subplots(
+        2, len(DETECT_SWEEPS), figsize=(3.6 * len(DETECT_SWEEPS), 5.6), sharey=True, squeeze=False
+    )
+    styles = {"drift 10 % at 5 s": "o-", "static 10 % at 5 s": "s--"}
+    for col, (label, (_, values)) in enumerate(DETECT_SWEEPS.items()):
+        for scenario, points in table.items():
+            for case, style in styles.items():
+                for row, metric in enumerate(("precision", "recall")):
+                    xs, ys = [], []
+                    for v in values:
+                        c = points.get(f"{label} = {v:g}", {}).get(case)
+                        if c:
+                            xs.append(v)
+                            ys.append(c[metric])
+                    axes[row, col].plot(xs, ys, style, ms=3, label=f"{scenario}, {case[:6]}")
+        axes[1, col].set_xlabel(label)
+        for row, metric in enumerate(("precision", "recall")):
+            axes[row, col].axhline(0.95, color="0.6", lw=0.8, ls=":")
+            axes[row, col].grid(alpha=0.3)
+            if col == 0:
+                axes[row, col].set_ylabel(metric)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("online detection; base: 0.1 m noise, 20 % loss, 0.2 s latency")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _conditions() -> list[tuple[str, dict[str, float]]]:

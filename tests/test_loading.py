@@ -281,3 +281,18 @@ def test_model_names_and_layouts(tmp_path):
         archive.writestr("data", "{}")
     with pytest.raises(ValueError, match=r"stable-baselines3 archive \(use sb3:\)"):
         load_policy(f"torchrl:{tmp_path / 'sb3.zip'}")
+
+
+def test_a_learned_model_is_evaluated_in_the_world_it_is_asked_for():
+    """The world belongs to the evaluation, as the faults do: a model's own is not forced."""
+    from baselines.harness import evaluate
+
+    policy = load_policy("mappo-small")
+    assert "world" not in policy.env_overrides and "faults" not in policy.env_overrides
+    noisy = {"sensing": {"position_noise": 0.5}, "comms": {"loss": 0.5, "latency": 0.3}}
+    rows = {
+        label: evaluate("small", [policy], [905], env_kwargs={"mission_time": 6.0, **extra})[0]
+        for label, extra in {"ideal": {}, "noisy": {"world": noisy}}.items()
+    }
+    assert rows["ideal"]["coverage"] != rows["noisy"]["coverage"]
+    assert rows["ideal"]["path_length"] != rows["noisy"]["path_length"]
