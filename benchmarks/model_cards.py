@@ -58,6 +58,7 @@ def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dic
     """
     from agents.loading import load_policy
     from baselines.harness import evaluate, mean_interval
+    from swarm_cover_env.core.world import world_from_text
 
     policy = load_policy(f"torchrl:{MODELS / entry['file']}")
     seeds = list(entry["eval_seeds"] if seeds is None else seeds)
@@ -66,6 +67,13 @@ def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dic
         "dnn": evaluate(entry["scenario"], ["dnn"], seeds, env_kwargs=policy.env_overrides),
         "dnn_default": evaluate(entry["scenario"], ["dnn"], seeds),
     }
+    # an entry's "worlds" ({label: world text}): the model and the DNN in each of them too
+    for label, text in entry.get("worlds", {}).items():
+        world = {"world": world_from_text(text)}
+        rows[f"model @ {label}"] = evaluate(entry["scenario"], [policy], seeds, env_kwargs=world)
+        rows[f"dnn @ {label}"] = evaluate(
+            entry["scenario"], ["dnn"], seeds, env_kwargs={**policy.env_overrides, **world}
+        )
     out: dict[str, Any] = {}
     for who, episodes in rows.items():
         out[who] = {
@@ -130,6 +138,21 @@ def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
             + " |"
         )
     lines += ["", "Mean ± 95 % t-interval half-width over the held-out formations.", ""]
+    worlds = entry.get("worlds", {})
+    if worlds:
+        lines += [
+            "In the imperfect world (same formations, no fault; the DNN in the model's world):",
+            "",
+            "| world | rate (model / DNN) | H_T/H_0 (model / DNN) | pairs < 1 m (model / DNN) |",
+            "|---|---|---|---|",
+        ]
+        for label, text in worlds.items():
+            cells = [
+                f"{_cell(figures[f'model @ {label}'][m])} / {_cell(figures[f'dnn @ {label}'][m])}"
+                for m in ("rate", "coverage", "collisions")
+            ]
+            lines.append(f"| {label} (`{text}`) | " + " | ".join(cells) + " |")
+        lines.append("")
     return "\n".join(lines)
 
 
