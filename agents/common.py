@@ -50,9 +50,11 @@ def build_env_config(scenario: str, action_mode: str, env: dict[str, Any]) -> An
     from swarm_cover_env.config import EnvConfig, env_config_from_dict, env_config_to_dict
 
     data = env_config_to_dict(EnvConfig(scenario=scenario))
-    unknown = sorted(set(env) - set(data))
+    # every field, also those the saved form leaves out at their defaults (world, observer)
+    known = sorted(f.name for f in dataclasses.fields(EnvConfig))
+    unknown = sorted(set(env) - set(known))
     if unknown:
-        raise TypeError(f"env: unknown EnvConfig field(s) {unknown}; known: {sorted(data)}")
+        raise TypeError(f"env: unknown EnvConfig field(s) {unknown}; known: {known}")
     data["action"]["mode"] = action_mode
     for key, value in env.items():
         if key in ("action", "observation", "reward") and isinstance(value, dict):

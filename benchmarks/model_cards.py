@@ -117,7 +117,8 @@ def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
         f"- Training formations: {entry['training_seeds']}. Wall time: {entry['wall_time']}, "
         "on 2 CPU cores.",
         f"- Held-out formations: seeds {seeds[0]}-{seeds[-1]} (n = {len(seeds)}). No fault. "
-        "The DNN runs in the model's world (same action mode, leaders and safety filter)"
+        "The DNN runs in the model's world (same action mode, leaders, safety filter and "
+        "disturbance observer)"
         + (
             "; the last column is the DNN in the env's defaults (no safety filter)."
             if _world_matters(figures)

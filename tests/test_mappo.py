@@ -442,3 +442,12 @@ def test_tensorboard_log_matches_the_csv_also_after_a_resume(tmp_path):
         np.testing.assert_allclose([v for _, v in points], expected, rtol=1e-6, atol=1e-7)
     with pytest.raises(ValueError, match="logger must be one of csv, tensorboard"):
         MappoArgs(logger="wandb", **TINY)
+
+
+def test_training_env_may_set_the_world_and_the_disturbance_observer():
+    """Fields the saved form leaves out at their defaults are still training settings."""
+    args = MappoArgs(env={"disturbance_observer": 1.0, "world": {"comms": {"loss": 0.2}}})
+    config = args.env_config()
+    assert config.disturbance_observer == 1.0 and config.world.comms.loss == 0.2
+    with pytest.raises(TypeError, match=r"unknown EnvConfig field\(s\) \['wrld'\]"):
+        MappoArgs(env={"wrld": {}})
