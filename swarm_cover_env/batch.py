@@ -261,7 +261,8 @@ class SwarmBatch:
 
     def measured_positions(self) -> np.ndarray:
         """``(B, N, n)`` positions as the agents measure them (m); :meth:`positions` when exact."""
-        return self.running().sim.measured_state()[..., : self.dim].copy()
+        sim = self.running().sim
+        return sim.measured_positions()[..., : self.dim] if sim.world else self.positions()
 
     def reference_actions(self) -> np.ndarray:
         """``(B, N, n)`` float32 actions reproducing the DNN reference (clipped to [-1, 1])."""

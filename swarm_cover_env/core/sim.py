@@ -738,6 +738,11 @@ class Simulator:
             x[VEL] += self._velocity_error
         return x.T.reshape(self.n_envs, self.n_agents, STATE_DIM)
 
+    def measured_positions(self) -> np.ndarray:
+        """``(B, N, 3)`` positions as the agents measure them (m): a copy, exact when ideal."""
+        seen = self._x[POS] if self._measure_error is None else self._x[POS] + self._measure_error
+        return seen.T.reshape(self.n_envs, self.n_agents, 3).copy()
+
     @property
     def positions(self) -> np.ndarray:
         """``(B, N, 3)`` copy of the positions (m)."""

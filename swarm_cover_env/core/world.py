@@ -142,7 +142,7 @@ class DrydenFilter:
         c = c * (1.0 / math.sqrt(float(c @ stationary @ c)))
         self.transition = linalg.expm(a * dt)
         step_cov = stationary - self.transition @ stationary @ self.transition.T
-        self._step_factor = np.linalg.cholesky(step_cov + 1e-15 * np.eye(len(c)))
+        self.step_factor = np.linalg.cholesky(step_cov + 1e-15 * np.eye(len(c)))
         self._start_factor = np.linalg.cholesky(stationary)
         self.output = c * self.sigma
 
@@ -157,7 +157,7 @@ class DrydenFilter:
 
     def advance(self, states: np.ndarray, noise: np.ndarray) -> np.ndarray:
         """States one ``dt`` later, given unit normals ``(..., n_states)``."""
-        return _apply(self.transition, states) + _apply(self._step_factor, noise)
+        return _apply(self.transition, states) + _apply(self.step_factor, noise)
 
     def value(self, states: np.ndarray) -> np.ndarray:
         """Gust velocity ``(...)`` (m/s) of the states."""
@@ -510,6 +510,11 @@ class WindField:
             self._slices.append(slice(start, start + f.n_states))
             start += f.n_states
         self._n_states = start
+        self._transition = np.zeros((start, start))
+        self._step_factor = np.zeros((start, start))
+        for f, sl in zip(self.filters, self._slices, strict=True):
+            self._transition[sl, sl] = f.transition
+            self._step_factor[sl, sl] = f.step_factor
         self.frozen = config.field == "frozen"
         processes = 1 if self.frozen else n_agents
         self._processes = processes
@@ -584,18 +589,20 @@ class WindField:
             self._history[k] = np.where(live, self._gusts(), 0.0)
             if k:
                 noise = warm[self._depth - k]
-                for f, sl in zip(self.filters, self._slices, strict=True):
-                    moved = f.advance(self.states[:, sl], noise[:, sl])
-                    # a swarm's run-up starts at its own depth: earlier steps leave it alone
-                    self.states[:, sl] = np.where(
-                        self._depths[:, None] > k, moved, self.states[:, sl]
-                    )
+                moved = (self.states[:, None, :] * self._transition).sum(axis=2)
+                moved += (noise[:, None, :] * self._step_factor).sum(axis=2)
+                # a swarm's run-up starts at its own depth: earlier steps leave it alone
+                self.states = np.where(self._depths[:, None] > k, moved, self.states)
         self._newest = 0  # index of the current sample; older ones follow (mod depth)
+        self._swarm_column = np.arange(n_swarms)[:, None]
 
     def _step(self) -> None:
         noise = self._noise.next().reshape(-1, self._n_states)
-        for f, s in zip(self.filters, self._slices, strict=True):
-            self.states[:, s] = f.advance(self.states[:, s], noise[:, s])
+        # the three filters as one block-diagonal map, multiplied and summed elementwise
+        # (a row's sum does not depend on the number of rows, unlike a BLAS product)
+        moved = (self.states[:, None, :] * self._transition).sum(axis=2)
+        moved += (noise[:, None, :] * self._step_factor).sum(axis=2)
+        self.states = moved
 
     def advance(self) -> None:
         """Move the turbulence one period on."""
@@ -618,13 +625,16 @@ class WindField:
             raise ValueError("a frozen gust field needs the agents' positions")
         lag = (self._along(positions) - self._upwind[:, None]) / (self._speed * self.period)
         lag = np.clip(lag, 0.0, (self._depths - 1.0)[:, None])
-        older = np.minimum(np.floor(lag).astype(np.int64), (self._depths - 2)[:, None])
-        frac = (lag - older)[..., None]
-        swarm = np.arange(len(self.rngs))[:, None]
-        first = self._history[(self._newest + older) % self._depth, swarm]
-        second = self._history[(self._newest + older + 1) % self._depth, swarm]
-        gusts = (1.0 - frac) * first + frac * second  # (B, N, 3)
-        return self._world_frame(gusts.reshape(-1, 3))
+        older = np.minimum(lag.astype(np.int64), (self._depths - 2)[:, None])  # lag >= 0
+        frac = (lag - older).reshape(-1, 1)
+        n_swarms = len(self.rngs)
+        # rows of the flat (depth·B, 3) history: period (newest + older) of swarm b
+        row = (self._newest + older) % self._depth * n_swarms + self._swarm_column
+        flat = self._history.reshape(-1, 3)
+        first = flat.take(row.ravel(), axis=0)
+        row = (row + n_swarms) % (self._depth * n_swarms)
+        second = flat.take(row.ravel(), axis=0)
+        return self._world_frame(first + frac * (second - first))
 
 
 class CommsChannel:
