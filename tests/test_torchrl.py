@@ -38,8 +38,13 @@ def test_check_env_specs_and_rollout_on_every_registered_id(env_id):
         "reference_action",
         "fault",
         "detected",
+        "broadcast_age",
+        "saturated_steps",
     }
     assert info["reference_action"].shape[-1] == group["action"].shape[-1]
+    # the world's infos stack as arrays too: (n+1) mentor slots, zeros in the ideal world
+    assert info["broadcast_age"].shape[-1] == group["action"].shape[-1] + 1
+    assert not info["broadcast_age"].any() and not info["saturated_steps"].any()
     # Fault codes: -1 healthy, 0 = "static" for the scenario's own uncooperative agents.
     assert set(info["fault"].unique().tolist()) <= {-1.0, 0.0}
     assert ((info["fault"] == 0).sum(dim=-1) == n_unc).all()
