@@ -49,7 +49,13 @@ def test_an_existing_path_wins_over_a_shipped_name(tmp_path, monkeypatch):
 def test_shipped_grids_load_by_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     grids = catalogue.shipped_grids()
-    assert set(grids) == {"faults-quick", "faults-full", "faults-recovery", "learned-vs-analytic"}
+    assert set(grids) == {
+        "faults-quick",
+        "faults-full",
+        "faults-recovery",
+        "faults-world",
+        "learned-vs-analytic",
+    }
     for name, path in grids.items():
         assert faultbench.load_grid(name).name == faultbench.load_grid(path).name
     # the path the README used before the grids became package data
