@@ -36,7 +36,9 @@ keyed by the experiment, so a killed run resumes where it stopped with ``--resum
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -101,6 +103,41 @@ def _settings(axis: str, value: float) -> dict[str, float]:
     return {axis: value} if value else {}
 
 
+@contextlib.contextmanager
+def _results(
+    path: Path, fields: list[str], key: tuple[str, ...], experiment: Any, resume: bool
+) -> Iterator[ResultsFile]:
+    """A part's results file; one that has rows is only continued with ``--resume``."""
+    with ResultsFile(path, fields, key, experiment) as rows:
+        if rows.rows and not resume:
+            raise SystemExit(f"{path} has rows: pass --resume to continue it")
+        yield rows
+
+
+def _detection_counts(result: Any) -> dict[str, int]:
+    """Flags, true flags and faulty agents of one flight (a MissionResult).
+
+    The scenario's own uncooperative agents are known (paper Scenario 2): only the injected
+    faults are the detector's to find.
+    """
+    flagged = {e.agent for e in result.detections}
+    hidden = set(result.faulty.tolist()) - {int(a) for a in result.scenario.uncooperative}
+    return {"flags": len(flagged), "true_flags": len(flagged & hidden), "faulty": len(hidden)}
+
+
+def _pooled_detection(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Flags, false flags, precision and recall pooled over rows of :func:`_detection_counts`."""
+    flags = sum(int(r["flags"]) for r in rows)
+    true = sum(int(r["true_flags"]) for r in rows)
+    faulty = sum(int(r["faulty"]) for r in rows)
+    return {
+        "flags": flags,
+        "false_flags": flags - true,
+        "precision": true / flags if flags else float("nan"),
+        "recall": true / faulty if faulty else float("nan"),
+    }
+
+
 def _jobs() -> list[tuple[str, dict[str, float], list[str]]]:
     jobs = [(f"cell: {name}", settings, []) for name, settings in CELLS.items()]
     jobs += [(f"cell: {name}, observer", CELLS[name], []) for name in OBSERVED_CELLS]
@@ -135,9 +172,8 @@ def main() -> None:
         "jobs": [[name, settings, faults] for name, settings, faults in jobs],
     }
     out = args.out
-    with ResultsFile(out / "rows.csv", FIELDS, ("case", "scenario", "seed"), experiment) as rows:
-        if rows.rows and not args.resume:
-            raise SystemExit(f"{out / 'rows.csv'} has rows: pass --resume to continue it")
+    key = ("case", "scenario", "seed")
+    with _results(out / "rows.csv", FIELDS, key, experiment, args.resume) as rows:
         done = rows.done()
         todo = [
             (name, settings, faults, scenario)
@@ -160,10 +196,6 @@ def main() -> None:
             for r in results:
                 if (name, scenario, str(r.seed)) in done:
                     continue
-                flagged = {e.agent for e in r.detections}
-                # the scenario's own uncooperative agents are known (paper Scenario 2): only
-                # the injected faults are the detector's to find
-                hidden = set(r.faulty.tolist()) - {int(a) for a in r.scenario.uncooperative}
                 rows.append(
                     {
                         "case": name,
@@ -171,9 +203,7 @@ def main() -> None:
                         "seed": r.seed,
                         "rate": r.rate,
                         "min_separation": r.min_separation,
-                        "flags": len(flagged),
-                        "true_flags": len(flagged & hidden),
-                        "faulty": len(hidden),
+                        **_detection_counts(r),
                     }
                 )
         records = rows.records()
@@ -214,11 +244,8 @@ def _fly_separation(out: Path, seeds: list[int], resume: bool) -> dict[str, Any]
     """The separation cases with spread and safety filter at 1 m; the table by scenario."""
     experiment = {"scenarios": list(SCENARIOS), "cases": SEPARATION_CASES, "separation": 1.0}
     fields = ["case", "scenario", "seed", "rate", "min_separation", "pairs"]
-    with ResultsFile(
-        out / "separation.csv", fields, ("case", "scenario", "seed"), experiment
-    ) as rows:
-        if rows.rows and not resume:
-            raise SystemExit(f"{out / 'separation.csv'} has rows: pass --resume to continue it")
+    key = ("case", "scenario", "seed")
+    with _results(out / "separation.csv", fields, key, experiment, resume) as rows:
         done = rows.done()
         todo = [
             (case, scenario)
@@ -311,9 +338,7 @@ def _fly_detection(out: Path, seeds: list[int], resume: bool) -> list[dict[str, 
     experiment = {"scenarios": list(SCENARIOS), "jobs": [list(j) for j in jobs]}
     fields = ["point", "case", "scenario", "seed", "rate", "flags", "true_flags", "faulty"]
     key = ("point", "case", "scenario", "seed")
-    with ResultsFile(out / "detection.csv", fields, key, experiment) as rows:
-        if rows.rows and not resume:
-            raise SystemExit(f"{out / 'detection.csv'} has rows: pass --resume to continue it")
+    with _results(out / "detection.csv", fields, key, experiment, resume) as rows:
         done = rows.done()
         todo = [
             (point, case, settings, faults, scenario)
@@ -333,8 +358,6 @@ def _fly_detection(out: Path, seeds: list[int], resume: bool) -> list[dict[str, 
             for r in results:
                 if (point, case, scenario, str(r.seed)) in done:
                     continue
-                flagged = {e.agent for e in r.detections}
-                hidden = set(r.faulty.tolist()) - {int(a) for a in r.scenario.uncooperative}
                 rows.append(
                     {
                         "point": point,
@@ -342,9 +365,7 @@ def _fly_detection(out: Path, seeds: list[int], resume: bool) -> list[dict[str, 
                         "scenario": scenario,
                         "seed": r.seed,
                         "rate": r.rate,
-                        "flags": len(flagged),
-                        "true_flags": len(flagged & hidden),
-                        "faulty": len(hidden),
+                        **_detection_counts(r),
                     }
                 )
         return rows.records()
@@ -359,16 +380,7 @@ def _detection_table(records: list[dict[str, Any]]) -> dict[str, Any]:
     for points in table.values():
         for cases in points.values():
             for case, mine in cases.items():
-                flags = sum(int(r["flags"]) for r in mine)
-                true = sum(int(r["true_flags"]) for r in mine)
-                faulty = sum(int(r["faulty"]) for r in mine)
-                cases[case] = {
-                    "flags": flags,
-                    "false_flags": flags - true,
-                    "precision": true / flags if flags else float("nan"),
-                    "recall": true / faulty if faulty else float("nan"),
-                    "episodes": len(mine),
-                }
+                cases[case] = {**_pooled_detection(mine), "episodes": len(mine)}
     return table
 
 
@@ -457,9 +469,7 @@ def _fly_policies(
     }
     # rows are keyed by policy and seed: more of either continues the same file
     key = ("case", "scenario", "policy", "seed")
-    with ResultsFile(out / "policies.csv", POLICY_FIELDS, key, experiment) as rows:
-        if rows.rows and not resume:
-            raise SystemExit(f"{out / 'policies.csv'} has rows: pass --resume to continue it")
+    with _results(out / "policies.csv", POLICY_FIELDS, key, experiment, resume) as rows:
         done = rows.done()
         flown = [(s, t) for s in SCENARIOS for t in policies]
         for scenario, template in flown:
@@ -585,17 +595,11 @@ def _summary(records: list[dict[str, Any]]) -> dict[str, Any]:
             if not mine:
                 continue
             rates = np.array([float(r["rate"]) for r in mine])
-            flags = sum(int(r["flags"]) for r in mine)
-            true = sum(int(r["true_flags"]) for r in mine)
-            faulty = sum(int(r["faulty"]) for r in mine)
             table.setdefault(name, {})[scenario] = {
                 "rate_mean": float(rates.mean()),
                 "rate_min": float(rates.min()),
                 "min_separation": float(min(float(r["min_separation"]) for r in mine)),
-                "flags": flags,
-                "false_flags": flags - true,
-                "precision": true / flags if flags else float("nan"),
-                "recall": true / faulty if faulty else float("nan"),
+                **_pooled_detection(mine),
                 "episodes": len(mine),
             }
     return table

@@ -261,8 +261,7 @@ class SwarmBatch:
 
     def measured_positions(self) -> np.ndarray:
         """``(B, N, n)`` positions as the agents measure them (m); :meth:`positions` when exact."""
-        sim = self.running().sim
-        return sim.measured_positions()[..., : self.dim] if sim.world else self.positions()
+        return self.running().sim.measured_positions()[..., : self.dim]
 
     def reference_actions(self) -> np.ndarray:
         """``(B, N, n)`` float32 actions reproducing the DNN reference (clipped to [-1, 1])."""

@@ -421,3 +421,22 @@ def test_every_agent_of_a_frozen_field_sees_the_dryden_variance():
     for agent in range(2):
         measured = gust[:, :, :, agent].std(axis=(0, 2))
         np.testing.assert_allclose(measured, sigma, rtol=0.12)
+
+
+def test_a_reset_world_option_is_checked_whole_and_shared_by_the_batch():
+    from swarm_cover_env.batch import SwarmCoverBatchEnv
+
+    env = SwarmCoverBatchEnv(2, scenario="small", mission_time=2.0)
+    env.reset(seed=[1, 2], options=[{"world": "sensing.position_noise=0.3"}] * 2)
+    assert env.batch.running().config.world.sensing.position_noise == 0.3
+    env.reset(seed=[1, 2])  # no option: the configured (ideal) world again
+    assert env.batch.running().config.world.ideal
+    cases = [
+        ([{"world": "ideal"}, {"world": "comms.loss=0.2"}], ValueError, "swarm 1 differs"),
+        ([{"world": "comms.los=0.2"}] * 2, ValueError, r"options\['world'\] of swarm 0: unknown"),
+        ([{"world": "comms.loss=nan"}] * 2, ValueError, "CommsConfig.loss must be finite"),
+        ([{"world": 3}] * 2, TypeError, "a world must be a WorldConfig"),
+    ]
+    for options, error, message in cases:
+        with pytest.raises(error, match=message):
+            env.reset(seed=[1, 2], options=options)
