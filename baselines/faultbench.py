@@ -1090,11 +1090,13 @@ def plot_resilience(rows: Sequence[dict[str, Any]], path: str | Path, scenario: 
         axes[0, col].set_title(mode)
         axes[-1, col].set_xlabel("faulty agents")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(4, max(1, len(labels))), fontsize=8)
+    # as many legend columns as the figure's width holds (a long label is about 3.4 inches)
+    ncol = max(1, min(4, len(labels), int(fig.get_figwidth() // 3.4)))
+    fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8)
     fig.suptitle(f"{scenario}: resilience (mean, 95 % CI over seeds)")
-    fig.tight_layout(rect=(0, 0.04 + 0.025 * math.ceil(len(labels) / 4), 1, 0.97))
+    fig.tight_layout(rect=(0, 0.04 + 0.025 * math.ceil(len(labels) / ncol), 1, 0.97))
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # the legend is never cut off
     plt.close(fig)
     return path
 
