@@ -14,8 +14,10 @@ __all__ = [
     "RunArgs",
     "build_env_config",
     "check_args_file",
+    "check_fault_mix",
     "check_teacher",
     "dnn_preserving_start",
+    "fault_case",
     "model_env_overrides",
     "write_atomic",
 ]
@@ -33,6 +35,39 @@ def check_teacher(name: str) -> None:
 
     if name not in POLICIES:
         raise ValueError(f"teacher must be one of {sorted(POLICIES)}, got {name!r}")
+
+
+def check_fault_mix(mix: tuple[str, ...] | list[str]) -> None:
+    """Refuse a fault mix entry that is neither ``"none"`` nor a fault spec.
+
+    Raises
+    ------
+    TypeError
+        If an entry is not a string (its index named).
+    ValueError
+        If an entry is not a fault spec (its index and the cause named).
+    """
+    from swarm_cover_env.core.faults import parse_fault_spec
+
+    for k, case in enumerate(mix):
+        if not isinstance(case, str):
+            raise TypeError(f"fault_mix[{k}] must be a string, got {type(case).__name__}")
+        if case != "none":
+            try:
+                parse_fault_spec(case)
+            except ValueError as exc:
+                raise ValueError(f"fault_mix[{k}]: {exc}") from exc
+
+
+def fault_case(mix: tuple[str, ...] | list[str], index: int) -> list[str] | None:
+    """The faults of swarm or episode ``index`` under a cycled mix: ``[]`` for ``"none"``.
+
+    None for an empty mix (keep the env's configured faults).
+    """
+    if not mix:
+        return None
+    case = mix[index % len(mix)]
+    return [] if case == "none" else [case]
 
 
 def build_env_config(scenario: str, action_mode: str, env: dict[str, Any]) -> Any:

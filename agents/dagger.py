@@ -22,7 +22,13 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from agents.common import build_env_config, check_teacher, dnn_preserving_start
+from agents.common import (
+    build_env_config,
+    check_fault_mix,
+    check_teacher,
+    dnn_preserving_start,
+    fault_case,
+)
 
 __all__ = ["DaggerArgs", "dagger", "fit_mean", "sb3_learner", "teacher_batch"]
 
@@ -50,6 +56,10 @@ class DaggerArgs:
         Seed of the formations, the model and the mini-batch order.
     action_mode, env
         The env the policy acts in, as in :class:`agents.train.TrainArgs`.
+    fault_mix
+        Fault cases cycled over each round's episodes: episode e flies
+        ``fault_mix[e % len(fault_mix)]`` (a fault spec or ``"none"``), so the teacher shows
+        what to do under the faults training will meet. Empty: the env's configured faults.
     """
 
     scenario: str = "small"
@@ -62,9 +72,11 @@ class DaggerArgs:
     seed: int = 0
     action_mode: str = "residual"
     env: dict[str, Any] = field(default_factory=dict)
+    fault_mix: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         check_teacher(self.teacher)
+        check_fault_mix(self.fault_mix)
         for name in ("rounds", "episodes_per_round", "epochs", "batch_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -224,11 +236,14 @@ def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[s
     """Run DAgger; returns the PPO model and one record per round (dataset size, loss).
 
     ``model``: continue from this SB3 PPO model (its env must match), else a new one with the
-    DNN-preserving start of ``agents.train`` (residual mode).
+    DNN-preserving start of ``agents.train`` (residual mode). A policy that normalizes its
+    observations (:class:`agents.sb3_features.NormalizedFeatures`) has its statistics
+    fitted on round 0's teacher episodes and then frozen.
     """
     import torch
     from stable_baselines3 import PPO
 
+    from agents.sb3_features import fit_observation_statistics, uses_normalization
     from baselines.policies import make_policy
     from swarm_cover_env.vector import SwarmCoverVecEnv
 
@@ -250,11 +265,17 @@ def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[s
             learner = None if round_index == 0 else sb3_learner(model)
             first = args.seed + round_index * args.episodes_per_round
             seeds = range(first, first + args.episodes_per_round)
-            x, y = teacher_batch(config, teacher, learner, seeds)  # the round's episodes at once
+            faults = [fault_case(args.fault_mix, e) for e in range(args.episodes_per_round)]
+            x, y = teacher_batch(  # the round's episodes at once
+                config, teacher, learner, seeds, faults if args.fault_mix else None
+            )
             xs.append(x)
             ys.append(y)
             bar.update(args.episodes_per_round)
             x_all, y_all = np.concatenate(xs), np.concatenate(ys)
+            if round_index == 0 and uses_normalization(model):
+                # the statistics of the teacher's own episodes, then frozen (as in MAPPO)
+                fit_observation_statistics(model, x_all)
             loss = _fit(model, x_all, y_all, args, rng)
             history.append({"round": round_index, "samples": len(x_all), "loss": loss})
     return model, history

@@ -66,7 +66,14 @@ from typing import Any
 
 import numpy as np
 
-from agents.common import RunArgs, check_args_file, check_teacher, write_atomic
+from agents.common import (
+    RunArgs,
+    check_args_file,
+    check_fault_mix,
+    check_teacher,
+    fault_case,
+    write_atomic,
+)
 from agents.tblog import TensorBoardLog, check_logger
 from baselines.policies import PerAgentFront
 from swarm_cover_env.results import file_digest
@@ -79,6 +86,7 @@ __all__ = [
     "export_policy",
     "load_checkpoint",
     "main",
+    "parse_scenario_entry",
     "train_mappo",
 ]
 
@@ -153,6 +161,17 @@ class MappoArgs(RunArgs):
         :func:`~swarm_cover_env.core.faults.parse_fault_spec`) or ``"none"``. Empty (the
         default): every swarm has the env's configured faults. Training under unknown faults
         is how a policy learns to leave a mentor that does not fly the schedule.
+    scenario_mix
+        Scenarios of the training iterations, cycled: every swarm of iteration k flies
+        ``scenario_mix[k % len(scenario_mix)]`` (one batch is one team size), and episode e
+        of every DAgger round flies ``scenario_mix[e % len(scenario_mix)]``. Each a scenario
+        name or ``.toml`` path, optionally with overrides of a named scenario's settings
+        after a colon: ``"paper-s1:n_agents=120"``, ``"irregular:n_agents=40,
+        n_uncooperative=2"`` (:func:`parse_scenario_entry`). The observation does not depend
+        on N, so one actor learns every team; team sizes that differ need the local critic
+        (``critic="ippo"``: the global state grows with N). Empty (the default): ``scenario``
+        throughout. ``scenario`` stays the run's name, its saved world and the summary's
+        comparison.
     world_mix
         Worlds of the training iterations, cycled: every swarm of iteration k flies
         ``world_mix[k % len(world_mix)]`` (one simulator flies a batch in one world), and
@@ -208,6 +227,7 @@ class MappoArgs(RunArgs):
     action_mode: str = "residual"
     env: dict[str, Any] = field(default_factory=dict)
     fault_mix: tuple[str, ...] = ()
+    scenario_mix: tuple[str, ...] = ()
     world_mix: tuple[str, ...] = ()
     teacher: str | None = None
     dagger_rounds: int = 3
@@ -245,16 +265,15 @@ class MappoArgs(RunArgs):
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"hidden must be positive layer widths, got {self.hidden}")
         self.env_config()
-        from swarm_cover_env.core.faults import parse_fault_spec
+        check_fault_mix(self.fault_mix)
 
-        for k, case in enumerate(self.fault_mix):
-            if not isinstance(case, str):
-                raise TypeError(f"fault_mix[{k}] must be a string, got {type(case).__name__}")
-            if case != "none":
-                try:
-                    parse_fault_spec(case)
-                except ValueError as exc:
-                    raise ValueError(f"fault_mix[{k}]: {exc}") from exc
+        for k, text in enumerate(self.scenario_mix):
+            if not isinstance(text, str):
+                raise TypeError(f"scenario_mix[{k}] must be a string, got {type(text).__name__}")
+            try:
+                self.mix_config(k)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"scenario_mix[{k}] {text!r}: {exc}") from None
 
         from swarm_cover_env.core.world import world_from_text
 
@@ -282,6 +301,28 @@ class MappoArgs(RunArgs):
             for b in range(self.n_envs)
         ]
 
+    def mix_config(self, index: int) -> Any:
+        """The EnvConfig of iteration (or DAgger episode) ``index``: ``scenario_mix`` cycled.
+
+        Without a mix, :meth:`env_config`. Otherwise the training EnvConfig with the entry's
+        scenario and overrides (:func:`parse_scenario_entry`) in place of ``scenario``.
+
+        Raises
+        ------
+        ValueError
+            If the entry is malformed or its scenario does not build (named).
+        """
+        config = self.env_config()
+        if not self.scenario_mix:
+            return config
+        scenario, overrides = parse_scenario_entry(
+            self.scenario_mix[index % len(self.scenario_mix)]
+        )
+        from swarm_cover_env.core.registry import make_scenario
+
+        make_scenario(scenario, 0, **overrides)  # a bad entry fails here, not mid-training
+        return dataclasses.replace(config, scenario=scenario, scenario_overrides=overrides)
+
     def world_of(self, index: int) -> Any:
         """The world of iteration (or DAgger round) ``index``, None without a ``world_mix``."""
         from swarm_cover_env.core.world import world_from_text
@@ -296,10 +337,7 @@ class MappoArgs(RunArgs):
         Episode e flies the case of swarm e of an iteration; None (an empty mix) keeps the
         env's configured faults.
         """
-        if not self.fault_mix:
-            return None
-        case = self.fault_mix[index % len(self.fault_mix)]
-        return [] if case == "none" else [case]
+        return fault_case(self.fault_mix, index)
 
     @property
     def method(self) -> str:
@@ -310,6 +348,47 @@ class MappoArgs(RunArgs):
         """The B formation seeds of ``iteration`` (disjoint across iterations and seeds)."""
         base = 10_000 + 1_000_003 * self.seed + iteration * self.n_envs
         return [base + b for b in range(self.n_envs)]
+
+
+def parse_scenario_entry(text: str) -> tuple[str, dict[str, Any]]:
+    """``"paper-s1:n_agents=120,n_uncooperative=6"`` as ``("paper-s1", {"n_agents": 120, ...})``.
+
+    A scenario name or ``.toml`` path, then optionally a colon and comma-separated
+    ``setting=value`` overrides of the named scenario's settings
+    (:func:`~swarm_cover_env.core.registry.make_scenario`); a value is read as JSON
+    (``120``, ``15.5``, ``[8, 5]``), else kept as text.
+
+    Raises
+    ------
+    ValueError
+        If the name is empty or an override is not ``setting=value``.
+    """
+    name, _, rest = text.partition(":")
+    name = name.strip()
+    if not name:
+        raise ValueError(f"scenario entry {text!r} has no scenario name")
+    overrides: dict[str, Any] = {}
+    # split on commas outside brackets, so that a list value keeps its commas
+    items, depth, current = [], 0, ""
+    for char in rest:
+        depth += (char in "[") - (char in "]")
+        if char == "," and depth == 0:
+            items.append(current)
+            current = ""
+        else:
+            current += char
+    items.append(current)
+    for item in (i.strip() for i in items):
+        if not item:
+            continue
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise ValueError(f"scenario override {item!r} of {text!r} is not setting=value")
+        try:
+            overrides[key.strip()] = json.loads(value)
+        except ValueError:
+            overrides[key.strip()] = value.strip()
+    return name, overrides
 
 
 # --- networks -------------------------------------------------------------------------------
@@ -675,10 +754,11 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
     controlled agent is labelled with the teacher's action (:func:`agents.dagger.teacher_batch`,
     a round's episodes as one batch of swarms; episode e of a round flies
     :meth:`MappoArgs.episode_faults`, so that the teacher shows what to do under the faults
-    that training will meet; round r flies :meth:`MappoArgs.world_of`). The observation
-    statistics are fitted on round 0 and then frozen, as a fresh MAPPO run fits them on its
-    first rollout. After each round the actor's mean is fitted to the aggregated labels (mean
-    squared error, Adam); σ is left alone.
+    that training will meet, and scenario ``e mod len(scenario_mix)`` of the mix, its
+    episodes of one scenario as one batch; round r flies :meth:`MappoArgs.world_of`). The
+    observation statistics are fitted on round 0 and then frozen, as a fresh MAPPO run fits
+    them on its first rollout. After each round the actor's mean is fitted to the aggregated
+    labels (mean squared error, Adam); σ is left alone.
     """
     torch = _torch()
     from agents.dagger import fit_mean, teacher_batch
@@ -698,19 +778,24 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
     history = []
+    groups = len(args.scenario_mix) or 1
     for round_index in range(args.dagger_rounds):
         first = DAGGER_SEED_BASE + 1_000_003 * args.seed + round_index * args.dagger_episodes
-        episodes = range(args.dagger_episodes)
         world = args.world_of(round_index)
-        x, y = teacher_batch(  # the round's episodes as one batch of swarms
-            config if world is None else dataclasses.replace(config, world=world),
-            teacher,
-            None if round_index == 0 else learner,
-            [first + e for e in episodes],
-            [args.episode_faults(e) for e in episodes],
-        )
-        xs.append(x)
-        ys.append(y)
+        # Episode e flies scenario_mix entry e mod len: a round's episodes of one entry as
+        # one batch of swarms (one team size per batch).
+        for group in range(min(groups, args.dagger_episodes)):
+            episodes = range(group, args.dagger_episodes, groups)
+            base = config if groups == 1 else args.mix_config(group)
+            x, y = teacher_batch(
+                base if world is None else dataclasses.replace(base, world=world),
+                teacher,
+                None if round_index == 0 else learner,
+                [first + e for e in episodes],
+                [args.episode_faults(e) for e in episodes],
+            )
+            xs.append(x)
+            ys.append(y)
         obs, target = torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ys))
         if round_index == 0:
             actor.normalize.fit(obs)
@@ -729,6 +814,43 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
 # --- training -------------------------------------------------------------------------------
 
 
+def _training_envs(args: MappoArgs) -> list[Any]:
+    """One batched env per ``scenario_mix`` entry (or the scenario's alone), sizes checked.
+
+    Raises
+    ------
+    ValueError
+        If the entries' observation or action sizes differ (a 2D and a 3D scenario), or their
+        global states do while the critic is centralized (named).
+    """
+    from swarm_cover_env.batch import SwarmCoverBatchEnv
+
+    if not args.scenario_mix:
+        return [SwarmCoverBatchEnv(args.n_envs, config=args.env_config())]
+    entries = args.scenario_mix
+    envs, shapes = [], []
+    for k in range(len(entries)):
+        env = SwarmCoverBatchEnv(args.n_envs, config=args.mix_config(k))
+        batch = env.batch
+        batch.reset(args.formation_seeds(0))
+        envs.append(env)
+        shapes.append((batch.obs_dim, batch.dim, batch.state().shape[-1]))
+    for k, (obs_dim, act_dim, state_dim) in enumerate(shapes):
+        if (obs_dim, act_dim) != shapes[0][:2]:
+            raise ValueError(
+                f"scenario_mix[{k}] {entries[k]!r} has observation/action sizes "
+                f"{(obs_dim, act_dim)}, scenario_mix[0] {entries[0]!r} {shapes[0][:2]}: "
+                "one actor cannot fly both"
+            )
+        if args.critic == "mappo" and state_dim != shapes[0][2]:
+            raise ValueError(
+                f"scenario_mix[{k}] {entries[k]!r} has a global state of {state_dim} "
+                f"features, scenario_mix[0] {entries[0]!r} {shapes[0][2]} (other team sizes): "
+                "the centralized critic needs one size; use critic='ippo'"
+            )
+    return envs
+
+
 def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
     """Train (or resume) MAPPO/IPPO, then compare with the DNN; returns ``summary.json``'s data.
 
@@ -741,8 +863,7 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
     torch = _torch()
     from tqdm.auto import tqdm
 
-    from swarm_cover_env.batch import SwarmCoverBatchEnv
-
+    envs = _training_envs(args)  # a mix that cannot train fails before the run directory
     run_dir = args.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
     found = newest_readable_checkpoint(run_dir) if args.resume else None
@@ -766,7 +887,7 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
             )
     check_args_file(args, run_dir, _RESUMABLE_FIELDS)
     config = args.env_config()
-    env = SwarmCoverBatchEnv(args.n_envs, config=config)
+    env = envs[0]
     obs_dim, act_dim = env.single_observation_space.shape[0], env.single_action_space.shape[0]
     env.reset(seed=args.formation_seeds(0))
     state_dim = env.batch.state().shape[-1]
@@ -817,7 +938,7 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
     )
     for iteration in bar:
         began = time.perf_counter()
-        data = _rollout(env, actor, args, iteration)
+        data = _rollout(envs[iteration % len(envs)], actor, args, iteration)
         if iteration == 0:
             # Fit the normalizers on the first rollout, then freeze them (module docstring).
             chosen = data["mask"]

@@ -8,13 +8,14 @@ default:
 * ``sb3:`` archives: stable-baselines3 keeps some entries of the archive's ``data`` as
   cloudpickle payloads (``:serialized:``), which its loader unpickles. Here each payload is
   read by an allow-list unpickler (:class:`AllowListUnpickler`) that resolves only the classes
-  a model needs (SB3 policy, buffer and schedule classes, gymnasium spaces, torch activations
-  and optimizers, numpy arrays); the result reaches SB3 as ``custom_objects``, so SB3 unpickles
-  nothing. Entries that inference does not use (learning-rate and clip schedules, buffer
-  classes, the last observation) are replaced by neutral values when their payload is refused;
-  a refused entry that inference needs (policy class, spaces, policy arguments) refuses the
-  model, naming the entry and the global it asked for. The weights (``policy.pth``) SB3 reads
-  with ``weights_only=True``;
+  a model needs (SB3 policy, buffer and schedule classes, this project's observation
+  normalization :class:`agents.sb3_features.NormalizedFeatures`, gymnasium spaces, torch
+  activations and optimizers, numpy arrays); the result reaches SB3 as ``custom_objects``, so
+  SB3 unpickles nothing. Entries that inference does not use (learning-rate and clip
+  schedules, buffer classes, the last observation) are replaced by neutral values when their
+  payload is refused; a refused entry that inference needs (policy class, spaces, policy
+  arguments) refuses the model, naming the entry and the global it asked for. The weights
+  (``policy.pth``) SB3 reads with ``weights_only=True``;
 * ``rllib:`` checkpoints: the shared module's ``class_and_ctor_args.pkl`` and
   ``module_state.pkl`` are read by the allow-list unpickler (RLlib module and catalog classes,
   gymnasium spaces, numpy), the module is built from the constructor they name (an RLModule
@@ -140,9 +141,17 @@ def _is_rllib_config(obj: Any) -> bool:
     return isinstance(obj, type) and dataclasses.is_dataclass(obj)
 
 
+def _is_normalized_features(obj: Any) -> bool:
+    """Whether ``obj`` is the observation normalization of :mod:`agents.sb3_features`."""
+    from agents.sb3_features import NormalizedFeatures
+
+    return obj is NormalizedFeatures
+
+
 # module prefix -> test of the object found there
 SB3_ALLOWED: tuple[tuple[str, Callable[[Any], bool]], ...] = (
     ("stable_baselines3.", _subclass_of(_sb3_classes)),
+    ("agents.sb3_features", _is_normalized_features),
     ("stable_baselines3.", _sb3_values),
     ("gymnasium.spaces.", _subclass_of(_spaces)),
     ("torch.nn.modules.", _subclass_of(_torch_layers)),

@@ -167,7 +167,9 @@ def add_options(
         text = text.replace("%", "%%")
         kwargs: dict[str, Any] = {"help": text, "dest": f.name}
         if kind == "bool":
-            kwargs.update(action="store_true", default=None if none_defaults else default)
+            # a setting on by default needs a way off: --name / --no-name
+            action = argparse.BooleanOptionalAction if default else "store_true"
+            kwargs.update(action=action, default=None if none_defaults else default)
         elif kind == "tuple":
             kwargs.update(nargs="*", type=types_of.get(f.name, element), metavar=f.name.upper())
             kwargs["default"] = None if none_defaults else list(default)

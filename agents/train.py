@@ -31,8 +31,10 @@ import numpy as np
 from agents.common import (
     RunArgs,
     check_args_file,
+    check_fault_mix,
     check_teacher,
     dnn_preserving_start,
+    fault_case,
     model_env_overrides,
     write_atomic,
 )
@@ -96,6 +98,27 @@ class TrainArgs(RunArgs):
     coverage_credit
         Weight of the per-agent coverage credit in the reward (``env``'s reward may repeat it,
         not contradict it).
+    observation_norm
+        Normalize observations inside the policy (:class:`agents.sb3_features.NormalizedFeatures`)
+        with statistics fitted once and frozen, as MAPPO does: on the teacher's first DAgger
+        round, else on the DNN's episodes (what the DNN-preserving start flies); saved with
+        the weights, so ``sb3:`` loading restores them.
+    fault_mix
+        Fault cases cycled over the training swarms, as in MAPPO: swarm b of the VecEnv flies
+        ``fault_mix[b % len(fault_mix)]`` in every episode (a fault spec such as
+        ``"static:0.1:unknown"``, or ``"none"``), and DAgger episode e flies case
+        ``e % len(fault_mix)``. Empty: the env's configured faults.
+    hidden
+        Hidden layer widths of the policy and of the value function (SB3's ``net_arch``).
+    learning_rate
+        Adam's step for PPO or SAC.
+    n_steps
+        PPO: steps per slot in a rollout; 0 gives about 2048 transitions per rollout (the
+        earlier default).
+    n_epochs
+        PPO passes over each rollout.
+    batch_size
+        PPO's minibatch; 0 gives eight minibatches per rollout.
     logger
         ``"csv"`` (``progress.csv`` only) or ``"tensorboard"`` (also TensorBoard scalars in
         ``RUN_DIR/tensorboard``; needs the tensorboard package).
@@ -117,6 +140,13 @@ class TrainArgs(RunArgs):
     dagger_rounds: int = 3
     dagger_episodes: int = 4
     coverage_credit: float = 0.0
+    observation_norm: bool = True
+    fault_mix: tuple[str, ...] = ()
+    hidden: tuple[int, ...] = (64, 64)
+    learning_rate: float = 3e-4
+    n_steps: int = 0
+    n_epochs: int = 10
+    batch_size: int = 0
     logger: str = "csv"
 
     def __post_init__(self) -> None:
@@ -125,10 +155,24 @@ class TrainArgs(RunArgs):
             check_teacher(self.teacher)
         if self.algo not in ("ppo", "sac"):
             raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
-        for name in ("timesteps", "n_envs", "checkpoint_every"):
+        for name in ("timesteps", "n_envs", "checkpoint_every", "n_epochs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("n_steps", "batch_size"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0 (0: automatic), got {getattr(self, name)}")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden must be positive layer widths, got {self.hidden}")
+        if not self.learning_rate > 0:  # "not >" also refuses NaN
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        check_fault_mix(self.fault_mix)
         self.env_config()  # bad env settings fail here, naming the field
+
+    def swarm_options(self) -> list[dict[str, Any]] | None:
+        """Per-swarm reset options of the VecEnv: ``fault_mix`` cycled; None without a mix."""
+        if not self.fault_mix:
+            return None
+        return [{"faults": fault_case(self.fault_mix, b)} for b in range(self.n_envs)]
 
     @property
     def method(self) -> str:
@@ -326,6 +370,50 @@ def _csv_logger(run_dir: Path, resume_at: int | None, tensorboard: bool = False)
 STEP_KEY = "time/total_timesteps"
 
 
+# DNN episodes the observation statistics are fitted on when no teacher runs: formation seeds
+# 20000 + 1_000_003·seed + e, clear of every evaluation set.
+FIT_SEED_BASE = 20_000
+
+
+def _algo_kwargs(args: TrainArgs, n_slots: int) -> dict[str, Any]:
+    """SB3's constructor arguments for ``args`` on a VecEnv of ``n_slots`` slots."""
+    kwargs: dict[str, Any] = {"seed": args.seed, "verbose": 0, "learning_rate": args.learning_rate}
+    widths = [int(h) for h in args.hidden]
+    # PPO's net_arch names the policy and value networks; SAC's the actor and the critics
+    net_arch = {"pi": widths, "vf": widths} if args.algo == "ppo" else {"pi": widths, "qf": widths}
+    policy_kwargs: dict[str, Any] = {"net_arch": net_arch}
+    if args.observation_norm:
+        from agents.sb3_features import NormalizedFeatures
+
+        policy_kwargs["features_extractor_class"] = NormalizedFeatures
+    kwargs["policy_kwargs"] = policy_kwargs
+    if args.algo == "ppo":
+        n_steps = args.n_steps or max(8, (2048 // n_slots) // 8 * 8)
+        # eight whole minibatches per rollout (SB3 warns about a truncated last one)
+        batch = args.batch_size or n_steps * n_slots // 8
+        kwargs.update(n_steps=n_steps, batch_size=batch, n_epochs=args.n_epochs)
+    return kwargs
+
+
+def _fit_on_dnn_episodes(model: Any, args: TrainArgs) -> None:
+    """Fit the policy's observation statistics on ``n_envs`` DNN episodes, one batch.
+
+    The untrained residual policy flies the DNN, so these are the states of its first
+    rollout, as MAPPO fits on its first rollout.
+    """
+    from agents.dagger import teacher_batch
+    from agents.sb3_features import fit_observation_statistics
+    from baselines.policies import make_policy
+
+    first = FIT_SEED_BASE + 1_000_003 * args.seed
+    seeds = [first + e for e in range(args.n_envs)]
+    faults = [fault_case(args.fault_mix, e) for e in range(args.n_envs)]
+    obs, _ = teacher_batch(
+        args.env_config(), make_policy("dnn"), None, seeds, faults if args.fault_mix else None
+    )
+    fit_observation_statistics(model, obs)
+
+
 def train(args: TrainArgs) -> dict[str, Any]:
     """Train (or resume) and evaluate; returns the summary also written to ``summary.json``.
 
@@ -347,7 +435,9 @@ def train(args: TrainArgs) -> dict[str, Any]:
         raise ValueError(f"resume: no checkpoint in {run_dir}")
     check_args_file(args, run_dir, _RESUMABLE_FIELDS)
     config = args.env_config()
-    vec = SwarmCoverVecEnv(n_envs=args.n_envs, seed=args.seed, config=config)
+    vec = SwarmCoverVecEnv(
+        n_envs=args.n_envs, seed=args.seed, swarm_options=args.swarm_options(), config=config
+    )
     algo = {"ppo": PPO, "sac": SAC}[args.algo]
     logger = None
     try:
@@ -355,12 +445,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
             # Own checkpoints, still read through the allow-list: nothing in them is run.
             model = algo.load(checkpoint, env=vec, custom_objects=sb3_custom_objects(checkpoint))
         else:
-            kwargs: dict[str, Any] = {"seed": args.seed, "verbose": 0}
-            if args.algo == "ppo":
-                n_steps = max(8, (2048 // vec.num_envs) // 8 * 8)
-                # eight whole minibatches per rollout (SB3 warns about a truncated last one)
-                kwargs.update(n_steps=n_steps, batch_size=n_steps * vec.num_envs // 8)
-            model = algo("MlpPolicy", vec, **kwargs)
+            model = algo("MlpPolicy", vec, **_algo_kwargs(args, vec.num_envs))
             if config.action.mode == "residual":
                 dnn_preserving_start(model, args.log_std_init)
             if args.teacher is not None:
@@ -375,10 +460,13 @@ def train(args: TrainArgs) -> dict[str, Any]:
                         seed=args.seed,
                         action_mode=args.action_mode,
                         env=args.env,
+                        fault_mix=args.fault_mix,
                     ),
                     model=model,
                 )
                 write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
+            elif args.observation_norm:
+                _fit_on_dnn_episodes(model, args)
         logger = _csv_logger(
             run_dir,
             model.num_timesteps if checkpoint is not None else None,

@@ -552,7 +552,7 @@ def train_settings(args: argparse.Namespace) -> Any:
     for f in dataclasses.fields(other):
         foreign = f.name not in ours and f.name not in ("algo", "critic")
         given = getattr(args, f.name, None)
-        if foreign and given is not None and given is not False:  # 0 is given, None is not
+        if foreign and given is not None:  # 0 and --no-X (False) are given, None is not
             raise ValueError(f"--{f.name.replace('_', '-')}: applies to --algo {owner}")
     from agents.settings import from_namespace
 

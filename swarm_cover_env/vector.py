@@ -61,23 +61,42 @@ class SwarmCoverVecEnv(VecEnv):
     seed
         Base seed: swarm k is reset with ``seed + k`` first, then with fresh seeds drawn from a
         generator seeded by ``seed`` (fresh entropy when None).
+    swarm_options
+        Reset options of every reset of each swarm, one dict (or None) per swarm, e.g.
+        ``[{"faults": []}, {"faults": ["static:0.1:unknown"]}]`` to train under a fault mix;
+        options given to one reset by :meth:`set_options` are merged over them. A swarm's
+        options must keep its number of controlled agents (a fixed fault fraction does).
     **env_kwargs
         :class:`~swarm_cover_env.config.EnvConfig` fields (or ``config=``).
 
     Raises
     ------
     ValueError
-        If ``n_envs`` < 1, a scenario has no controlled agent, or a reset changes a swarm's
-        number of controlled agents.
+        If ``n_envs`` < 1, ``swarm_options`` has another length than ``n_envs``, a scenario
+        has no controlled agent, or a reset changes a swarm's number of controlled agents.
     """
 
-    def __init__(self, n_envs: int = 1, seed: int | None = 0, **env_kwargs: Any) -> None:
+    def __init__(
+        self,
+        n_envs: int = 1,
+        seed: int | None = 0,
+        swarm_options: Sequence[dict[str, Any] | None] | None = None,
+        **env_kwargs: Any,
+    ) -> None:
         self.config = config_from_kwargs(env_kwargs.pop("config", None), env_kwargs)
         self.batch = SwarmBatch(self.config, n_envs)
+        if swarm_options is not None and len(swarm_options) != self.batch.n_envs:
+            raise ValueError(
+                f"swarm_options has {len(swarm_options)} entries for {self.batch.n_envs} swarms"
+            )
+        self._swarm_options = [dict(o or {}) for o in (swarm_options or [None] * self.batch.n_envs)]
         self._seed_rng = np.random.default_rng(seed)
         # seed=None: fresh entropy, so unseeded VecEnvs do not all replay seed 0's episodes
         base = int(self._seed_rng.integers(2**31 - 1)) if seed is None else int(seed)
-        self.batch.reset([base + k for k in range(self.batch.n_envs)])
+        self.batch.reset(
+            [base + k for k in range(self.batch.n_envs)],
+            [o or None for o in self._swarm_options],
+        )
         ctrl = self.batch.controlled
         self._per_swarm = ctrl.sum(axis=1)
         if np.any(self._per_swarm == 0):
@@ -111,7 +130,9 @@ class SwarmCoverVecEnv(VecEnv):
             slot = int(firsts[k])
             given = self._seeds[slot] if self._seeds else None
             seeds.append(given if given is not None else int(self._seed_rng.integers(2**31 - 1)))
-            opts.append(dict(self._options[slot]) if self._options else None)
+            once = dict(self._options[slot] or {}) if self._options else {}
+            merged = {**self._swarm_options[k], **once}
+            opts.append(merged or None)
         self.batch.reset(seeds, opts)
         self._after_reset()
 

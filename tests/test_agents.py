@@ -161,3 +161,94 @@ def test_train_cli_env_settings_are_checked(tmp_path):
     assert proc.returncode == 2 and "JSON object" in proc.stderr
     proc = run_cli("train", "small", "--env", '{"colour": 1}', "--out", str(tmp_path))
     assert proc.returncode == 2 and "colour" in proc.stderr
+
+
+def test_observation_normalization_is_fitted_saved_and_restored(tmp_path):
+    # SB3 at parity with MAPPO: the statistics are fitted once (on the teacher's round 0, or
+    # on DNN episodes without a teacher), frozen, saved in the archive with the weights and
+    # restored by sb3: loading through the allow-list; the DNN-preserving start survives.
+    import numpy as np
+    import torch
+
+    from agents.dagger import teacher_batch
+    from agents.sb3_features import NormalizedFeatures
+    from baselines.harness import run_episode
+    from baselines.policies import make_policy as scripted
+    from swarm_cover_env.env import SwarmCoverEnv
+
+    env_fields = {"mission_time": 3.0}
+    taught = small_train_args(
+        tmp_path / "taught",
+        timesteps=64,
+        teacher="dnn-lloyd",
+        dagger_rounds=1,
+        dagger_episodes=2,
+        env=env_fields,
+    )
+    summary = train(taught)
+    policy = make_policy(f"sb3:{summary['model']}")
+    features = policy.model.policy.features_extractor
+    assert isinstance(features, NormalizedFeatures) and bool(features.fitted)
+    # the statistics are round 0's teacher episodes (DAgger's seeds 0 and 1), frozen by PPO
+    x, _ = teacher_batch(taught.env_config(), scripted("dnn-lloyd"), None, [0, 1])
+    np.testing.assert_allclose(features.mean.numpy(), x.mean(axis=0), rtol=1e-5, atol=1e-6)
+    spread = np.where(x.std(axis=0, ddof=1) > 1e-8, x.std(axis=0, ddof=1), 1.0)
+    np.testing.assert_allclose(features.std.numpy(), spread, rtol=1e-4, atol=1e-7)
+    obs = torch.as_tensor(x[:5])
+    np.testing.assert_allclose(
+        features(obs).numpy(), np.clip((x[:5] - x.mean(axis=0)) / spread, -10, 10), atol=1e-4
+    )
+    # without a teacher: fitted on DNN episodes; the untrained policy still flies the DNN
+    fresh = small_train_args(tmp_path / "fresh", timesteps=1, checkpoint_every=1, env=env_fields)
+    summary = train(fresh)
+    assert bool(make_policy(f"sb3:{summary['model']}").model.policy.features_extractor.fitted)
+    plain = small_train_args(
+        tmp_path / "plain", timesteps=1, observation_norm=False, env=env_fields
+    )
+    summary = train(plain)
+    extractor = make_policy(f"sb3:{summary['model']}").model.policy.features_extractor
+    assert not isinstance(extractor, NormalizedFeatures)
+    # a normalizing policy from the DNN-preserving start flies the DNN exactly, saved and loaded
+    from stable_baselines3 import PPO
+
+    from agents.common import dnn_preserving_start
+    from agents.sb3_features import fit_observation_statistics
+    from agents.train import _algo_kwargs, embed_env_config
+    from swarm_cover_env.vector import SwarmCoverVecEnv
+
+    vec = SwarmCoverVecEnv(n_envs=1, seed=0, config=fresh.env_config())
+    model = PPO("MlpPolicy", vec, **_algo_kwargs(fresh, vec.num_envs))
+    dnn_preserving_start(model, -2.0)
+    fit_observation_statistics(model, x)
+    path = tmp_path / "normalized.zip"
+    model.save(path)
+    embed_env_config(path, fresh.env_config())
+    loaded = make_policy(f"sb3:{path}")
+    torch.testing.assert_close(loaded.model.policy.features_extractor.mean, features.mean)
+    env = SwarmCoverEnv(scenario="small", **loaded.env_overrides)
+    learned, dnn = run_episode(env, loaded, 3), run_episode(env, scripted("dnn"), 3)
+    for key in ("rate", "coverage", "min_separation", "path_length"):
+        assert learned[key] == dnn[key], key
+
+
+def test_sb3_fault_mix_is_cycled_over_swarms_and_dagger_episodes(tmp_path):
+    from agents.dagger import DaggerArgs
+
+    args = small_train_args(tmp_path, n_envs=3, fault_mix=("none", "static:1:unknown"))
+    assert args.swarm_options() == [
+        {"faults": []},
+        {"faults": ["static:1:unknown"]},
+        {"faults": []},
+    ]
+    assert small_train_args(tmp_path).swarm_options() is None
+    with pytest.raises(ValueError, match=r"fault_mix\[1\]: FaultSpec.mode"):
+        small_train_args(tmp_path, fault_mix=("none", "melt:1"))
+    with pytest.raises(ValueError, match=r"fault_mix\[0\]"):
+        DaggerArgs(fault_mix=("melt:1",))
+    for bad, message in [
+        ({"n_steps": -1}, "n_steps must be >= 0"),
+        ({"hidden": ()}, "hidden must be positive"),
+        ({"learning_rate": float("nan")}, "learning_rate must be > 0"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            small_train_args(tmp_path, **bad)

@@ -21,6 +21,7 @@ from agents.mappo import (
     _save,
     build_actor,
     load_checkpoint,
+    parse_scenario_entry,
     train_mappo,
 )
 from baselines.harness import run_episode
@@ -258,7 +259,9 @@ def test_train_cli_defaults_to_mappo_with_the_coverage_credit(tmp_path):
         (["--teacher", "teleport"], "teacher must be one of"),
         (["--timesteps", "100"], "--timesteps: applies to --algo ppo|sac"),
         (["--algo", "ppo", "--iterations", "3"], "--iterations: applies to --algo mappo|ippo"),
-        (["--algo", "ppo", "--fault-mix", "none"], "--fault-mix: applies to --algo mappo|ippo"),
+        (["--algo", "ppo", "--world-mix", "ideal"], "--world-mix: applies to --algo mappo|ippo"),
+        (["--algo", "ppo", "--scenario-mix", "small"], "--scenario-mix: applies to --algo"),
+        (["--no-observation-norm"], "--observation-norm: applies to --algo ppo|sac"),
         (["--fault-mix", "melt:1"], "fault_mix[0]: FaultSpec.mode"),
         (
             ["--coverage-credit", "1", "--env", '{"reward": {"coverage_credit": 2}}'],
@@ -451,3 +454,87 @@ def test_training_env_may_set_the_world_and_the_disturbance_observer():
     assert config.disturbance_observer == 1.0 and config.world.comms.loss == 0.2
     with pytest.raises(TypeError, match=r"unknown EnvConfig field\(s\) \['wrld'\]"):
         MappoArgs(env={"wrld": {}})
+
+
+def test_scenario_entries_parse_names_and_overrides():
+    assert parse_scenario_entry("small") == ("small", {})
+    assert parse_scenario_entry("paper-s1:n_agents=120, zone_center=[8, 5]") == (
+        "paper-s1",
+        {"n_agents": 120, "zone_center": [8, 5]},
+    )
+    assert parse_scenario_entry("irregular:n_agents=40,n_uncooperative=2")[1] == {
+        "n_agents": 40,
+        "n_uncooperative": 2,
+    }
+    for bad, message in [
+        (":n_agents=3", "has no scenario name"),
+        ("small:n_agents", "is not setting=value"),
+        ("small:=3", "is not setting=value"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            parse_scenario_entry(bad)
+    for mix, error, message in [
+        (("small", 3), TypeError, r"scenario_mix\[1\] must be a string"),
+        (("small", "paper-s1:bogus=1"), ValueError, r"scenario_mix\[1\] .*no parameter"),
+        (("atlantis",), ValueError, r"scenario_mix\[0\] 'atlantis': unknown scenario"),
+        (("small:n_agents=-4",), ValueError, r"scenario_mix\[0\]"),
+    ]:
+        with pytest.raises(error, match=message):
+            MappoArgs(scenario_mix=mix)
+
+
+def test_scenario_mix_trains_one_actor_over_team_sizes(tmp_path):
+    # Iteration k flies entry k mod 2; DAgger episodes alternate between the entries. The
+    # transitions per iteration follow each entry's number of controlled agents.
+    from swarm_cover_env.batch import SwarmBatch
+
+    mix = ("small", "small:n_agents=30,n_boundary=10")
+    args = MappoArgs(
+        critic="ippo",
+        iterations=3,
+        epochs=1,
+        hidden=(16,),
+        scenario_mix=mix,
+        teacher="dnn-lloyd",
+        dagger_rounds=1,
+        dagger_episodes=3,
+        out=str(tmp_path / "runs"),
+        **TINY,
+    )
+    assert args.mix_config(1).scenario_overrides == {"n_agents": 30, "n_boundary": 10}
+    assert args.mix_config(2) == args.mix_config(0)
+    summary = train_mappo(args, progress=False)
+    steps = round(2.0 / 0.1)
+    controlled = []
+    for k in range(2):
+        batch = SwarmBatch(args.mix_config(k), args.n_envs)
+        batch.reset(args.formation_seeds(k))
+        controlled.append(int(batch.controlled.sum()))
+    assert controlled[0] != controlled[1]
+    done = [int(r["agent_transitions"]) for r in _rows(args.run_dir / "progress.csv")]
+    per_iteration = np.diff([0, *done])
+    assert list(per_iteration) == [steps * controlled[k % 2] for k in range(3)]
+    history = json.loads((args.run_dir / "dagger.json").read_text())
+    # round 0: episodes 0 and 2 on small (11 controlled), episode 1 on the 30-agent team
+    per_swarm = [c // args.n_envs for c in controlled]
+    assert history[0]["samples"] == steps * (2 * per_swarm[0] + per_swarm[1])
+    assert np.isfinite(summary["learned_coverage"])
+    # the policy flies a team size it never saw (the observation does not depend on N)
+    policy = TorchRLPolicy(args.run_dir / "policy.pt")
+    overrides = {"n_agents": 40}
+    env = SwarmCoverEnv(scenario="small", scenario_overrides=overrides, **policy.env_overrides)
+    assert len(run_episode(env, policy, 900)["scored_agents"]) > 20
+
+
+def test_scenario_mix_refuses_sizes_one_network_cannot_take(tmp_path):
+    centralized = MappoArgs(
+        scenario_mix=("small", "small:n_agents=30"), out=str(tmp_path / "a"), **TINY
+    )
+    with pytest.raises(ValueError, match=r"global state .* use critic='ippo'"):
+        train_mappo(centralized, progress=False)
+    assert not centralized.run_dir.exists()  # refused before the run directory
+    mixed_dims = MappoArgs(
+        critic="ippo", scenario_mix=("small", "paper-3d"), out=str(tmp_path / "b"), **TINY
+    )
+    with pytest.raises(ValueError, match=r"scenario_mix\[1\] 'paper-3d' has observation"):
+        train_mappo(mixed_dims, progress=False)

@@ -94,3 +94,24 @@ def test_unseeded_vecenvs_do_not_replay_seed_zero():
     seeded = SwarmCoverVecEnv(n_envs=1, seed=0, scenario="small").reset()
     unseeded = [SwarmCoverVecEnv(n_envs=1, seed=None, scenario="small").reset() for _ in range(3)]
     assert not all(np.array_equal(seeded, u) for u in unseeded)
+
+
+def test_swarm_options_apply_to_every_reset_and_merge_with_one_shot_options():
+    # A fault mix over the swarms: swarm 1 flies a static unknown fault in every episode, so
+    # its slot count stays fixed; options of one reset are merged over the persistent ones.
+    options = [None, {"faults": ["static:1:unknown"]}]
+    vec = SwarmCoverVecEnv(n_envs=2, seed=0, swarm_options=options, scenario="small")
+    vec.reset()
+    plain = SwarmCoverVecEnv(n_envs=2, seed=0, scenario="small")
+    counts = vec.batch.controlled.sum(axis=1)
+    assert counts[1] == counts[0] - 1 == plain.batch.controlled.sum(axis=1)[1] - 1
+    for _ in range(2):
+        schedules = vec.batch.running().schedules
+        assert [len(s.agents) for s in schedules] == [0, 1]
+        vec.set_options({"formation_seed": 7})
+        vec.reset()
+        first, second = (s.positions for s in vec.batch.scenarios)
+        np.testing.assert_array_equal(first, second)  # both swarms on formation 7
+    assert [len(s.agents) for s in vec.batch.running().schedules] == [0, 1]
+    with pytest.raises(ValueError, match="swarm_options has 1 entries for 2 swarms"):
+        SwarmCoverVecEnv(n_envs=2, swarm_options=[None], scenario="small")
