@@ -30,6 +30,8 @@ dnn-lloyd      a local teacher: the DNN's desired position plus a Lloyd step tow
                centroid of the agent's Voronoi cell of D, clipped to ±2 m per axis
 dnn-lloyd-     dnn-lloyd, and after t_f an agent whose DNN desired position is outside the zone
 rejoin         (a mentor stopped or lost) flies toward the nearest point of D at 4 m/s
+dnn-zone-      dnn-lloyd-rejoin in dnn-zone-safe's world (flying leaders, spread, safety
+safe-rejoin    filter): the teacher of the zone-safe learned models
 lloyd          Lloyd/CVT coverage: each controlled agent tracks the centroid of its Voronoi
                cell of the target samples (cells from all live agents; leaders hold)
 assignment     optimal-transport style: k-means goals, optimal assignment, minimum-jerk paths
@@ -63,6 +65,7 @@ __all__ = [
     "DNNSafePolicy",
     "DNNZonePolicy",
     "DNNZoneSafePolicy",
+    "DNNZoneSafeRejoinPolicy",
     "HoverPolicy",
     "LloydPolicy",
     "PerAgentFront",
@@ -465,6 +468,22 @@ class RandomPolicy(PerAgentFront):
         return out
 
 
+class DNNZoneSafeRejoinPolicy(DNNLloydRejoinPolicy):
+    """``dnn-lloyd-rejoin`` flown in ``dnn-zone-safe``'s world: the teacher of the zone-safe models.
+
+    The leaders fly into the zone, the final positions are spread to 1 m and every desired
+    position passes the flight-time safety filter (:class:`DNNZoneSafePolicy`'s
+    ``env_overrides``); on top, each controlled agent asks for the Lloyd step and the rejoin
+    rule of :class:`DNNLloydRejoinPolicy`. A learned policy trained in that world
+    (``--env '{"leaders": "zone", "separation": 1.0, "safety_distance": 1.0}'``) with
+    ``--teacher dnn-lloyd-rejoin`` distils exactly this controller.
+    """
+
+    name = "dnn-zone-safe-rejoin"
+    description = "dnn-lloyd-rejoin with flying leaders, spread to 1 m, predictive safety filter"
+    env_overrides = DNNZoneSafePolicy.env_overrides
+
+
 POLICIES: dict[str, Callable[[], Any]] = {
     "dnn": DNNPolicy,
     "dnn-zone": DNNZonePolicy,
@@ -473,6 +492,7 @@ POLICIES: dict[str, Callable[[], Any]] = {
     "dnn-centroid": DNNCentroidPolicy,
     "dnn-lloyd": DNNLloydPolicy,
     "dnn-lloyd-rejoin": DNNLloydRejoinPolicy,
+    "dnn-zone-safe-rejoin": DNNZoneSafeRejoinPolicy,
     "lloyd": LloydPolicy,
     "assignment": AssignmentPolicy,
     "hover": HoverPolicy,

@@ -72,3 +72,30 @@ def test_inject_and_crash_and_bad_input():
         Episode([make_scenario("small"), make_scenario("paper-s1")], CONFIG)
     with pytest.raises(ValueError, match="max_tilt"):
         EpisodeConfig(max_tilt=2.0)
+
+
+def test_an_agent_that_reaches_the_ground_lies_there_and_the_others_fly_on():
+    # A crash cuts the thrust: the agent falls (it is crashed from the cut) and, once below
+    # the ground, is no longer integrated, so its state stays finite and fixed however long
+    # the mission runs; the agents still flying are integrated as before.
+    from swarm_cover_env.core.dynamics import POS
+
+    episode = _episode([2], faults=())
+    chosen = episode.inject(FaultSpec(mode="crash", count=1))
+    altitude = episode.sim.state[0, chosen, POS][:, 2]
+    fall_steps = int(np.ceil(np.sqrt(2 * altitude.max() / 9.81) / 0.1)) + 2
+    for _ in range(fall_steps):
+        episode.step()
+    assert episode.sim.retired[0, chosen].all()
+    assert episode.sim.retired.sum() == len(chosen)
+    landed = episode.sim.state[0, chosen].copy()
+    assert (landed[:, 2] < 0.0).all() and (landed[:, 2] > -2.0).all()  # just below the ground
+    flying = ~episode.sim.retired[0]
+    before = episode.sim.state[0, flying].copy()
+    for _ in range(200):
+        episode.step()
+    np.testing.assert_array_equal(episode.sim.state[0, chosen], landed)
+    assert not np.array_equal(episode.sim.state[0, flying], before)
+    assert np.isfinite(episode.sim.state).all()
+    with pytest.raises(ValueError, match="mask must be"):
+        episode.sim.retire(np.zeros(3, dtype=bool))

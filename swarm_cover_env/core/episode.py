@@ -436,6 +436,9 @@ class Episode:
         return self.sim.run(duration, record_every, after_step=self._after_step)
 
     def _after_step(self) -> None:
+        # An agent that reached the ground lies there (Simulator.retire); one that lost control
+        # in the air (thrust cut, singular, tipped over) falls on until it does.
+        self.sim.retire(self.sim.state[..., POS][..., 2] < 0.0)
         self._apply_faults()
         if self.detector is not None:
             self._detect()

@@ -396,6 +396,8 @@ class Simulator:
         self._seen = np.empty((3, n_total))
         self._shifted = np.empty((3, n_total))  # desired + measurement/observer shift
         self._any_override = False  # cached mask.any(): checked at every RK stage
+        self._retired = np.zeros(n_total, dtype=bool)  # crashed agents, no longer integrated
+        self._any_retired = False
         self._env_index = np.repeat(np.arange(self.n_envs), self.n_agents)
         self._safety = (
             PredictiveSeparation(self.config.safety_distance, self.config.lam)
@@ -688,6 +690,30 @@ class Simulator:
         """``(B, N, 3)`` copy of the frozen broadcast positions (meaningful where masked)."""
         return self._broadcast.T.reshape(self.n_envs, self.n_agents, 3).copy()
 
+    def retire(self, mask: np.ndarray) -> None:
+        """Stop integrating the agents in ``mask (B, N)`` (and those retired before): they stay put.
+
+        For agents that reached the ground (:class:`~swarm_cover_env.core.episode.Episode`
+        retires them): they lie where they hit it. Integrating them on would serve nothing
+        and can overflow: below the ground the tracking law keeps commanding an agent dragged
+        down by a crashed mentor, tipped over, where M1 is nearly singular.
+
+        Raises
+        ------
+        ValueError
+            If the mask has the wrong size.
+        """
+        flat = np.asarray(mask, dtype=bool).reshape(-1)
+        if flat.size != self._x.shape[1]:
+            raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
+        self._retired |= flat
+        self._any_retired = bool(self._retired.any())
+
+    @property
+    def retired(self) -> np.ndarray:
+        """``(B, N)`` bool copy: the agents :meth:`retire` stopped."""
+        return self._retired.reshape(self.n_envs, self.n_agents).copy()
+
     def cut_thrust(self, mask: np.ndarray) -> None:
         """Set thrust p and its rate ṗ to zero for the agents in ``mask (B, N)``: they fall.
 
@@ -887,18 +913,22 @@ class Simulator:
         x, (k1, k2, k3, k4), stage, t = self._x, self._k, self._stage, self.t
         self._stage_index = 0
         self._rates(x, t, held, k1)
+        self._hold_retired(k1)
         np.multiply(k1, 0.5 * dt, out=stage)
         stage += x
         self._stage_index = 1
         self._rates(stage, t + 0.5 * dt, held, k2)
+        self._hold_retired(k2)
         np.multiply(k2, 0.5 * dt, out=stage)
         stage += x
         self._stage_index = 2
         self._rates(stage, t + 0.5 * dt, held, k3)
+        self._hold_retired(k3)
         np.multiply(k3, dt, out=stage)
         stage += x
         self._stage_index = 3
         self._rates(stage, t + dt, held, k4)
+        self._hold_retired(k4)
         if self._observer_on:
             # the velocity change the thrust model accounts for, with RK4's own weights
             a1, a2, a3, a4 = self._model_accel
@@ -909,6 +939,11 @@ class Simulator:
         k1 += k4
         k1 *= dt / 6.0
         x += k1
+
+    def _hold_retired(self, rates: np.ndarray) -> None:
+        """Zero the ``(14, B·N)`` rates of retired agents: every RK stage keeps their state."""
+        if self._any_retired:
+            rates[:, self._retired] = 0.0
 
     def step(self, desired: np.ndarray | None = None) -> None:
         """Advance one control period.
