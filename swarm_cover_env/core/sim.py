@@ -703,11 +703,15 @@ class Simulator:
         ValueError
             If the mask has the wrong size.
         """
+        self._retired |= self._agent_mask(mask)
+        self._any_retired = bool(self._retired.any())
+
+    def _agent_mask(self, mask: np.ndarray) -> np.ndarray:
+        """A ``(B, N)`` agent mask as ``(B·N,)`` bool; ValueError on another size."""
         flat = np.asarray(mask, dtype=bool).reshape(-1)
         if flat.size != self._x.shape[1]:
             raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
-        self._retired |= flat
-        self._any_retired = bool(self._retired.any())
+        return flat
 
     @property
     def retired(self) -> np.ndarray:
@@ -722,9 +726,7 @@ class Simulator:
         ValueError
             If the mask has the wrong size.
         """
-        flat = np.asarray(mask, dtype=bool).reshape(-1)
-        if flat.size != self._x.shape[1]:
-            raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
+        flat = self._agent_mask(mask)
         self._x[THRUST, flat] = 0.0
         self._x[THRUST_RATE, flat] = 0.0
 
