@@ -47,13 +47,17 @@ class DaggerArgs:
         DAgger rounds (round 0 flies the teacher), >= 1.
     episodes_per_round
         Episodes (formations) per round, >= 1; round k flies seeds
-        ``seed + k * episodes_per_round + e``.
+        ``seed_base + seed + k * episodes_per_round + e``.
     epochs
         Passes over the aggregated dataset after each round, >= 1.
     batch_size, learning_rate
         Mini-batch size and Adam step.
     seed
         Seed of the formations, the model and the mini-batch order.
+    seed_base
+        Offset of the formation seeds: round k flies ``seed_base + seed + k *
+        episodes_per_round + e`` (the trainer uses 5000 + 1_000_003·seed, MAPPO's DAgger
+        formations, clear of every evaluation seed).
     action_mode, env
         The env the policy acts in, as in :class:`agents.train.TrainArgs`.
     fault_mix
@@ -70,6 +74,7 @@ class DaggerArgs:
     batch_size: int = 256
     learning_rate: float = 1e-3
     seed: int = 0
+    seed_base: int = 0
     action_mode: str = "residual"
     env: dict[str, Any] = field(default_factory=dict)
     fault_mix: tuple[str, ...] = ()
@@ -263,7 +268,7 @@ def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[s
     with tqdm(total=total, desc=f"DAgger({args.teacher})", leave=False) as bar:
         for round_index in range(args.rounds):
             learner = None if round_index == 0 else sb3_learner(model)
-            first = args.seed + round_index * args.episodes_per_round
+            first = args.seed_base + args.seed + round_index * args.episodes_per_round
             seeds = range(first, first + args.episodes_per_round)
             faults = [fault_case(args.fault_mix, e) for e in range(args.episodes_per_round)]
             x, y = teacher_batch(  # the round's episodes at once

@@ -168,6 +168,10 @@ class TrainArgs(RunArgs):
         check_fault_mix(self.fault_mix)
         self.env_config()  # bad env settings fail here, naming the field
 
+    def formation_seed(self) -> int:
+        """The VecEnv's base seed: swarm b's first episode flies formation ``base + b``."""
+        return VECENV_SEED_BASE + 1_000_003 * self.seed
+
     def swarm_options(self) -> list[dict[str, Any]] | None:
         """Per-swarm reset options of the VecEnv: ``fault_mix`` cycled; None without a mix."""
         if not self.fault_mix:
@@ -370,9 +374,15 @@ def _csv_logger(run_dir: Path, resume_at: int | None, tensorboard: bool = False)
 STEP_KEY = "time/total_timesteps"
 
 
-# DNN episodes the observation statistics are fitted on when no teacher runs: formation seeds
-# 20000 + 1_000_003·seed + e, clear of every evaluation set.
+# Training formations, clear of every evaluation seed the project publishes (all below 10^4):
+# DAgger's round k, episode e flies 5000 + 1_000_003·seed + k·E + e (MAPPO's DAgger formations);
+# the VecEnv's swarm b starts on 10000 + 1_000_003·seed + b (MAPPO's first iteration), later
+# episodes draw seeds from [MIN_TRAINING_SEED, 2^31); without a teacher the observation
+# statistics are fitted on DNN episodes 20000 + 1_000_003·seed + e.
+DAGGER_SEED_BASE = 5_000
+VECENV_SEED_BASE = 10_000
 FIT_SEED_BASE = 20_000
+MIN_TRAINING_SEED = 1_000_000
 
 
 def _algo_kwargs(args: TrainArgs, n_slots: int) -> dict[str, Any]:
@@ -436,7 +446,11 @@ def train(args: TrainArgs) -> dict[str, Any]:
     check_args_file(args, run_dir, _RESUMABLE_FIELDS)
     config = args.env_config()
     vec = SwarmCoverVecEnv(
-        n_envs=args.n_envs, seed=args.seed, swarm_options=args.swarm_options(), config=config
+        n_envs=args.n_envs,
+        seed=args.formation_seed(),
+        swarm_options=args.swarm_options(),
+        min_seed=MIN_TRAINING_SEED,
+        config=config,
     )
     algo = {"ppo": PPO, "sac": SAC}[args.algo]
     logger = None
@@ -446,6 +460,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
             model = algo.load(checkpoint, env=vec, custom_objects=sb3_custom_objects(checkpoint))
         else:
             model = algo("MlpPolicy", vec, **_algo_kwargs(args, vec.num_envs))
+            vec.drop_pending_seeds()  # the first episodes fly formation_seed() + b, not SB3's
             if config.action.mode == "residual":
                 dnn_preserving_start(model, args.log_std_init)
             if args.teacher is not None:
@@ -458,6 +473,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
                         rounds=args.dagger_rounds,
                         episodes_per_round=args.dagger_episodes,
                         seed=args.seed,
+                        seed_base=DAGGER_SEED_BASE + 1_000_002 * args.seed,
                         action_mode=args.action_mode,
                         env=args.env,
                         fault_mix=args.fault_mix,

@@ -57,16 +57,34 @@ def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dic
         If the model file is missing or not a policy (as :func:`agents.loading.load_policy`).
     """
     from agents.loading import load_policy
+    from agents.mappo import parse_scenario_entry
     from baselines.harness import evaluate, mean_interval
     from swarm_cover_env.core.world import world_from_text
 
-    policy = load_policy(f"torchrl:{MODELS / entry['file']}")
+    policy = load_policy(model_name(entry))
     seeds = list(entry["eval_seeds"] if seeds is None else seeds)
     rows = {
         "model": evaluate(entry["scenario"], [policy], seeds),
         "dnn": evaluate(entry["scenario"], ["dnn"], seeds, env_kwargs=policy.env_overrides),
         "dnn_default": evaluate(entry["scenario"], ["dnn"], seeds),
     }
+    # an entry's "scenarios" ({label: scenario entry}): zero-shot flights on other scenarios
+    # and team sizes; its "compare" (scripted policies): beside the model everywhere
+    places = {
+        "": entry["scenario"],
+        **{f" on {k}": v for k, v in entry.get("scenarios", {}).items()},
+    }
+    for suffix, text in places.items():
+        scenario, overrides = parse_scenario_entry(text)
+        env = {"scenario_overrides": overrides} if overrides else {}
+        if suffix:
+            rows[f"model{suffix}"] = evaluate(scenario, [policy], seeds, env_kwargs=env)
+            rows[f"dnn{suffix}"] = evaluate(
+                scenario, ["dnn"], seeds, env_kwargs={**policy.env_overrides, **env}
+            )
+            rows[f"dnn_default{suffix}"] = evaluate(scenario, ["dnn"], seeds, env_kwargs=env)
+        for name in entry.get("compare", []):
+            rows[f"{name}{suffix}"] = evaluate(scenario, [name], seeds, env_kwargs=env)
     # an entry's "worlds" ({label: world text}): the model and the DNN in each of them too
     for label, text in entry.get("worlds", {}).items():
         world = {"world": world_from_text(text)}
@@ -85,6 +103,15 @@ def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dic
             mean, half, n = mean_interval(r[metric] for r in episodes)
             out[who][metric] = {"mean": mean, "half": half, "n": n}
     return out
+
+
+KIND_OF_SUFFIX = {".pt": "torchrl", ".zip": "sb3"}
+
+
+def model_name(entry: dict[str, Any]) -> str:
+    """``KIND:PATH`` of an entry's file: ``torchrl:`` for ``.pt``, ``sb3:`` for ``.zip``."""
+    kind = KIND_OF_SUFFIX[Path(entry["file"]).suffix]
+    return f"{kind}:{MODELS / entry['file']}"
 
 
 def _cell(stat: dict[str, float]) -> str:
@@ -107,12 +134,12 @@ def _world_matters(figures: dict[str, Any]) -> bool:
 def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
     seeds = entry["eval_seeds"]
     lines = [
-        f"# {entry['name']}: MAPPO on `{entry['scenario']}`",
+        f"# {entry['name']}: {entry.get('method', 'MAPPO')} on `{entry['scenario']}`",
         "",
         entry["description"],
         "",
         f"- File: `agents/models/{entry['file']}`. Evaluate it with `swarm-cover eval "
-        f"{entry['scenario']} --policies dnn,torchrl:agents/models/{entry['file']}`.",
+        f"{entry['scenario']} --policies dnn,{entry['name']}`.",
         f"- Reproduce: `{entry['command']}`.",
         f"- Training formations: {entry['training_seeds']}. Wall time: {entry['wall_time']}, "
         "on 2 CPU cores.",
@@ -138,7 +165,37 @@ def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
             + " | ".join(_cell(figures[c][metric]) for c in columns if c in figures)
             + " |"
         )
+    compare = entry.get("compare", [])
+    if compare:
+        lines += ["", "Beside it on the same formations: " + ", ".join(f"`{c}`" for c in compare)]
+        lines += [""] + _comparison_rows(compare, figures, "")
     lines += ["", "Mean ± 95 % t-interval half-width over the held-out formations.", ""]
+    scenarios = entry.get("scenarios", {})
+    if scenarios:
+        lines += [
+            "Zero-shot on other scenarios and team sizes (same formation seeds, no fault; "
+            "`DNN` is the paper's DNN, `DNN, model's world` the DNN with the model's leaders "
+            "and safety filter):",
+            "",
+            "| scenario | policy | rate | H_T/H_0 | pairs < 1 m | H_T/H_0 / DNN's |",
+            "|---|---|---|---|---|---|",
+        ]
+        for label, text in scenarios.items():
+            suffix = f" on {label}"
+            paper = figures[f"dnn_default{suffix}"]["coverage"]["mean"]
+            for who, title in [
+                ("model", "model"),
+                ("dnn_default", "DNN"),
+                ("dnn", "DNN, model's world"),
+                *((c, c) for c in compare),
+            ]:
+                stat = figures[f"{who}{suffix}"]
+                ratio = stat["coverage"]["mean"] / paper if paper > 0 else float("nan")
+                lines.append(
+                    f"| {label} (`{text}`) | {title} | {_cell(stat['rate'])} | "
+                    f"{_cell(stat['coverage'])} | {_cell(stat['collisions'])} | {ratio:.2f} |"
+                )
+        lines.append("")
     worlds = entry.get("worlds", {})
     if worlds:
         lines += [
@@ -157,13 +214,27 @@ def _card(entry: dict[str, Any], figures: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _comparison_rows(names: list[str], figures: dict[str, Any], suffix: str) -> list[str]:
+    """Rows of the scripted policies flown beside the model on its own scenario."""
+    rows = ["| policy | rate | H_T/H_0 | pairs < 1 m |", "|---|---|---|---|"]
+    for name in names:
+        stat = figures[f"{name}{suffix}"]
+        rows.append(
+            f"| {name} | {_cell(stat['rate'])} | {_cell(stat['coverage'])} | "
+            f"{_cell(stat['collisions'])} |"
+        )
+    return rows
+
+
 def _summary(entries: list[dict[str, Any]], cards: dict[str, Any]) -> str:
     lines = [
         "# Shipped policies",
         "",
-        "Each file is a policy checkpoint of `agents/mappo.py`: the actor alone, its",
-        "observation statistics and the EnvConfig it was trained in. `swarm-cover eval",
-        "SCENARIO --policies dnn,torchrl:agents/models/FILE` runs it without training.",
+        "Each `.pt` file is a policy checkpoint of `agents/mappo.py` (the actor alone, its",
+        "observation statistics and the EnvConfig it was trained in); each `.zip` a",
+        "stable-baselines3 archive of `agents/train.py` (its observation statistics inside",
+        "the policy, the EnvConfig as a member). `swarm-cover eval SCENARIO --policies",
+        "dnn,NAME` runs one by name without training.",
         "`benchmarks/model_cards.py` writes this table and the cards from `models.json`;",
         "`tests/test_shipped_models.py` checks the figures against a fresh evaluation.",
         "",

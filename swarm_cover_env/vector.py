@@ -61,6 +61,9 @@ class SwarmCoverVecEnv(VecEnv):
     seed
         Base seed: swarm k is reset with ``seed + k`` first, then with fresh seeds drawn from a
         generator seeded by ``seed`` (fresh entropy when None).
+    min_seed
+        Fresh seeds are drawn uniformly from ``[min_seed, 2**31 - 1)``: a trainer keeps its
+        formations clear of every evaluation seed below it.
     swarm_options
         Reset options of every reset of each swarm, one dict (or None) per swarm, e.g.
         ``[{"faults": []}, {"faults": ["static:0.1:unknown"]}]`` to train under a fault mix;
@@ -81,8 +84,12 @@ class SwarmCoverVecEnv(VecEnv):
         n_envs: int = 1,
         seed: int | None = 0,
         swarm_options: Sequence[dict[str, Any] | None] | None = None,
+        min_seed: int = 0,
         **env_kwargs: Any,
     ) -> None:
+        if not 0 <= int(min_seed) < 2**31 - 1:
+            raise ValueError(f"min_seed must be in [0, 2**31 - 1), got {min_seed}")
+        self._min_seed = int(min_seed)
         self.config = config_from_kwargs(env_kwargs.pop("config", None), env_kwargs)
         self.batch = SwarmBatch(self.config, n_envs)
         if swarm_options is not None and len(swarm_options) != self.batch.n_envs:
@@ -129,7 +136,9 @@ class SwarmCoverVecEnv(VecEnv):
         for k in range(b):
             slot = int(firsts[k])
             given = self._seeds[slot] if self._seeds else None
-            seeds.append(given if given is not None else int(self._seed_rng.integers(2**31 - 1)))
+            if given is None:
+                given = int(self._seed_rng.integers(self._min_seed, 2**31 - 1))
+            seeds.append(given)
             once = dict(self._options[slot] or {}) if self._options else {}
             merged = {**self._swarm_options[k], **once}
             opts.append(merged or None)
@@ -168,6 +177,15 @@ class SwarmCoverVecEnv(VecEnv):
         self._reset_options()
         self.reset_infos = self._slot_info_dicts()
         return self._obs.copy()
+
+    def drop_pending_seeds(self) -> None:
+        """Forget seeds given by :meth:`seed` for the next reset: it keeps the VecEnv's own.
+
+        SB3's model constructor seeds its env (slot i gets ``seed + i``, so swarm k the
+        seed plus its first slot's index); a trainer that chose its formations calls this
+        after building the model.
+        """
+        self._reset_seeds()
 
     def slot_infos(self) -> dict[str, np.ndarray]:
         """Per-slot info arrays now: the batch infos (see :class:`SwarmCoverBatchEnv`) per slot."""

@@ -252,3 +252,35 @@ def test_sb3_fault_mix_is_cycled_over_swarms_and_dagger_episodes(tmp_path):
     ]:
         with pytest.raises(ValueError, match=message):
             small_train_args(tmp_path, **bad)
+
+
+def test_training_formations_stay_clear_of_every_evaluation_seed(tmp_path, monkeypatch):
+    # DAgger flies MAPPO's DAgger formations (5000 + ...), PPO's first episodes 10000 + b
+    # (not SB3's seed + slot index), later ones seeds drawn at or above 10^6; the statistics
+    # without a teacher come from DNN episodes 20000 + e. Only the final comparison flies the
+    # held-out seeds.
+    from swarm_cover_env.batch import SwarmBatch
+
+    flown: list[int] = []
+    original = SwarmBatch.reset
+
+    def recording(self, seeds=None, options=None):
+        flown.extend(int(s) for s in (seeds or []) if s is not None)
+        return original(self, seeds, options)
+
+    monkeypatch.setattr(SwarmBatch, "reset", recording)
+    env_fields = {"mission_time": 1.0}
+    for extra in ({"teacher": "dnn-lloyd", "dagger_rounds": 2, "dagger_episodes": 2}, {}):
+        flown.clear()
+        args = small_train_args(
+            tmp_path / str(len(extra)), n_envs=2, timesteps=700, env=env_fields, **extra
+        )
+        train(args)
+        training = [s for s in flown if s not in args.eval_seeds]
+        assert {10_000, 10_001} <= set(training)
+        assert any(s >= 1_000_000 for s in training)  # the episodes after the first
+        assert min(training) >= 5_000, sorted(training)[:5]
+        if extra:
+            assert {5_000, 5_001, 5_002, 5_003} <= set(training)
+        else:
+            assert {20_000, 20_001} <= set(training)

@@ -115,3 +115,5 @@ def test_swarm_options_apply_to_every_reset_and_merge_with_one_shot_options():
     assert [len(s.agents) for s in vec.batch.running().schedules] == [0, 1]
     with pytest.raises(ValueError, match="swarm_options has 1 entries for 2 swarms"):
         SwarmCoverVecEnv(n_envs=2, swarm_options=[None], scenario="small")
+    with pytest.raises(ValueError, match=r"min_seed must be in \[0, 2\*\*31 - 1\)"):
+        SwarmCoverVecEnv(n_envs=1, min_seed=-1, scenario="small")
