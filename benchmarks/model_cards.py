@@ -34,7 +34,9 @@ LABELS = {
 }
 
 
-def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dict[str, Any]:
+def evaluate_model(
+    entry: dict[str, Any], seeds: list[int] | None = None, *, main_only: bool = False
+) -> dict[str, Any]:
     """The model's and the DNN's episodes and figures on held-out seeds.
 
     Parameters
@@ -43,6 +45,9 @@ def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dic
         A ``models.json`` entry.
     seeds
         Formation seeds (default ``entry["eval_seeds"]``).
+    main_only
+        Only the model, the DNN in its world and the paper's DNN on the entry's scenario (no
+        worlds, other scenarios or comparisons): what the tests re-run.
 
     Returns
     -------
@@ -70,6 +75,8 @@ def evaluate_model(entry: dict[str, Any], seeds: list[int] | None = None) -> dic
     }
     # an entry's "scenarios" ({label: scenario entry}): zero-shot flights on other scenarios
     # and team sizes; its "compare" (scripted policies): beside the model everywhere
+    if main_only:
+        entry = {k: v for k, v in entry.items() if k not in ("scenarios", "compare", "worlds")}
     places = {
         "": entry["scenario"],
         **{f" on {k}": v for k, v in entry.get("scenarios", {}).items()},
@@ -238,14 +245,18 @@ def _summary(entries: list[dict[str, Any]], cards: dict[str, Any]) -> str:
         "`benchmarks/model_cards.py` writes this table and the cards from `models.json`;",
         "`tests/test_shipped_models.py` checks the figures against a fresh evaluation.",
         "",
-        "| model | scenario | rate (model / DNN) | H_T/H_0 (model / DNN) | pairs < 1 m "
-        "(model / DNN) | training |",
+        "The DNN beside each model flies in the model's world (its leaders, safety filter and",
+        "observer); the paper's DNN is the env's defaults.",
+        "",
+        "| model | scenario | rate (model / DNN) | H_T/H_0 (model / DNN / paper's DNN) | "
+        "pairs < 1 m (model / DNN) | training |",
         "|---|---|---|---|---|---|",
     ]
     for entry in entries:
         fig = cards[entry["name"]]
         cells = [
             f"{fig['model'][m]['mean']:.3g} / {fig['dnn'][m]['mean']:.3g}"
+            + (f" / {fig['dnn_default'][m]['mean']:.3g}" if m == "coverage" else "")
             for m in ("rate", "coverage", "collisions")
         ]
         lines.append(

@@ -28,18 +28,30 @@ def test_every_model_has_a_small_file_a_card_and_figures():
             assert entry[key], (entry["name"], key)
 
 
+def _model_name(entry):
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from model_cards import model_name
+
+    return model_name(entry)
+
+
 @pytest.mark.parametrize("entry", ENTRIES, ids=lambda e: e["name"])
 def test_shipped_model_loads_in_the_world_it_was_trained_in(entry):
     from agents.loading import load_policy
+    from swarm_cover_env.batch import SwarmBatch
+    from swarm_cover_env.core.registry import make_scenario
 
-    policy = load_policy(f"torchrl:{MODELS / entry['file']}")
-    from swarm_cover_env.env import SwarmCoverEnv
-
+    policy = load_policy(_model_name(entry))
+    assert load_policy(entry["name"]).model_digest == policy.model_digest  # and by its name
     assert policy.env_config.action.mode == "residual"
-    world = SwarmCoverEnv(config=policy.env_config)
-    assert policy.dims["obs"] == world.obs_dim and policy.dims["act"] == world.dim == 2
-    # the paper models also observe their DNN set point (2 × 2 features more than small's)
-    assert world.obs_dim == 40 + 4 * policy.env_config.observation.reference
+    world = SwarmBatch(policy.env_config, 1)
+    world.reset([entry["eval_seeds"][0]])
+    policy.reset_batch(world, [entry["eval_seeds"][0]])  # raises on other obs/action sizes
+    assert world.dim == make_scenario(entry["scenario"]).dim
+    # every paper-scenario model observes its DNN set point
+    assert policy.env_config.observation.reference == (entry["scenario"] != "small")
 
 
 # The DNN's episodes are float64 numpy and reproduce to the last digits on any machine. The
@@ -59,7 +71,7 @@ def test_card_figures_match_a_fresh_evaluation(entry):
     from model_cards import CARD_METRICS, evaluate_model
 
     seeds = entry["eval_seeds"][:2]  # two held-out episodes per policy keep it to a minute
-    fresh = evaluate_model(entry, seeds)
+    fresh = evaluate_model(entry, seeds, main_only=True)
     card = CARDS[entry["name"]]
     assert {"model", "dnn", "dnn_default"} <= set(card)
     for who in ("model", "dnn", "dnn_default"):
