@@ -25,15 +25,17 @@ def test_shipped_models_resolve_by_name_from_anywhere(tmp_path, monkeypatch):
     models = catalogue.shipped_models()
     assert {m.name for m in models} >= {"mappo-small", "mappo-paper-s1", "mappo-paper-s2"}
     assert not {m.name for m in models} & set(POLICIES)  # a name means one thing
+    assert {m.kind for m in models} <= {"torchrl", "sb3"}
     for model in models:
-        assert model.path.is_file() and model.kind == "torchrl"
+        kind = {".pt": "torchrl", ".zip": "sb3"}[model.path.suffix]
+        assert model.path.is_file() and model.kind == kind
         for name in (
             model.name,
-            f"torchrl:{model.name}",
-            f"torchrl:{model.path.name}",
-            f"torchrl:agents/models/{model.path.name}",  # the repository path, from elsewhere
+            f"{kind}:{model.name}",
+            f"{kind}:{model.path.name}",
+            f"{kind}:agents/models/{model.path.name}",  # the repository path, from elsewhere
         ):
-            assert split_model_name(name) == ("torchrl", model.path), name
+            assert split_model_name(name) == (kind, model.path), name
     with pytest.raises(ValueError, match="shipped model 'mappo-small' is torchrl:"):
         split_model_name("sb3:mappo-small")
     assert split_model_name("dnn") is None
@@ -55,6 +57,8 @@ def test_shipped_grids_load_by_name(tmp_path, monkeypatch):
         "faults-recovery",
         "faults-world",
         "learned-vs-analytic",
+        "shipped-vs-analytic",
+        "shipped-vs-analytic-3d",
     }
     for name, path in grids.items():
         assert faultbench.load_grid(name).name == faultbench.load_grid(path).name
