@@ -63,6 +63,12 @@ def _sb3_spec(name: str) -> dict[str, Any]:
         "dagger_rounds": 3,
         "dagger_episodes": 4,
         **SB3_ROWS[name],
+        # what agents.train does beyond these settings; a model trained before it changed
+        # (observation statistics in the policy, formations clear of the evaluation seeds)
+        # is another experiment
+        "trainer": "normalized observations, training formations from 5000"
+        if SB3_ROWS[name]["ppo_timesteps"]
+        else "dagger",
     }
 
 
