@@ -1031,19 +1031,23 @@ def _cmd_models(args: argparse.Namespace) -> int:
 
     from baselines.catalogue import models_dir, shipped_models
 
+    models = shipped_models()
     table = Table(title="shipped models (held-out card figures: model vs the DNN)")
-    for column in ("name", "scenario", "rate", "H_T/H_0", "pairs < 1 m", "trained in", "load"):
+    table.add_column("name", no_wrap=True, min_width=max(len(m.name) for m in models))
+    for column in ("scenario", "rate", "H_T/H_0", "pairs < 1 m", "trained in"):
         table.add_column(column)
-    for model in shipped_models():
+    for model in models:
         table.add_row(
             model.name,
             model.scenario,
             *(_versus(model.figures, m) for m in ("rate", "coverage", "collisions")),
-            model.wall_time.split(" (")[0],
-            f"--policies {model.name}",
+            re.split(r" \(|, | of ", model.wall_time)[0],
         )
     console = _console()
     console.print(table)
+    # one line each, never wrapped, so that it can be copied
+    for model in models:
+        console.print(f"swarm-cover eval {model.scenario} --policies {model.name}", soft_wrap=True)
     console.print(f"cards: agents/models/<name>.md in the source tree; files in {models_dir()}")
     return 0
 
