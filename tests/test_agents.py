@@ -189,8 +189,9 @@ def test_observation_normalization_is_fitted_saved_and_restored(tmp_path):
     policy = make_policy(f"sb3:{summary['model']}")
     features = policy.model.policy.features_extractor
     assert isinstance(features, NormalizedFeatures) and bool(features.fitted)
-    # the statistics are round 0's teacher episodes (DAgger's seeds 0 and 1), frozen by PPO
-    x, _ = teacher_batch(taught.env_config(), scripted("dnn-lloyd"), None, [0, 1])
+    # the statistics are round 0's teacher episodes (DAgger's formations 5000 and 5001),
+    # frozen by PPO
+    x, _ = teacher_batch(taught.env_config(), scripted("dnn-lloyd"), None, [5000, 5001])
     np.testing.assert_allclose(features.mean.numpy(), x.mean(axis=0), rtol=1e-5, atol=1e-6)
     spread = np.where(x.std(axis=0, ddof=1) > 1e-8, x.std(axis=0, ddof=1), 1.0)
     np.testing.assert_allclose(features.std.numpy(), spread, rtol=1e-4, atol=1e-7)
