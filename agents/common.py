@@ -11,6 +11,7 @@ from typing import Any
 from swarm_cover_env.results import write_atomic  # one atomic writer (fsync'd), re-exported
 
 __all__ = [
+    "DAGGER_SEED_BASE",
     "RunArgs",
     "build_env_config",
     "check_args_file",
@@ -21,6 +22,11 @@ __all__ = [
     "model_env_overrides",
     "write_atomic",
 ]
+
+
+# DAgger's formations: round k, episode e of a run with seed s flies 5000 + 1_000_003·s + k·E + e
+# (MAPPO's and SB3's trainers alike), clear of every evaluation seed the project publishes.
+DAGGER_SEED_BASE = 5_000
 
 
 def check_teacher(name: str) -> None:

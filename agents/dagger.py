@@ -270,10 +270,9 @@ def dagger(args: DaggerArgs, model: Any | None = None) -> tuple[Any, list[dict[s
             learner = None if round_index == 0 else sb3_learner(model)
             first = args.seed_base + args.seed + round_index * args.episodes_per_round
             seeds = range(first, first + args.episodes_per_round)
+            # None per episode without a mix: the env's configured faults
             faults = [fault_case(args.fault_mix, e) for e in range(args.episodes_per_round)]
-            x, y = teacher_batch(  # the round's episodes at once
-                config, teacher, learner, seeds, faults if args.fault_mix else None
-            )
+            x, y = teacher_batch(config, teacher, learner, seeds, faults)  # one batch
             xs.append(x)
             ys.append(y)
             bar.update(args.episodes_per_round)

@@ -67,6 +67,7 @@ from typing import Any
 import numpy as np
 
 from agents.common import (
+    DAGGER_SEED_BASE,
     RunArgs,
     check_args_file,
     check_fault_mix,
@@ -95,9 +96,8 @@ CHECKPOINT_FORMAT = "swarm-cover-mappo/1"
 # (a moved run resumes from its new place).
 _RESUMABLE_FIELDS = ("iterations", "resume", "out", "logger")
 FIT_SAMPLES = 50_000  # samples of the first rollout the critic's input statistics are fitted on
-# DAgger warm start: formation seeds 5000 + 1_000_003·seed + ..., clear of every evaluation set
-# and of the MAPPO iterations' seeds; the fit follows agents.dagger's settings.
-DAGGER_SEED_BASE = 5_000
+# DAgger warm start (formations from agents.common.DAGGER_SEED_BASE); the fit follows
+# agents.dagger's settings.
 DAGGER_EPOCHS, DAGGER_BATCH, DAGGER_LR = 20, 256, 1e-3
 
 

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from agents.common import (
+    DAGGER_SEED_BASE,
     RunArgs,
     check_args_file,
     check_fault_mix,
@@ -379,7 +380,6 @@ STEP_KEY = "time/total_timesteps"
 # the VecEnv's swarm b starts on 10000 + 1_000_003·seed + b (MAPPO's first iteration), later
 # episodes draw seeds from [MIN_TRAINING_SEED, 2^31); without a teacher the observation
 # statistics are fitted on DNN episodes 20000 + 1_000_003·seed + e.
-DAGGER_SEED_BASE = 5_000
 VECENV_SEED_BASE = 10_000
 FIT_SEED_BASE = 20_000
 MIN_TRAINING_SEED = 1_000_000
@@ -417,10 +417,8 @@ def _fit_on_dnn_episodes(model: Any, args: TrainArgs) -> None:
 
     first = FIT_SEED_BASE + 1_000_003 * args.seed
     seeds = [first + e for e in range(args.n_envs)]
-    faults = [fault_case(args.fault_mix, e) for e in range(args.n_envs)]
-    obs, _ = teacher_batch(
-        args.env_config(), make_policy("dnn"), None, seeds, faults if args.fault_mix else None
-    )
+    faults = [fault_case(args.fault_mix, e) for e in range(args.n_envs)]  # None: no mix
+    obs, _ = teacher_batch(args.env_config(), make_policy("dnn"), None, seeds, faults)
     fit_observation_statistics(model, obs)
 
 
@@ -473,6 +471,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
                         rounds=args.dagger_rounds,
                         episodes_per_round=args.dagger_episodes,
                         seed=args.seed,
+                        # DaggerArgs adds the seed once: 5000 + 1_000_003·seed, as in MAPPO
                         seed_base=DAGGER_SEED_BASE + 1_000_002 * args.seed,
                         action_mode=args.action_mode,
                         env=args.env,

@@ -285,3 +285,22 @@ def test_training_formations_stay_clear_of_every_evaluation_seed(tmp_path, monke
             assert {5_000, 5_001, 5_002, 5_003} <= set(training)
         else:
             assert {20_000, 20_001} <= set(training)
+
+
+def test_observation_statistics_refuse_bad_samples():
+    import gymnasium
+    import numpy as np
+
+    from agents.sb3_features import NormalizedFeatures
+
+    features = NormalizedFeatures(gymnasium.spaces.Box(-1, 1, (3,), np.float32))
+    for bad, message in [
+        (np.zeros((1, 3)), r"needs \(S >= 2, 3\) observations, got \(1, 3\)"),
+        (np.zeros((4, 2)), r"got \(4, 2\)"),
+        (np.array([[0.0, np.nan, 1.0], [1.0, 2.0, 3.0]]), "NaN or infinity"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            features.fit(bad)
+    assert not bool(features.fitted)  # a refused fit leaves the identity
+    with pytest.raises(ValueError, match="1-D Box"):
+        NormalizedFeatures(gymnasium.spaces.Box(-1, 1, (2, 3), np.float32))
