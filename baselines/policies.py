@@ -25,6 +25,8 @@ dnn            the paper's DNN transport: ``infos[agent]["reference_action"]``
 dnn-zone       the DNN with flying leaders (``leaders="zone"``): every agent ends in conv(D)
 dnn-safe       the DNN with final positions spread to 1 m and the flight-time safety filter
 dnn-zone-safe  both
+dnn-zone-      dnn-zone-safe in a world whose reference returns stranded agents: after t_f, a
+safe-return    set point the DNN leaves outside the zone flies to D at 4 m/s (rejoin_speed)
 dnn-centroid   the DNN with the other reading of an empty D_i (p_i = centroid of its mentors)
 dnn-lloyd      a local teacher: the DNN's desired position plus a Lloyd step toward the
                centroid of the agent's Voronoi cell of D, clipped to ±2 m per axis
@@ -48,9 +50,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from scipy.cluster.vq import kmeans2
 from scipy.optimize import linear_sum_assignment
-from scipy.spatial import cKDTree
 
 from swarm_cover_env.batch import SwarmBatch, batch_infos
+from swarm_cover_env.core.rejoin import REJOIN_SPEED, RejoinRule
 from swarm_cover_env.core.transport import TransportNetwork, build_network, quintic
 from swarm_cover_env.env import SwarmCoverEnv
 
@@ -66,6 +68,7 @@ __all__ = [
     "DNNZonePolicy",
     "DNNZoneSafePolicy",
     "DNNZoneSafeRejoinPolicy",
+    "DNNZoneSafeReturnPolicy",
     "HoverPolicy",
     "LloydPolicy",
     "PerAgentFront",
@@ -222,6 +225,24 @@ class DNNZoneSafePolicy(DNNPolicy):
     }
 
 
+class DNNZoneSafeReturnPolicy(DNNPolicy):
+    """``dnn-zone-safe`` in a world whose reference applies the rejoin rule (``rejoin_speed``).
+
+    After t_f, the DNN set point of a cooperative agent that lies outside the zone (a mentor
+    stopped or crashed, unknown to the DNN) moves toward the nearest sample of D at
+    :data:`~swarm_cover_env.core.rejoin.REJOIN_SPEED` (:mod:`swarm_cover_env.core.rejoin`).
+    It is the world the ``-zone-return`` learned models correct; unlike
+    ``dnn-zone-safe-rejoin`` it takes no Lloyd step.
+    """
+
+    name = "dnn-zone-safe-return"
+    description = "dnn-zone-safe; after t_f, set points left outside the zone return to D (4 m/s)"
+    env_overrides: dict[str, Any] = {  # noqa: RUF012 - read-only class data
+        **DNNZoneSafePolicy.env_overrides,
+        "rejoin_speed": REJOIN_SPEED,
+    }
+
+
 class DNNCentroidPolicy(_DesiredPolicy):
     """The DNN transport with ``empty="centroid"``: its own networks, the engine's known V_u."""
 
@@ -307,11 +328,8 @@ class DNNLloydPolicy(_DesiredPolicy):
         return ref + shift
 
 
-REJOIN_SPEED = 4.0  # m/s: how fast a stranded agent's set point moves toward D after t_f
-
-
 class DNNLloydRejoinPolicy(DNNLloydPolicy):
-    """The ``dnn-lloyd`` teacher plus a rejoin rule for agents the DNN strands outside the zone.
+    """The ``dnn-lloyd`` teacher plus the rejoin rule for agents the DNN strands outside the zone.
 
     The DNN transport ends at ``t_f`` (the schedule β of eq. (18) reaches 1). After it, a
     controlled agent whose DNN desired position ``r_d`` lies outside the zone is stranded: a
@@ -321,43 +339,33 @@ class DNNLloydRejoinPolicy(DNNLloydPolicy):
         ``r_d + u · min(‖g − r_d‖, REJOIN_SPEED · (t − t_f))``
 
     with ``g`` the sample of D nearest to ``r_d`` and ``u`` the unit vector toward it: a set
-    point that leaves ``r_d`` at a bounded speed and stops at D. Every other agent asks for what
-    ``dnn-lloyd`` asks. The rule needs the agent's own DNN set point and D, which every agent
-    has in the paper's setting; it changes nothing while the DNN's desired positions are in
-    the zone (without faults, or with known ones).
+    point that leaves ``r_d`` at a bounded speed and stops at D
+    (:class:`~swarm_cover_env.core.rejoin.RejoinRule`, on the DNN's own reference). Every other
+    agent asks for what ``dnn-lloyd`` asks. The rule needs the agent's own DNN set point and D,
+    which every agent has in the paper's setting; it changes nothing while the DNN's desired
+    positions are in the zone (without faults, or with known ones). In a world whose reference
+    already rejoins (``rejoin_speed > 0``) the teacher asks for the same set points.
     """
 
     name = "dnn-lloyd-rejoin"
     description = "dnn-lloyd; after t_f, agents the DNN leaves outside the zone fly to D (4 m/s)"
 
     def reset_batch(self, batch: SwarmBatch, seeds: Sequence[int]) -> None:
-        """Index each swarm's target samples for the nearest-point queries (on first use)."""
+        """Build the rejoin rule on each swarm's zone and target samples."""
         super().reset_batch(batch, seeds)
-        self._trees: dict[int, cKDTree] = {}
+        self._rule = RejoinRule(
+            [s.zone for s in batch.scenarios], [s.targets for s in batch.scenarios], REJOIN_SPEED
+        )
 
     def desired(self) -> np.ndarray:
         """``dnn-lloyd``'s desired positions, stranded agents' moved toward D after t_f."""
         batch = self.batch
         desired = super().desired()
-        tf = np.array([net.tf for net in batch.running().networks])
-        late = batch.time - tf
-        if not np.any(late > 0):
-            return desired
-        ref = batch.reference()[..., : batch.dim]
-        inside = np.zeros(batch.alive.shape, dtype=bool)
-        for zone, swarms in batch.zone_groups:  # distinct zones, usually one
-            inside[swarms] = zone.contains(ref[swarms])
-        stranded = batch.controlled & ~inside & (late > 0)[:, None]  # controlled: alive too
-        for b in np.flatnonzero(stranded.any(axis=1)):  # swarms with stranded agents, rare
-            rows = stranded[b]
-            samples = batch.scenarios[b].targets
-            if b not in self._trees:
-                self._trees[b] = cKDTree(samples)
-            _, nearest = self._trees[b].query(ref[b, rows])
-            gap = samples[nearest] - ref[b, rows]
-            distance = np.linalg.norm(gap, axis=1, keepdims=True)
-            travel = np.minimum(distance, REJOIN_SPEED * late[b])
-            desired[b, rows] = ref[b, rows] + gap * (travel / np.maximum(distance, 1e-12))
+        late = batch.time - np.array([net.tf for net in batch.running().networks])
+        ref = batch.dnn_reference()[..., : batch.dim]
+        stranded = self._rule.stranded(ref, batch.controlled, late)
+        if stranded.any():
+            desired[stranded] = self._rule.set_points(ref, stranded, late)[stranded]
         return desired
 
 
@@ -489,6 +497,7 @@ POLICIES: dict[str, Callable[[], Any]] = {
     "dnn-zone": DNNZonePolicy,
     "dnn-safe": DNNSafePolicy,
     "dnn-zone-safe": DNNZoneSafePolicy,
+    "dnn-zone-safe-return": DNNZoneSafeReturnPolicy,
     "dnn-centroid": DNNCentroidPolicy,
     "dnn-lloyd": DNNLloydPolicy,
     "dnn-lloyd-rejoin": DNNLloydRejoinPolicy,

@@ -94,6 +94,7 @@ class SwarmBatch:
         self.obs_dim = self.observer.size
         self.state_size = self.observer.state_size
         self.episode: Episode | None = None
+        self.frame: StepFrame | None = None
         self.rngs = [np.random.default_rng() for _ in range(self.n_envs)]
 
     def make_scenario(self, seed: int) -> Scenario:
@@ -201,6 +202,7 @@ class SwarmBatch:
             self.targets,
             self.coverage,
             plan=(self.config.observation.k_neighbors, (self.config.reward.safety_distance,)),
+            hint=None if self.frame is None else self.frame.planned_neighbours,
         )
 
     # State -------------------------------------------------------------------------------
@@ -252,8 +254,16 @@ class SwarmBatch:
         return self._mentors
 
     def reference(self) -> np.ndarray:
-        """``(B, N, 3)`` DNN reference from the positions mentees see (stale broadcasts too)."""
-        return self.running().sim.desired_positions()
+        """``(B, N, 3)`` reference from the positions mentees see (stale broadcasts too).
+
+        The DNN transport's, with the world's rejoin rule applied when ``rejoin_speed > 0``
+        (:meth:`Episode.reference <swarm_cover_env.core.episode.Episode.reference>`).
+        """
+        return self.running().reference()
+
+    def dnn_reference(self) -> np.ndarray:
+        """``(B, N, 3)`` the DNN transport's own reference, without the world's rejoin rule."""
+        return self.running().dnn_reference()
 
     def positions(self) -> np.ndarray:
         """``(B, N, n)`` copy of the actual positions (m), planar missions x-y only."""

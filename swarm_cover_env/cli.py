@@ -40,6 +40,7 @@ import numpy as np
 from swarm_cover_env.config import EnvConfig, seed_list
 from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
 from swarm_cover_env.core.registry import available_scenarios, make_scenario
+from swarm_cover_env.core.rejoin import REJOIN_SPEED
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.transport import EMPTY_RULES, LEADER_RULES, build_network
 from swarm_cover_env.results import write_atomic
@@ -294,6 +295,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         tf=args.tf,
         leaders=args.leaders,
         separation=_spread_of(args),
+        rejoin_speed=args.rejoin,
         detect=args.detect,
         uncooperative_awareness=args.uncooperative,
         world=world,
@@ -359,6 +361,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         "leaders": args.leaders,
         "spread_m": _spread_of(args),
         "safety_m": _safety_of(args),
+        "rejoin_m_s": args.rejoin,
         "wall_seconds": wall,
         "distribution": distribution,
         "seeds": [r.summary() for r in results],
@@ -822,6 +825,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--detect",
         action="store_true",
         help="run the mentees' online detection (on anyway with --uncooperative detected)",
+    )
+    run.add_argument(
+        "--rejoin",
+        type=_nonneg_float,
+        default=0.0,
+        metavar="V",
+        help="after tf, set points the DNN leaves outside the zone return to D at V m/s "
+        f"(the rejoin rule; {REJOIN_SPEED:g} is the teacher's; default 0: the paper)",
     )
     _add_world_options(run)
     run.add_argument("--json", metavar="FILE", help="write the results as JSON")

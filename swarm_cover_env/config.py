@@ -196,6 +196,12 @@ class EnvConfig:
     safety_distance
         When > 0 (m), the flight-time pairwise separation filter on every desired position
         (any policy's, and the world-driven leaders'); 0 is off.
+    rejoin_speed
+        When > 0 (m/s), the rejoin rule is part of the world: after ``tf``, a cooperative
+        agent whose DNN set point lies outside the zone (a mentor stopped or crashed unknown)
+        has its reference moved toward the nearest sample of D at this speed
+        (:mod:`swarm_cover_env.core.rejoin`); residual actions correct that reference. 0 is
+        off (the paper).
     detect
         Run the mentees' online detection of uncooperative agents every episode (on anyway
         for a fault of awareness ``"detected"``); flags are in the ``detected`` info and in
@@ -231,6 +237,7 @@ class EnvConfig:
     leaders: str = "static"
     separation: float = 0.0
     safety_distance: float = 0.0
+    rejoin_speed: float = 0.0
     detect: bool = False
     uncooperative_awareness: str = "known"
     observation: ObservationConfig = field(default_factory=ObservationConfig)
@@ -281,6 +288,7 @@ class EnvConfig:
                 max_tilt=self.max_tilt,
                 leaders=self.leaders,
                 separation=self.separation,
+                rejoin_speed=self.rejoin_speed,
                 detect=self.detect,
                 uncooperative_awareness=self.uncooperative_awareness,
                 world=self.world,

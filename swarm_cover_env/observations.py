@@ -40,7 +40,7 @@ from swarm_cover_env.core.kernels import (
     sample_tiles,
 )
 from swarm_cover_env.core.roles import Role
-from swarm_cover_env.core.zones import TargetZone
+from swarm_cover_env.core.zones import TargetZone, zone_groups
 
 __all__ = [
     "OBS_BOUND",
@@ -395,6 +395,10 @@ class StepFrame:
         ``(k, distances)``: the neighbour count and close-count distances this step will ask
         for, computed together in one compiled pass when first needed (others are computed
         on request).
+    hint
+        ``(B·N, h)`` flat indices of likely neighbours, e.g. the previous frame's
+        :attr:`planned_neighbours`: the compiled pass runs faster with them and gives the same
+        result whatever they hold.
     """
 
     def __init__(
@@ -407,8 +411,10 @@ class StepFrame:
         targets: TargetSet,
         coverage: CoverageTracker,
         plan: tuple[int, Sequence[float]] = (1, ()),
+        hint: np.ndarray | None = None,
     ) -> None:
         self.positions = positions
+        self._hint = hint
         self._plan_k, self._plan_distances = int(plan[0]), [float(d) for d in plan[1]]
         self.planar = np.ascontiguousarray(positions[..., :dim])
         self.alive = alive
@@ -530,13 +536,25 @@ class StepFrame:
         dist, who = np.empty((B * N, k)), np.empty((B * N, k), dtype=np.int64)
         limits = np.array(distances, dtype=np.float64).reshape(-1)
         close = np.empty((len(limits), B * N))
+        hint = self._hint
+        if hint is None or hint.shape[0] != B * N or not k:
+            hint = _NO_HINT
         kernel = neighbours_kernel(N)
-        kernel(self.planar, np.ascontiguousarray(self.alive), k, limits, dist, who, close)
+        kernel(self.planar, np.ascontiguousarray(self.alive), k, limits, hint, dist, who, close)
         return dist.reshape(B, N, k), who.reshape(B, N, k), close.reshape(-1, B, N)
 
     @cached_property
     def _planned_pairs(self) -> tuple[np.ndarray, ...]:
         return self._pair_pass(max(1, self._plan_k), self._plan_distances)
+
+    @property
+    def planned_neighbours(self) -> np.ndarray | None:
+        """``(B·N, k)`` flat neighbour indices of the planned pass if it ran, else None.
+
+        What the next frame takes as its ``hint``.
+        """
+        pairs = self.__dict__.get("_planned_pairs")
+        return None if pairs is None else pairs[1].reshape(self.n_swarms * self.n_agents, -1)
 
     def close_counts(self, distance: float) -> np.ndarray:
         """``(B, N)`` number of live agents of its swarm within ``distance`` of each agent."""
@@ -555,6 +573,9 @@ class StepFrame:
         return close.reshape(self.n_swarms, self.n_agents)
 
 
+_NO_HINT = np.full((0, 0), -1, dtype=np.int64)  # for the compiled pass: no neighbour known
+
+
 def pair_squared_distances(flat: np.ndarray, rows: np.ndarray, mates: np.ndarray) -> np.ndarray:
     """Squared distances ``‖p_mate − p_row‖²`` (m²) for broadcastable indices into ``flat (K, n)``.
 
@@ -566,32 +587,6 @@ def pair_squared_distances(flat: np.ndarray, rows: np.ndarray, mates: np.ndarray
         diff = flat[mates, c] - flat[rows, c]
         total += diff * diff
     return total
-
-
-def zone_groups(zones: Sequence[TargetZone]) -> list[tuple[TargetZone, np.ndarray]]:
-    """``[(zone, swarm indices), ...]``: swarms grouped by identical zone.
-
-    Zones are identical when they are the same object or of one type with equal fields; zone
-    membership is then one call per distinct zone.
-    """
-    groups: list[tuple[TargetZone, list[int]]] = []
-    for b, zone in enumerate(zones):
-        for first, members in groups:
-            if first is zone or _same_zone(first, zone):
-                members.append(b)
-                break
-        else:
-            groups.append((zone, [b]))
-    return [(zone, np.array(members)) for zone, members in groups]
-
-
-def _same_zone(a: TargetZone, b: TargetZone) -> bool:
-    if type(a) is not type(b):
-        return False
-    va, vb = vars(a), vars(b)
-    return va.keys() == vb.keys() and all(
-        np.array_equal(np.asarray(va[k]), np.asarray(vb[k])) for k in va
-    )
 
 
 class Observer:

@@ -116,6 +116,25 @@ def test_run_with_flying_leaders_and_separation(tmp_path):
     assert proc.returncode == 2 and "must be finite and >= 0" in proc.stderr
 
 
+def test_run_with_the_rejoin_rule(tmp_path):
+    # paper-s2 with its uncooperative agents unknown to the DNN: formations 0-3 lose agents
+    # (about 3 %); with the rule every one of them converges
+    out = tmp_path / "run.json"
+    args = ["run", "paper-s2", "--seeds", "0-3", "--dt", "0.05", "--uncooperative", "unknown"]
+    plain = run_cli(*args, "--json", str(out))
+    assert plain.returncode == 0, plain.stderr
+    paper = json.loads(out.read_text())
+    assert paper["rejoin_m_s"] == 0.0 and paper["distribution"]["min"] < 1.0
+    proc = run_cli(*args, "--rejoin", "4", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert data["rejoin_m_s"] == 4.0
+    assert [s["rate"] for s in data["seeds"]] == [1.0] * 4
+    assert "convergence rate over 4 seeds: mean 100.00%" in proc.stdout
+    proc = run_cli("run", "small", "--rejoin", "-1")
+    assert proc.returncode == 2 and "must be finite and >= 0" in proc.stderr
+
+
 def test_run_bad_arguments():
     proc = run_cli("run", "small", "--dt", "-1")
     assert proc.returncode != 0 and "dt" in proc.stderr

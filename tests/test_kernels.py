@@ -114,24 +114,31 @@ def test_nearest_two_equals_brute_force(seed, dim, n_swarms, n_agents, lattice):
     np.testing.assert_array_equal(who, want_who)  # lowest index among equal distances
 
 
-@settings(max_examples=40)
-@given(
-    seed=st.integers(0, 2**31 - 1),
-    dim=st.sampled_from([2, 3]),
-    n_swarms=st.integers(1, 3),
-    n_agents=st.integers(2, 60),
-    k=st.integers(0, 6),
-    lattice=st.booleans(),
-)
-def test_neighbours_kernel_equals_numpy_path(seed, dim, n_swarms, n_agents, k, lattice):
-    rng = np.random.default_rng(seed)
+SWARM_SHAPES = {  # the swarms of the neighbour-pass properties (see _swarms)
+    "seed": st.integers(0, 2**31 - 1),
+    "dim": st.sampled_from([2, 3]),
+    "n_swarms": st.integers(1, 3),
+    "n_agents": st.integers(2, 60),
+    "lattice": st.booleans(),
+}
+
+
+def _swarms(rng, dim, n_swarms, n_agents, lattice):
+    """Positions ``(B, N, 3)`` (on a lattice: many ties), alive mask and targets of B swarms."""
     pos = np.zeros((n_swarms, n_agents, 3))
     if lattice:
         pos[..., :dim] = rng.integers(-3, 4, (n_swarms, n_agents, dim))
     else:
         pos[..., :dim] = rng.normal(0, 8, (n_swarms, n_agents, dim))
     alive = rng.random((n_swarms, n_agents)) > 0.2
-    targets = TargetSet([rng.uniform(-5, 5, (20, dim))] * n_swarms)
+    return pos, alive, TargetSet([rng.uniform(-5, 5, (20, dim))] * n_swarms)
+
+
+@settings(max_examples=40)
+@given(**SWARM_SHAPES, k=st.integers(0, 6))
+def test_neighbours_kernel_equals_numpy_path(seed, dim, n_swarms, n_agents, k, lattice):
+    rng = np.random.default_rng(seed)
+    pos, alive, targets = _swarms(rng, dim, n_swarms, n_agents, lattice)
     distances = (0.0, 1.0, 1.5)
 
     def frame():
@@ -155,6 +162,57 @@ def test_neighbours_kernel_equals_numpy_path(seed, dim, n_swarms, n_agents, k, l
     for c0, c1 in zip(close0, close1, strict=True):
         np.testing.assert_array_equal(c1, c0)
     np.testing.assert_allclose(sep1, sep0, rtol=TOLERANCE, atol=0)
+
+
+@settings(max_examples=40)
+@given(**SWARM_SHAPES, k=st.integers(1, 6), width=st.integers(0, 8))
+def test_neighbour_hint_changes_speed_not_results(seed, dim, n_swarms, n_agents, k, lattice, width):
+    # the hint only bounds the k-th distance: last step's neighbours, garbage (other swarms'
+    # agents, out-of-range indices, -1) and no hint all give the unhinted pass's result
+    rng = np.random.default_rng(seed)
+    pos, alive, targets = _swarms(rng, dim, n_swarms, n_agents, lattice)
+    total = n_swarms * n_agents
+
+    def frame(at, hint=None):
+        return StepFrame(
+            at,
+            alive,
+            dim,
+            [],
+            0.1,
+            targets,
+            CoverageTracker(targets, n_agents),
+            plan=(k, (1.0,)),
+            hint=hint,
+        )
+
+    with kernels.use_backend("numba"):
+        plain = frame(pos)
+        want = plain.neighbours_k(k), plain.close_counts(1.0)
+        before = frame(pos + rng.normal(0, 0.5, pos.shape))
+        before.neighbours_k(k)
+        hints = [
+            before.planned_neighbours,
+            plain.planned_neighbours,
+            rng.integers(-2, total + 3, (total, width)),
+            np.full((total, width), -1),
+        ]
+        for hint in hints:
+            got = frame(pos, np.ascontiguousarray(hint, dtype=np.int64))
+            (dist, who), close = got.neighbours_k(k), got.close_counts(1.0)
+            np.testing.assert_array_equal(who, want[0][1])
+            np.testing.assert_array_equal(dist, want[0][0])
+            np.testing.assert_array_equal(close, want[1])
+
+
+def test_batch_frames_pass_their_neighbours_on_as_the_next_hint():
+    env = SwarmCoverBatchEnv(2, scenario="small")
+    env.reset(seed=0)
+    env.step(np.zeros(env.action_space.shape))
+    frame = env.batch.frame
+    assert frame.planned_neighbours is not None
+    env.step(np.zeros(env.action_space.shape))
+    np.testing.assert_array_equal(env.batch.frame._hint, frame.planned_neighbours)
 
 
 def test_neighbours_above_the_brute_force_size_use_the_tree():

@@ -50,6 +50,7 @@ from swarm_cover_env.core.faults import (
     parse_fault_spec,
 )
 from swarm_cover_env.core.network import build_dnn
+from swarm_cover_env.core.rejoin import RejoinRule
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.sim import SimConfig, Simulator, Trajectory
@@ -93,6 +94,11 @@ class EpisodeConfig:
     separation
         ``d_min`` (m) of the spread target abstraction; 0 is the paper's. The flight-time
         safety filter is ``sim.safety_distance``.
+    rejoin_speed
+        When > 0 (m/s), the rejoin rule (:mod:`~swarm_cover_env.core.rejoin`) is part of the
+        reference: after ``tf``, cooperative agents whose DNN set point lies outside the zone
+        fly back to D at this speed. The reference is then held over each control period (as
+        in ``"hold"`` mode). 0 is off (the paper).
     detect
         Run the online detection of uncooperative agents even when no fault asks for it
         (awareness ``"detected"`` switches it on): for false-positive measurements.
@@ -119,6 +125,7 @@ class EpisodeConfig:
     max_tilt: float = DEFAULT_MAX_TILT
     leaders: str = "static"
     separation: float = 0.0
+    rejoin_speed: float = 0.0
     detect: bool = False
     replan_blend: float = DEFAULT_REPLAN_BLEND
     uncooperative_awareness: str = "known"
@@ -138,6 +145,7 @@ class EpisodeConfig:
         if self.leaders not in LEADER_RULES:
             raise ValueError(f"leaders must be one of {LEADER_RULES}, got {self.leaders!r}")
         check_positive(self.separation, "separation", allow_zero=True)
+        check_positive(self.rejoin_speed, "rejoin_speed", allow_zero=True)
         if self.mode not in ("prune", "clamp-first"):
             raise ValueError(f"mode must be 'prune' or 'clamp-first', got {self.mode!r}")
         if self.empty not in EMPTY_RULES:
@@ -268,6 +276,13 @@ class Episode:
             altitude=self.altitude,
             world=self.config.world,
             world_rngs=self.rngs,
+        )
+        self.rejoin = (
+            RejoinRule(
+                [s.zone for s in scens], [s.targets for s in scens], self.config.rejoin_speed
+            )
+            if self.config.rejoin_speed > 0
+            else None
         )
         self.detections: list[DetectionEvent] = []
         self.detector: ResidualDetector | None = None
@@ -413,6 +428,26 @@ class Episode:
         tilt = np.abs(state[..., EULER][..., :2]).max(axis=-1)
         return (state[..., POS][..., 2] < 0.0) | (tilt > self.config.max_tilt) | self.sim.singular
 
+    def dnn_reference(self) -> np.ndarray:
+        """``(B, N, 3)`` the DNN transport's desired positions now (stale broadcasts, overrides)."""
+        return self.sim.desired_positions()
+
+    def reference(self) -> np.ndarray:
+        """``(B, N, 3)`` the reference the agents fly: :meth:`dnn_reference`, rejoin rule applied.
+
+        With ``config.rejoin_speed > 0``, after ``tf`` the set points of cooperative agents that
+        the DNN leaves outside their zone move toward D (:mod:`~swarm_cover_env.core.rejoin`);
+        otherwise this is :meth:`dnn_reference`.
+        """
+        reference = self.dnn_reference()
+        if self.rejoin is None:
+            return reference
+        late = self.t - np.array([net.tf for net in self.networks])
+        stranded = self.rejoin.stranded(reference, self.roles() == Role.COOPERATIVE, late)
+        if stranded.any():
+            reference[..., : self.dim] = self.rejoin.set_points(reference, stranded, late)
+        return reference
+
     # Advancing ---------------------------------------------------------------------------
     def step(self, desired: np.ndarray | None = None) -> None:
         """Advance one control period, then the fault behaviours.
@@ -420,7 +455,8 @@ class Episode:
         Parameters
         ----------
         desired
-            None: the DNN reference; else ``(B, N, 3)`` desired positions held over the period
+            None: the reference (the DNN's; with the rejoin rule on, :meth:`reference` held
+            over the period); else ``(B, N, 3)`` desired positions held over the period
             (agents driven by faults follow their override either way).
 
         Raises
@@ -428,12 +464,15 @@ class Episode:
         ValueError, FloatingPointError
             As :meth:`Simulator.step <swarm_cover_env.core.sim.Simulator.step>`.
         """
+        if desired is None and self.rejoin is not None:
+            desired = self.reference()
         self.sim.step(desired)
         self._after_step()
 
     def run(self, duration: float, record_every: float = 0.1) -> Trajectory:
-        """Fly ``duration`` seconds on the DNN reference and record it (see ``Simulator.run``)."""
-        return self.sim.run(duration, record_every, after_step=self._after_step)
+        """Fly ``duration`` seconds on the reference and record it (see ``Simulator.run``)."""
+        desired = self.reference if self.rejoin is not None else None
+        return self.sim.run(duration, record_every, after_step=self._after_step, desired=desired)
 
     def _after_step(self) -> None:
         # An agent that reached the ground lies there (Simulator.retire); one that lost control

@@ -393,19 +393,26 @@ def _neighbours(
     alive: np.ndarray,
     k: int,
     close_distances: np.ndarray,
+    hint: np.ndarray,
     dist: np.ndarray,
     who: np.ndarray,
     close: np.ndarray,
 ) -> None:
     # Per live agent, the squared distances to its whole swarm in one branch-free loop (it
-    # vectorizes; lost agents and itself at inf), then the close counts and a k-best selection
-    # in index order. The insertion shifts only past strictly larger values, so equal
-    # distances stay in index order (the tie rule of StepFrame.neighbours_k); the square root
-    # is taken of the k kept. Planar missions use a zero third coordinate (adding 0.0 is
-    # exact).
+    # vectorizes; lost agents and itself at inf), then the close counts (integer sums, which
+    # vectorize where a float sum could not) and a k-best selection in index order. The
+    # insertion shifts only past strictly larger values, so equal distances stay in index
+    # order (the tie rule of StepFrame.neighbours_k); the square root is taken of the k kept.
+    # The hint (last step's neighbours, or anything) only bounds the k-th distance from
+    # above: the k-th smallest distance to the hinted mates of the row's swarm. Every agent at
+    # or under the bound is still visited in index order, so the result does not depend on
+    # the hint; with a good one, the rare insertions that pass the bound cost the branch
+    # mispredictions that made this pass slow. Planar missions use a zero third coordinate
+    # (adding 0.0 is exact).
     n_swarms, n_agents, dim = agents.shape
     limits = close_distances * close_distances
     n_limits = len(limits)
+    n_hint = hint.shape[1]
     ax, ay, az = np.empty(n_agents), np.empty(n_agents), np.zeros(n_agents)
     barrier = np.empty(n_agents)  # 0 for live agents, inf for lost ones
     squared = np.empty(n_agents)
@@ -433,19 +440,32 @@ def _neighbours(
                 squared[j] = dx * dx + dy * dy + dz * dz + barrier[j]
             squared[i] = np.inf
             for d in range(n_limits):
-                limit, total = limits[d], 0.0
+                limit, total = limits[d], 0
                 for j in range(n_agents):
-                    total += 1.0 if squared[j] <= limit else 0.0
+                    total += squared[j] <= limit
                 close[d, row] = total
             if k == 0:
                 continue
             for slot in range(k):
                 best[slot] = np.inf
+            for h in range(n_hint):
+                j = hint[row, h] - base
+                if hint[row, h] < 0 or j < 0 or j >= n_agents:
+                    continue  # no mate, or not of this swarm: no bound from it
+                value = squared[j]
+                if value < best[k - 1]:
+                    slot = k - 1
+                    while slot > 0 and best[slot - 1] > value:
+                        best[slot] = best[slot - 1]
+                        slot -= 1
+                    best[slot] = value
+            bound = best[k - 1]  # inf when the hint holds fewer than k usable mates
+            for slot in range(k):
+                best[slot] = np.inf
                 best_who[slot] = -1
-            kth = np.inf
             for j in range(n_agents):
                 value = squared[j]
-                if value < kth:
+                if value <= bound and value < best[k - 1]:
                     slot = k - 1
                     while slot > 0 and best[slot - 1] > value:
                         best[slot] = best[slot - 1]
@@ -453,7 +473,6 @@ def _neighbours(
                         slot -= 1
                     best[slot] = value
                     best_who[slot] = base + j
-                    kth = best[k - 1]
             for slot in range(k):
                 dist[row, slot] = np.sqrt(best[slot])
                 who[row, slot] = best_who[slot] if best[slot] < np.inf else -1
@@ -466,11 +485,13 @@ def neighbours_kernel(n_agents: int) -> Any:
     """The compiled all-pairs neighbour pass for swarms of ``n_agents``, or None.
 
     None on the numpy backend and above :data:`BRUTE_FORCE_AGENTS` agents (a k-d tree is faster
-    there). Signature ``(agents (B, N, n), alive (B, N), k, close_distances (D,), dist (B·N, k),
-    who (B·N, k) int64, close (D, B·N)) -> None``: each live agent's k nearest other live agents
-    of its swarm, by squared distance and then index (distances in m, inf where fewer exist;
-    flat indices ``b·N + j``, -1 there), and for each distance the number of them within it
-    (inclusive). Rows of lost agents are inf, -1 and 0.
+    there). Signature ``(agents (B, N, n), alive (B, N), k, close_distances (D,), hint (B·N, h)
+    int64, dist (B·N, k), who (B·N, k) int64, close (D, B·N)) -> None``: each live agent's k
+    nearest other live agents of its swarm, by squared distance and then index (distances in m,
+    inf where fewer exist; flat indices ``b·N + j``, -1 there), and for each distance the number
+    of them within it (inclusive). Rows of lost agents are inf, -1 and 0. ``hint`` holds flat
+    indices of likely neighbours (the last step's ``who``; -1 or other swarms' are ignored, and
+    ``h`` may be 0): it makes the pass faster, never different.
     """
     if _backend != "numba" or n_agents > BRUTE_FORCE_AGENTS:
         return None

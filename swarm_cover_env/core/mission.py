@@ -130,6 +130,7 @@ def run_missions(
     faults: Any = (),
     leaders: str = "static",
     separation: float = 0.0,
+    rejoin_speed: float = 0.0,
     detect: bool = False,
     uncooperative_awareness: str = "known",
     world: WorldConfig | None = None,
@@ -159,6 +160,9 @@ def run_missions(
         Leader rule and spread ``d_min`` (m) of the network, see
         :class:`~swarm_cover_env.core.episode.EpisodeConfig`; the flight-time safety filter is
         ``config.safety_distance``.
+    rejoin_speed
+        When > 0 (m/s), the rejoin rule of :mod:`~swarm_cover_env.core.rejoin`: after ``tf``,
+        set points the DNN leaves outside the zone return to D at this speed (0: the paper).
     detect
         Run online detection of uncooperative agents (on anyway when a fault's awareness is
         ``"detected"``); its flags are in :attr:`MissionResult.detections`.
@@ -200,6 +204,7 @@ def run_missions(
             empty=empty,
             leaders=leaders,
             separation=separation,
+            rejoin_speed=rejoin_speed,
             detect=detect,
             uncooperative_awareness=uncooperative_awareness,
             world=world or WorldConfig(),

@@ -1002,6 +1002,7 @@ class Simulator:
         record_every: float = 0.1,
         *,
         after_step: Callable[[], None] | None = None,
+        desired: Callable[[], np.ndarray] | None = None,
     ) -> Trajectory:
         """Simulate ``duration`` seconds from the current time on the configured reference.
 
@@ -1014,6 +1015,10 @@ class Simulator:
             first frame is the current state, the last the final one.
         after_step
             Called after every control period (the episode engine advances faults there).
+        desired
+            If given, called at the start of every control period for the ``(B, N, 3)``
+            desired positions held over it (the episode's rejoin rule); else the configured
+            reference.
 
         Returns
         -------
@@ -1047,7 +1052,7 @@ class Simulator:
 
         record()
         for k in range(1, steps + 1):
-            self.step()
+            self.step(None if desired is None else desired())
             if after_step is not None:
                 after_step()
             if k % stride == 0 or k == steps:

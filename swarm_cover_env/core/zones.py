@@ -21,6 +21,7 @@ Box                3    centre, half extents (axis-aligned)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,6 +41,7 @@ __all__ = [
     "TargetZone",
     "l_shape",
     "star",
+    "zone_groups",
 ]
 
 # Samples of D at most (grid points laid over the zone's bounds, or random draws): 2 million
@@ -419,3 +421,29 @@ class Box(TargetZone):
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """The box itself."""
         return self.center - self.half_extents, self.center + self.half_extents
+
+
+def zone_groups(zones: Sequence[TargetZone]) -> list[tuple[TargetZone, np.ndarray]]:
+    """``[(zone, swarm indices), ...]``: swarms grouped by identical zone.
+
+    Zones are identical when they are the same object or of one type with equal fields; zone
+    membership is then one call per distinct zone.
+    """
+    groups: list[tuple[TargetZone, list[int]]] = []
+    for b, zone in enumerate(zones):
+        for first, members in groups:
+            if first is zone or _same_zone(first, zone):
+                members.append(b)
+                break
+        else:
+            groups.append((zone, [b]))
+    return [(zone, np.array(members)) for zone, members in groups]
+
+
+def _same_zone(a: TargetZone, b: TargetZone) -> bool:
+    if type(a) is not type(b):
+        return False
+    va, vb = vars(a), vars(b)
+    return va.keys() == vb.keys() and all(
+        np.array_equal(np.asarray(va[k]), np.asarray(vb[k])) for k in va
+    )
