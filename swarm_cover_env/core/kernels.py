@@ -308,6 +308,8 @@ def _nearest_two(
     _, n_agents, dim = agents.shape
     ax, ay, az = np.empty(n_agents), np.empty(n_agents), np.zeros(n_agents)
     lower = np.empty(n_agents)
+    upper = np.empty(n_agents)
+    barrier = np.zeros(n_agents)  # 0 for live agents, inf for lost ones
     candidates = np.empty(n_agents, dtype=np.int64)
     size = 0
     for t in range(len(tile_swarm)):
@@ -324,15 +326,27 @@ def _nearest_two(
                 ax[j], ay[j] = agents[b, j, 0], agents[b, j, 1]
                 if dim == 3:
                     az[j] = agents[b, j, 2]
+                barrier[j] = 0.0 if alive[b, j] else np.inf
         lx, ly, lz = tile_lower[t, 0], tile_lower[t, 1], tile_lower[t, 2]
         hx, hy, hz = tile_upper[t, 0], tile_upper[t, 1], tile_upper[t, 2]
+        # the bounds in a loop without a carried value (it vectorizes; planar missions skip
+        # z, whose bounds add exactly 0.0), then the two smallest upper bounds
+        if dim == 3:
+            for j in range(n_agents):
+                lo, hi = _box_bounds(lx, hx, ax[j], 0.0, 0.0)
+                lo, hi = _box_bounds(ly, hy, ay[j], lo, hi)
+                lo, hi = _box_bounds(lz, hz, az[j], lo, hi)
+                lower[j] = lo
+                upper[j] = hi + barrier[j]
+        else:
+            for j in range(n_agents):
+                lo, hi = _box_bounds(lx, hx, ax[j], 0.0, 0.0)
+                lo, hi = _box_bounds(ly, hy, ay[j], lo, hi)
+                lower[j] = lo
+                upper[j] = hi + barrier[j]
         u1, u2 = np.inf, np.inf
         for j in range(n_agents):
-            lo, hi = _box_bounds(lx, hx, ax[j], 0.0, 0.0)
-            lo, hi = _box_bounds(ly, hy, ay[j], lo, hi)
-            lo, hi = _box_bounds(lz, hz, az[j], lo, hi)
-            lower[j] = lo
-            value = hi if alive[b, j] else np.inf
+            value = upper[j]
             above = value if value > u1 else u1
             u2 = above if above < u2 else u2
             u1 = value if value < u1 else u1
@@ -645,9 +659,9 @@ def _field_read(
                 c = min(np.floor(u), float(top - 1))
                 cell[d] = int(c)
                 frac[d] = u - c
-            total = 0.0
-            for d in range(dim):
-                moment[b, i, d] = 0.0
+            # sums in locals (the output arrays may alias nothing, but the compiler cannot
+            # know): the same additions in the same order as the numpy path
+            total, mx, my, mz = 0.0, 0.0, 0.0, 0.0
             for q in range(corners.shape[0]):
                 weight = frac[0] if corners[q, 0] else 1.0 - frac[0]
                 node = (cell[0] + corners[q, 0]) * strides[b, 0]
@@ -656,9 +670,15 @@ def _field_read(
                     node += (cell[d] + corners[q, d]) * strides[b, d]
                 node += offset[b]
                 total += weight * node_count[node]
-                for d in range(dim):
-                    moment[b, i, d] += weight * node_moment[node, d]
+                mx += weight * node_moment[node, 0]
+                my += weight * node_moment[node, 1]
+                if dim == 3:
+                    mz += weight * node_moment[node, 2]
             count[b, i] = total
+            moment[b, i, 0] = mx
+            moment[b, i, 1] = my
+            if dim == 3:
+                moment[b, i, 2] = mz
 
 
 _field_read_compiled = _jit(_field_read)
