@@ -361,7 +361,7 @@ class DNNLloydRejoinPolicy(DNNLloydPolicy):
         """``dnn-lloyd``'s desired positions, stranded agents' moved toward D after t_f."""
         batch = self.batch
         desired = super().desired()
-        late = batch.time - np.array([net.tf for net in batch.running().networks])
+        late = batch.running().time_past_tf()
         ref = batch.dnn_reference()[..., : batch.dim]
         stranded = self._rule.stranded(ref, batch.controlled, late)
         if stranded.any():

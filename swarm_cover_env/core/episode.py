@@ -432,6 +432,10 @@ class Episode:
         """``(B, N, 3)`` the DNN transport's desired positions now (stale broadcasts, overrides)."""
         return self.sim.desired_positions()
 
+    def time_past_tf(self) -> np.ndarray:
+        """``(B,)`` ``t − t_f`` of each swarm's current network (s; negative before t_f)."""
+        return self.t - np.array([net.tf for net in self.networks])
+
     def reference(self) -> np.ndarray:
         """``(B, N, 3)`` the reference the agents fly: :meth:`dnn_reference`, rejoin rule applied.
 
@@ -442,7 +446,7 @@ class Episode:
         reference = self.dnn_reference()
         if self.rejoin is None:
             return reference
-        late = self.t - np.array([net.tf for net in self.networks])
+        late = self.time_past_tf()
         stranded = self.rejoin.stranded(reference, self.roles() == Role.COOPERATIVE, late)
         if stranded.any():
             reference[..., : self.dim] = self.rejoin.set_points(reference, stranded, late)
