@@ -233,7 +233,7 @@ class CoverageTracker:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Compiled exact search: squared distances ``(M,)`` to the nearest and second agent.
 
-        The second is exact with ``need_second`` (inf where none), an upper bound without.
+        The second is exact with ``need_second`` (inf where none), not searched (inf) without.
         ``nearest`` is updated to the flat index of each sample's nearest agent (see
         :func:`~swarm_cover_env.core.kernels.nearest_two_kernel`). Only on the numba backend.
         """
@@ -297,10 +297,21 @@ class SensingField:
         grids = [self._grid(t) for t in targets.per_swarm]
         self.origin = np.stack([g[0] for g in grids])
         self.shape = np.stack([g[1] for g in grids])
-        sizes = np.array([len(g[2]) for g in grids])
-        self.offset = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        self.count = np.concatenate([g[2] for g in grids])
-        self.moment = np.concatenate([g[3] for g in grids])
+        # swarms flying one sample set read one copy of its grid (the cache hands out the
+        # same arrays), which then stays in cache between the agents' reads
+        distinct: list[tuple[np.ndarray, ...]] = []
+        slot: list[int] = []
+        for g in grids:
+            found = next((q for q, h in enumerate(distinct) if h is g), None)
+            if found is None:
+                found = len(distinct)
+                distinct.append(g)
+            slot.append(found)
+        sizes = np.array([len(g[2]) for g in distinct])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        self.offset = starts[np.array(slot)]
+        self.count = np.concatenate([g[2] for g in distinct])
+        self.moment = np.concatenate([g[3] for g in distinct])
         self.max_count = np.array([max(1.0, g[2].max()) for g in grids])
         strides = np.ones_like(self.shape)
         for d in range(self.dim - 2, -1, -1):

@@ -91,8 +91,9 @@ def _brute_two(points, swarm, agents, alive):
     n_swarms=st.integers(1, 4),
     n_agents=st.integers(1, 40),
     lattice=st.booleans(),
+    need_second=st.booleans(),
 )
-def test_nearest_two_equals_brute_force(seed, dim, n_swarms, n_agents, lattice):
+def test_nearest_two_equals_brute_force(seed, dim, n_swarms, n_agents, lattice, need_second):
     rng = np.random.default_rng(seed)
     if lattice:  # exact ties everywhere: agents and samples on one integer grid
         agents = rng.integers(-4, 5, (n_swarms, n_agents, dim)).astype(float)
@@ -107,10 +108,13 @@ def test_nearest_two_equals_brute_force(seed, dim, n_swarms, n_agents, lattice):
     best, second = np.empty(m), np.empty(m)
     who = np.empty(m, dtype=np.int64)
     with kernels.use_backend("numba"):
-        kernels.nearest_two_kernel()(*targets.tiles, agents, alive, True, best, second, who)
+        kernels.nearest_two_kernel()(*targets.tiles, agents, alive, need_second, best, second, who)
     want_best, want_second, want_who = _brute_two(targets.points, targets.swarm, agents, alive)
     np.testing.assert_array_equal(best, want_best)
-    np.testing.assert_array_equal(second, want_second)
+    if need_second:
+        np.testing.assert_array_equal(second, want_second)
+    else:  # not searched
+        assert np.all(second == np.inf)
     np.testing.assert_array_equal(who, want_who)  # lowest index among equal distances
 
 
@@ -168,7 +172,8 @@ def test_neighbours_kernel_equals_numpy_path(seed, dim, n_swarms, n_agents, k, l
 @given(**SWARM_SHAPES, k=st.integers(1, 6), width=st.integers(0, 8))
 def test_neighbour_hint_changes_speed_not_results(seed, dim, n_swarms, n_agents, k, lattice, width):
     # the hint only bounds the k-th distance: last step's neighbours, garbage (other swarms'
-    # agents, out-of-range indices, -1) and no hint all give the unhinted pass's result
+    # agents, out-of-range indices, -1, one mate repeated) and no hint all give the unhinted
+    # pass's result
     rng = np.random.default_rng(seed)
     pos, alive, targets = _swarms(rng, dim, n_swarms, n_agents, lattice)
     total = n_swarms * n_agents
@@ -196,6 +201,7 @@ def test_neighbour_hint_changes_speed_not_results(seed, dim, n_swarms, n_agents,
             plain.planned_neighbours,
             rng.integers(-2, total + 3, (total, width)),
             np.full((total, width), -1),
+            np.repeat(plain.planned_neighbours[:, :1], max(width, 1), axis=1),  # one mate, repeated
         ]
         for hint in hints:
             got = frame(pos, np.ascontiguousarray(hint, dtype=np.int64))

@@ -284,6 +284,38 @@ def _box_bounds(
     return lower + gap * gap, upper + reach * reach
 
 
+def _nearest_pass_2d(
+    px: np.ndarray,
+    py: np.ndarray,
+    ax: np.ndarray,
+    ay: np.ndarray,
+    candidates: np.ndarray,
+    k: int,
+    count: int,
+    d1: np.ndarray,
+    who: np.ndarray,
+) -> None:
+    # The nearest only, over the tile's samples, two candidates per pass: half the loads and
+    # stores of d1 and who, and candidates still met in index order (strict <: the lower
+    # index keeps a tie; an odd last candidate is paired with itself, which changes
+    # nothing). Without z, whose terms are exactly 0.0 for planar missions.
+    for r in range(0, k, 2):
+        j, m = candidates[r], candidates[min(r + 1, k - 1)]
+        jx, jy, mx, my = ax[j], ay[j], ax[m], ay[m]
+        for q in range(count):
+            dx, dy = px[q] - jx, py[q] - jy
+            s = dx * dx + dy * dy
+            ex, ey = px[q] - mx, py[q] - my
+            u = ex * ex + ey * ey
+            old, mate = d1[q], who[q]
+            closer = s < old
+            mate = j if closer else mate
+            old = s if closer else old
+            closer = u < old
+            who[q] = m if closer else mate
+            d1[q] = u if closer else old
+
+
 def _nearest_two(
     coords: np.ndarray,
     tile_start: np.ndarray,
@@ -362,18 +394,23 @@ def _nearest_two(
         d1[:count] = np.inf
         d2[:count] = np.inf
         who[:count] = -1
-        for r in range(k):
-            j = candidates[r]
-            qx, qy, qz = ax[j], ay[j], az[j]
-            for q in range(count):
-                dx, dy, dz = px[q] - qx, py[q] - qy, pz[q] - qz
-                s = dx * dx + dy * dy + dz * dz
-                old = d1[q]
-                closer = s < old
-                above = s if s > old else old
-                d2[q] = above if above < d2[q] else d2[q]
-                who[q] = j if closer else who[q]
-                d1[q] = s if closer else old
+        if dim == 2 and not need_second:
+            _nearest_pass_2d(px, py, ax, ay, candidates, k, count, d1, who)
+        else:
+            for r in range(k):
+                j = candidates[r]
+                qx, qy, qz = ax[j], ay[j], az[j]
+                for q in range(count):
+                    dx, dy, dz = px[q] - qx, py[q] - qy, pz[q] - qz
+                    s = dx * dx + dy * dy + dz * dz
+                    old = d1[q]
+                    closer = s < old
+                    above = s if s > old else old
+                    d2[q] = above if above < d2[q] else d2[q]
+                    who[q] = j if closer else who[q]
+                    d1[q] = s if closer else old
+            if not need_second:
+                d2[:count] = np.inf  # not searched
         for q in range(count):
             m = members[first + q]
             best_d2[m], second_d2[m], nearest[m] = d1[q], d2[q], who[q]
@@ -381,6 +418,7 @@ def _nearest_two(
 
 if _HAVE_NUMBA:
     _box_bounds = numba.njit(cache=True, inline="always")(_box_bounds)
+    _nearest_pass_2d = numba.njit(cache=True, inline="always")(_nearest_pass_2d)
 _nearest_two_compiled = _jit(_nearest_two)
 
 
@@ -393,7 +431,7 @@ def nearest_two_kernel() -> Any:
     nearest live agent of its swarm (inf where none) and that agent's index within the swarm
     (-1 where none; the lowest index among equal distances), and, when ``need_second``, the
     squared distance to the second-nearest (inf where there is none; without ``need_second``
-    only an upper bound).
+    it is not searched and ``second_d2`` is inf).
     """
     return _nearest_two_compiled if _backend == "numba" else None
 
@@ -417,12 +455,12 @@ def _neighbours(
     # vectorize where a float sum could not) and a k-best selection in index order. The
     # insertion shifts only past strictly larger values, so equal distances stay in index
     # order (the tie rule of StepFrame.neighbours_k); the square root is taken of the k kept.
-    # The hint (last step's neighbours, or anything) only bounds the k-th distance from
-    # above: the k-th smallest distance to the hinted mates of the row's swarm. Every agent at
-    # or under the bound is still visited in index order, so the result does not depend on
-    # the hint; with a good one, the rare insertions that pass the bound cost the branch
-    # mispredictions that made this pass slow. Planar missions use a zero third coordinate
-    # (adding 0.0 is exact).
+    # The hint (last step's neighbours, or anything) bounds the k-th distance from above: the
+    # k-th smallest distance to the distinct hinted mates of the row's swarm. When exactly k
+    # agents lie within that bound (a count that vectorizes), the hinted ones are the k
+    # nearest, already sorted by distance and index; otherwise every agent at or under the
+    # bound is visited in index order. Either way the result does not depend on the hint.
+    # Planar missions use a zero third coordinate (adding 0.0 is exact).
     n_swarms, n_agents, dim = agents.shape
     limits = close_distances * close_distances
     n_limits = len(limits)
@@ -462,34 +500,54 @@ def _neighbours(
                 continue
             for slot in range(k):
                 best[slot] = np.inf
+                best_who[slot] = -1
             for h in range(n_hint):
                 j = hint[row, h] - base
                 if hint[row, h] < 0 or j < 0 or j >= n_agents:
                     continue  # no mate, or not of this swarm: no bound from it
+                seen = False
+                for slot in range(k):
+                    seen = seen or best_who[slot] == j
+                if seen:
+                    continue  # a repeated mate would bound the k-th distance too low
                 value = squared[j]
-                if value < best[k - 1]:
+                if value < best[k - 1] or (value == best[k - 1] and j < best_who[k - 1]):
                     slot = k - 1
-                    while slot > 0 and best[slot - 1] > value:
-                        best[slot] = best[slot - 1]
-                        slot -= 1
-                    best[slot] = value
-            bound = best[k - 1]  # inf when the hint holds fewer than k usable mates
-            for slot in range(k):
-                best[slot] = np.inf
-                best_who[slot] = -1
-            for j in range(n_agents):
-                value = squared[j]
-                if value <= bound and value < best[k - 1]:
-                    slot = k - 1
-                    while slot > 0 and best[slot - 1] > value:
+                    while slot > 0 and (
+                        best[slot - 1] > value
+                        or (best[slot - 1] == value and best_who[slot - 1] > j)
+                    ):
                         best[slot] = best[slot - 1]
                         best_who[slot] = best_who[slot - 1]
                         slot -= 1
                     best[slot] = value
-                    best_who[slot] = base + j
+                    best_who[slot] = j
+            bound = best[k - 1]  # inf when the hint holds fewer than k usable mates
+            # the hinted mates (distinct) are the answer when no other agent is within the
+            # bound: then they are all the agents within it
+            confirmed = bound < np.inf
+            if confirmed:
+                within = 0
+                for j in range(n_agents):
+                    within += squared[j] <= bound
+                confirmed = within == k
+            if not confirmed:
+                for slot in range(k):
+                    best[slot] = np.inf
+                    best_who[slot] = -1
+                for j in range(n_agents):
+                    value = squared[j]
+                    if value <= bound and value < best[k - 1]:
+                        slot = k - 1
+                        while slot > 0 and best[slot - 1] > value:
+                            best[slot] = best[slot - 1]
+                            best_who[slot] = best_who[slot - 1]
+                            slot -= 1
+                        best[slot] = value
+                        best_who[slot] = j
             for slot in range(k):
                 dist[row, slot] = np.sqrt(best[slot])
-                who[row, slot] = best_who[slot] if best[slot] < np.inf else -1
+                who[row, slot] = base + best_who[slot] if best[slot] < np.inf else -1
 
 
 _neighbours_compiled = _jit(_neighbours)
