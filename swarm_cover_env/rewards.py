@@ -54,10 +54,13 @@ class RewardModel:
         coverage = cfg.coverage * (self.previous_cost - cost) / norm
         self.previous_cost = cost
         close = frame.close_counts(cfg.safety_distance)
+        # ‖a‖² summed component by component, in np.sum's order (a reduction over a
+        # last axis of 2 or 3 costs more than the arithmetic)
+        effort = actions[..., 0] ** 2
+        for c in range(1, actions.shape[2]):
+            effort = effort + actions[..., c] ** 2
         local = (
-            cfg.in_zone * frame.inside
-            - cfg.collision * close
-            - cfg.effort * np.sum(actions**2, axis=2)
+            cfg.in_zone * frame.inside - cfg.collision * close - cfg.effort * effort
         ) / self.max_steps
         n_ctrl = controlled.sum(axis=1)
         team_local = np.where(

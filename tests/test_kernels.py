@@ -16,6 +16,7 @@ from swarm_cover_env.config import ObservationConfig, RewardConfig
 from swarm_cover_env.core import kernels
 from swarm_cover_env.core.control import Gains, closed_loop_rates
 from swarm_cover_env.core.dynamics import QuadParams
+from swarm_cover_env.core.zones import Ball, Disc
 from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
 
 pytestmark = pytest.mark.skipif(not kernels.numba_available(), reason="numba is not installed")
@@ -302,3 +303,26 @@ def test_package_runs_without_numba():
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip().startswith("(2, 20,")
+
+
+@settings(max_examples=40)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    dim=st.sampled_from([2, 3]),
+    margin=st.sampled_from([0.0, 0.1, 0.25]),
+)
+def test_ball_membership_kernel_equals_numpy_path(seed, dim, margin):
+    # points within a few 1e-12 of the scaled boundary (its tolerance), where a different
+    # rounding would show
+    rng = np.random.default_rng(seed)
+    center, radius = rng.normal(0, 50, dim), float(rng.uniform(0.5, 40))
+    zone = Disc(center, radius) if dim == 2 else Ball(center, radius)
+    unit = rng.normal(size=(2000, dim))
+    unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+    points = center + unit * radius * (1 + margin) * (1 + rng.normal(0, 3e-12, (2000, 1)))
+    with kernels.use_backend("numpy"):
+        want = zone.contains(points.reshape(40, 50, dim), margin=margin)
+    with kernels.use_backend("numba"):
+        got = zone.contains(points.reshape(40, 50, dim), margin=margin)
+    assert want.any() and not want.all()
+    np.testing.assert_array_equal(got, want)

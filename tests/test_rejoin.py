@@ -37,13 +37,15 @@ def test_set_point_moves_toward_the_nearest_sample_and_stops_there(x, y, late, s
     if not stranded[0, 0]:
         np.testing.assert_array_equal(moved, ref)
         return
-    nearest = SAMPLES[np.argmin(np.linalg.norm(SAMPLES - ref[0, 0], axis=1))]
-    gap = np.linalg.norm(nearest - ref[0, 0])
+    distance = np.linalg.norm(SAMPLES - ref[0, 0], axis=1)
+    gap = distance.min()
     step = moved[0, 0] - ref[0, 0]
-    # along the line to the nearest sample, min(gap, v·(t − t_f)) long
+    # along the line to a nearest sample (any of several at the same distance), min(gap,
+    # v·(t − t_f)) long
     assert np.linalg.norm(step) == pytest.approx(min(gap, speed * late), rel=1e-9, abs=1e-12)
-    cross = step[0] * (nearest - ref[0, 0])[1] - step[1] * (nearest - ref[0, 0])[0]
-    assert abs(cross) <= 1e-9 * max(1.0, gap**2)
+    nearest = SAMPLES[distance <= gap * (1 + 1e-12)] - ref[0, 0]
+    cross = step[0] * nearest[:, 1] - step[1] * nearest[:, 0]
+    assert np.abs(cross).min() <= 1e-9 * max(1.0, gap**2)
 
 
 def test_only_candidates_outside_after_tf_are_stranded():

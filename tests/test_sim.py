@@ -158,3 +158,38 @@ def test_3d_scenario_converges():
     assert r.positions.shape[-1] == 3
     moved = np.abs(r.positions[-1] - r.positions[0]).max(axis=0)
     assert np.all(moved > 1.0)  # all three axes tracked
+
+
+def test_desired_positions_follow_every_change_of_the_simulator(small_net):
+    # desired_positions() is kept between changes; each change must show at once, as in a
+    # simulator that never asked before
+    other = make_scenario("small", seed=1)
+    nets = [small_net[1], build_network(other.positions, other.targets)]
+    asked, fresh = Simulator(nets), Simulator(nets)
+    n = asked.n_agents
+    mask = np.zeros((2, n), bool)
+    mask[0, 1] = mask[1, 3] = True
+    moved = asked.positions + 2.0
+    changes = [
+        lambda sim: sim.step(),
+        lambda sim: sim.set_overrides(mask, moved),
+        lambda sim: sim.step(),
+        lambda sim: sim.set_broadcast(mask, moved),
+        lambda sim: sim.set_overrides(np.zeros_like(mask)),
+        lambda sim: sim.blend_from(mask, moved, 1.0),
+        lambda sim: sim.step(),
+        lambda sim: sim.cut_thrust(mask),
+        lambda sim: sim.step(),
+        lambda sim: sim.retire(mask),
+        lambda sim: sim.set_networks(nets[::-1]),
+        lambda sim: sim.step(),
+    ]
+    for k, change in enumerate(changes):
+        before = asked.desired_positions()
+        change(asked)
+        change(fresh)
+        np.testing.assert_array_equal(asked.desired_positions(), fresh.desired_positions())
+        if k in (1, 3, 10):  # these change the reference itself
+            assert not np.array_equal(asked.desired_positions(), before)
+    with pytest.raises(ValueError, match="read-only"):
+        asked.state[0, 0, 0] = 1.0

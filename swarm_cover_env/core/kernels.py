@@ -27,6 +27,7 @@ import numpy as np
 __all__ = [
     "BACKENDS",
     "backend",
+    "ball_contains_kernel",
     "closed_loop_kernel",
     "nearest_two_kernel",
     "numba_available",
@@ -434,6 +435,36 @@ def nearest_two_kernel() -> Any:
     it is not searched and ``second_d2`` is inf).
     """
     return _nearest_two_compiled if _backend == "numba" else None
+
+
+# Zone membership ----------------------------------------------------------------------------------
+def _ball_contains(
+    points: np.ndarray, center: np.ndarray, scale: float, limit: float, out: np.ndarray
+) -> None:
+    # TargetZone.contains for a disc or ball, operation for operation: the point mapped back
+    # by the margin's homothety, its offset from the centre, the squared norm summed in
+    # einsum's order, compared with the (tolerant) squared radius
+    n_points, dim = points.shape
+    for m in range(n_points):
+        total = 0.0
+        for d in range(dim):
+            c = center[d]
+            offset = (c + (points[m, d] - c) / scale) - c
+            total = offset * offset if d == 0 else total + offset * offset
+        out[m] = total <= limit
+
+
+_ball_contains_compiled = _jit(_ball_contains)
+
+
+def ball_contains_kernel() -> Any:
+    """The compiled disc/ball membership test, or None on the numpy backend.
+
+    Signature ``(points (M, n), center (n,), scale, limit, out (M,) bool) -> None``: whether
+    each point, mapped back by the homothety of ratio ``scale`` about ``center``, lies within
+    squared distance ``limit`` of it (see :meth:`~swarm_cover_env.core.zones.TargetZone.contains`).
+    """
+    return _ball_contains_compiled if _backend == "numba" else None
 
 
 # Neighbours of each agent -----------------------------------------------------------------------

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -384,6 +384,9 @@ class Simulator:
                 raise ValueError("initial_state must be finite")
             self._x[:] = init.reshape(n_total, STATE_DIM).T
         self.t = 0.0
+        # bumped by every method that changes what desired_positions() returns
+        self._revision = 0
+        self._desired_cache: tuple[tuple[Any, ...], np.ndarray] | None = None
         self.singular = np.zeros((self.n_envs, self.n_agents), dtype=bool)
         self.saturated_steps = np.zeros((self.n_envs, self.n_agents), dtype=np.int64)
         self._k = [np.empty_like(self._x) for _ in range(4)]
@@ -605,6 +608,7 @@ class Simulator:
         ValueError
             On wrong shapes or non-finite desired positions of masked agents.
         """
+        self._revision += 1
         flat = np.asarray(mask, dtype=bool).reshape(-1)
         if flat.size != self._override.size:
             raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
@@ -626,6 +630,7 @@ class Simulator:
         Models an agent that stops broadcasting ("silent"): its mentees keep using the last
         broadcast position in their reference. An all-False mask restores live positions.
         """
+        self._revision += 1
         flat = np.asarray(mask, dtype=bool).reshape(-1)
         if flat.size != self._stale.size:
             raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
@@ -650,6 +655,7 @@ class Simulator:
         ValueError
             On wrong shapes, a non-finite anchor or a non-positive duration.
         """
+        self._revision += 1
         flat = np.asarray(mask, dtype=bool).reshape(-1)
         if flat.size != self._x.shape[1]:
             raise ValueError(f"mask must be {(self.n_envs, self.n_agents)}, got {np.shape(mask)}")
@@ -703,6 +709,7 @@ class Simulator:
         ValueError
             If the mask has the wrong size.
         """
+        self._revision += 1
         self._retired |= self._agent_mask(mask)
         self._any_retired = bool(self._retired.any())
 
@@ -726,12 +733,14 @@ class Simulator:
         ValueError
             If the mask has the wrong size.
         """
+        self._revision += 1
         flat = self._agent_mask(mask)
         self._x[THRUST, flat] = 0.0
         self._x[THRUST_RATE, flat] = 0.0
 
     def set_networks(self, networks: Sequence[TransportNetwork]) -> None:
         """Replace the DNN of every env (same N), e.g. when faults become known mid-flight."""
+        self._revision += 1
         reference = SwarmReference(list(networks), self.reference.altitude)
         if (reference.n_envs, reference.n_agents) != (self.n_envs, self.n_agents):
             raise ValueError("set_networks needs the same number of envs and agents")
@@ -749,8 +758,10 @@ class Simulator:
     # State views ---------------------------------------------------------------------
     @property
     def state(self) -> np.ndarray:
-        """``(B, N, 14)`` view of the state (do not resize)."""
-        return self._x.T.reshape(self.n_envs, self.n_agents, STATE_DIM)
+        """``(B, N, 14)`` read-only view of the state (it changes through the methods only)."""
+        view = self._x.T.reshape(self.n_envs, self.n_agents, STATE_DIM)
+        view.flags.writeable = False
+        return view
 
     def measured_state(self) -> np.ndarray:
         """``(B, N, 14)`` the state as the agents measure it: position and velocity errors added.
@@ -869,8 +880,18 @@ class Simulator:
         The configured reference with stale broadcasts and overrides applied, before the
         safety filter (which :meth:`step` applies to whatever desired positions it is given).
         """
-        held = self._reference_now(self._x, self.t, out=np.empty((3, self._x.shape[1])), peek=True)
-        return held.T.reshape(self.n_envs, self.n_agents, 3).copy()
+        key = (self._revision, self.t, self.reference_fn, self.reference)
+        cached = self._desired_cache
+        if cached is None or any(
+            a is not b and a != b for a, b in zip(cached[0], key, strict=True)
+        ):
+            held = self._reference_now(
+                self._x, self.t, out=np.empty((3, self._x.shape[1])), peek=True
+            )
+            cached = (key, held.T.reshape(self.n_envs, self.n_agents, 3).copy())
+            # an env step asks for it before the physics and again after (infos, observation)
+            self._desired_cache = cached
+        return cached[1].copy()
 
     def _apply_overrides(
         self,
@@ -967,6 +988,7 @@ class Simulator:
         SingularControlError
             With ``singular="raise"`` when the linearization is singular.
         """
+        self._revision += 1
         dt = self.config.dt
         held: np.ndarray | None = None
         if self.world is not None:

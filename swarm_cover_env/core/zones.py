@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from swarm_cover_env.core.kernels import ball_contains_kernel
 from swarm_cover_env.core.validation import as_finite_array, check_positive
 
 __all__ = [
@@ -204,6 +205,18 @@ class _RoundZone(TargetZone):
     def _contains_unscaled(self, points: np.ndarray) -> np.ndarray:
         offset = points - self.center
         return np.einsum("ij,ij->i", offset, offset) <= self.radius**2 * (1 + 1e-12)
+
+    def contains(self, points: Any, margin: float = 0.0) -> np.ndarray:
+        """As :meth:`TargetZone.contains`, in one compiled pass when numba is on (same values)."""
+        kernel = ball_contains_kernel()
+        if kernel is None:
+            return super().contains(points, margin)
+        pts = as_finite_array(points, "points", last_dim=self.dim)
+        scale = 1.0 + check_positive(margin, "margin", allow_zero=True)
+        flat = np.ascontiguousarray(pts.reshape(-1, self.dim))
+        out = np.empty(len(flat), dtype=bool)
+        kernel(flat, self.center, scale, self.radius**2 * (1 + 1e-12), out)
+        return out.reshape(pts.shape[:-1])
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounding box ``center ± radius``."""
