@@ -238,10 +238,9 @@ class SwarmBatch:
 
     def beta(self) -> np.ndarray:
         """``(B,)`` the weight schedule β(t) of each swarm's current network."""
-        nets = self.running().networks
-        t0 = np.array([net.t0 for net in nets])
-        tf = np.array([net.tf for net in nets])
-        return quintic(self.time, t0, tf)
+        # the swarms' networks share t0 and tf (the simulator's reference checks it)
+        reference = self.running().sim.reference
+        return quintic(np.full(self.n_envs, self.time), reference.t0, reference.tf)
 
     def mentors(self) -> np.ndarray:
         """``(B, N, n+1)`` mentor indices of the current networks (-1 where none)."""

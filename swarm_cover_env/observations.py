@@ -754,7 +754,9 @@ class Observer:
         positions = np.ascontiguousarray(state[..., :n])
         count, moment = self.field.read(positions)
         # the kernel leaves the reference block alone: it is filled below
-        out = (np.zeros if cfg.reference else np.empty)((B, N, self.size))
+        # float32 rows written by the kernel: each value is rounded once, as astype would,
+        # and the clip to ±10 (exact in float32) commutes with that rounding
+        out = (np.zeros if cfg.reference else np.empty)((B, N, self.size), dtype=np.float32)
         kernel(
             np.ascontiguousarray(state, dtype=np.float64),
             n,
@@ -776,7 +778,7 @@ class Observer:
             OBS_BOUND,
             out,
         )
-        obs = out.astype(np.float32)
+        obs = out
         if cfg.reference:
             tail = np.concatenate(self._reference_features(positions, reference), axis=2)
             tail = np.clip(tail, -OBS_BOUND, OBS_BOUND).astype(np.float32)

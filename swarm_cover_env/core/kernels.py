@@ -716,7 +716,7 @@ def observe_kernel() -> Any:
 
     Used by :meth:`swarm_cover_env.observations.Observer.observe`, which documents the
     features; it writes every feature but the optional reference block into ``out (B, N, D)``
-    (float64; the caller casts), clipped to ``±bound``, rows of lost agents zero.
+    (float32, or float64), clipped to ``±bound``, rows of lost agents zero.
     """
     return _observe_compiled if _backend == "numba" else None
 
