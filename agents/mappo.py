@@ -69,10 +69,12 @@ import numpy as np
 from agents.common import (
     DAGGER_SEED_BASE,
     RunArgs,
+    adam,
     check_args_file,
     check_fault_mix,
     check_teacher,
     fault_case,
+    torch_threads,
     write_atomic,
 )
 from agents.tblog import TensorBoardLog, check_logger
@@ -197,6 +199,11 @@ class MappoArgs(RunArgs):
     logger
         ``"csv"`` (``progress.csv`` only) or ``"tensorboard"`` (also TensorBoard scalars in
         ``RUN_DIR/tensorboard``, :mod:`agents.tblog`; needs the tensorboard package).
+    threads
+        Torch's intra-op threads of the rollouts and PPO passes (DAgger's small steps run on
+        one). A fixed count, not the machine's, so that a run's numbers do not depend on
+        where it runs; the PPO passes, not the env, take most of an iteration, and two
+        threads cut an iteration by about a quarter on two cores.
 
     Raises
     ------
@@ -235,6 +242,7 @@ class MappoArgs(RunArgs):
     init_from: str | None = None
     coverage_credit: float = 5.0
     logger: str = "csv"
+    threads: int = 2
 
     def __post_init__(self) -> None:
         check_logger(self.logger)
@@ -244,7 +252,7 @@ class MappoArgs(RunArgs):
             check_teacher(self.teacher)
             if self.init_from is not None:
                 raise ValueError("give teacher or init_from, not both: each sets the start")
-        names = ("iterations", "n_envs", "epochs", "minibatch_size", "checkpoint_every")
+        names = ("iterations", "n_envs", "epochs", "minibatch_size", "checkpoint_every", "threads")
         for name in (*names, "dagger_rounds", "dagger_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -491,6 +499,45 @@ def _build_critic(in_dim: int, hidden: tuple[int, ...]) -> Any:
     )
 
 
+def _split_critic(critic: Any, state_dim: int) -> Any:
+    """The centralized critic evaluated on (step, swarm) groups: one state, many agents.
+
+    Its first layer on ``[s, o]`` is ``W_s s + W_o o + b``, so the state's part is computed
+    once per distinct (step, swarm) of a minibatch and shared by that swarm's agents, which
+    saves most of the critic's work (the state is ~15× longer than an observation on
+    paper-s1). Same parameters and the same function as ``critic`` (up to rounding: the sum
+    is split). ``forward(group (M,), obs (M, D))`` reads the states from :attr:`states`
+    ``(U, S)``, set per minibatch; ``group`` indexes them.
+    """
+    torch = _torch()
+
+    class GroupCritic(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.critic = critic
+            self.states: Any = None
+
+        def forward(self, group: Any, obs: Any) -> Any:
+            return self.values(self.states, obs, group)
+
+        def values(self, states: Any, obs: Any, group: Any) -> Any:
+            """``(..., 1)`` values of ``obs (..., D)``, agent k reading ``states[group[k]]``."""
+            norm, body = self.critic[0], self.critic[1]
+            first = body[0]
+            mean, std = norm.mean, norm.std
+            own = ((states - mean[:state_dim]) / std[:state_dim]).clamp(-10.0, 10.0)
+            seen = ((obs - mean[state_dim:]) / std[state_dim:]).clamp(-10.0, 10.0)
+            shared = torch.nn.functional.linear(own, first.weight[:, :state_dim])
+            hidden = shared[group] + torch.nn.functional.linear(
+                seen, first.weight[:, state_dim:], first.bias
+            )
+            for layer in list(body)[1:]:
+                hidden = layer(hidden)
+            return hidden
+
+    return GroupCritic()
+
+
 def _critic_input(critic: str, state: Any, obs: Any) -> Any:
     """``(..., C)`` critic features: the global state with the agent's observation, or it alone."""
     torch = _torch()
@@ -500,7 +547,11 @@ def _critic_input(critic: str, state: Any, obs: Any) -> Any:
 
 
 def _loss_module(actor: Any, critic: Any, args: MappoArgs) -> Any:
-    """TorchRL's clipped PPO loss over tensordicts of flat (step, swarm, agent) samples."""
+    """TorchRL's clipped PPO loss over tensordicts of flat (step, swarm, agent) samples.
+
+    ``critic`` is the centralized critic's :func:`_split_critic` (keys ``group`` and
+    ``observation``) or the local critic (key ``critic_input``).
+    """
     from tensordict.nn import TensorDictModule
     from torchrl.modules import IndependentNormal, ProbabilisticActor
     from torchrl.objectives import ClipPPOLoss
@@ -511,7 +562,8 @@ def _loss_module(actor: Any, critic: Any, args: MappoArgs) -> Any:
         distribution_class=IndependentNormal,
         return_log_prob=True,
     )
-    value = TensorDictModule(critic, in_keys=["critic_input"], out_keys=["state_value"])
+    in_keys = ["critic_input"] if args.critic == "ippo" else ["group", "observation"]
+    value = TensorDictModule(critic, in_keys=in_keys, out_keys=["state_value"])
     loss = ClipPPOLoss(
         policy,
         value,
@@ -773,7 +825,7 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
         with torch.no_grad():
             return actor(torch.as_tensor(obs))[0].clamp(-1.0, 1.0).numpy()
 
-    optimizer = torch.optim.Adam(actor.parameters(), lr=DAGGER_LR)
+    optimizer = adam(actor.parameters(), DAGGER_LR)
     generator = torch.Generator().manual_seed(args.seed)
     xs: list[np.ndarray] = []
     ys: list[np.ndarray] = []
@@ -894,13 +946,11 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
     dims = {"obs": obs_dim, "act": act_dim, "state": state_dim}
     critic_dim = obs_dim if args.critic == "ippo" else state_dim + obs_dim
 
-    # One intra-op thread: results do not depend on the machine's core count, and on two
-    # cores the env, not the small MLPs, is the bottleneck.
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     actor = build_actor(obs_dim, act_dim, args.hidden, args.log_std_init)
     critic = _build_critic(critic_dim, args.hidden)
-    optimizer = torch.optim.Adam([*actor.parameters(), *critic.parameters()], lr=args.lr)
+    optimizer = adam([*actor.parameters(), *critic.parameters()], args.lr)
     nets = {"actor": actor, "critic": critic, "optimizer": optimizer}
     start = 0
     if saved is not None:
@@ -927,9 +977,13 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
             )
         actor.load_state_dict(warm["actor"])
     elif args.teacher is not None:
-        history = dagger_warm_start(actor, args)
+        # one thread: DAgger's 256-sample steps are bound by per-operation overhead, which a
+        # second thread only adds to
+        with torch_threads(1):
+            history = dagger_warm_start(actor, args)
         write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
-    loss_module = _loss_module(actor, critic, args)
+    value_net = critic if args.critic == "ippo" else _split_critic(critic, state_dim)
+    loss_module = _loss_module(actor, value_net, args)
     log_rows = _read_log(run_dir / "progress.csv", until=start)
     board = TensorBoardLog(run_dir, log_rows) if args.logger == "tensorboard" else None
     transitions = int(log_rows[-1]["agent_transitions"]) if log_rows else 0
@@ -950,7 +1004,7 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
             pick = torch.linspace(0, len(t) - 1, min(len(t), FIT_SAMPLES)).long()
             t, b, i = t[pick], b[pick], i[pick]
             critic[0].fit(_critic_input(args.critic, data["state"][t, b], data["obs"][t, b, i]))
-        stats = _update(data, actor, critic, loss_module, optimizer, args, iteration)
+        stats = _update(data, actor, value_net, loss_module, optimizer, args, iteration)
         transitions += int(data["mask"].sum())
         episode = data["episode"]
         controlled = data["mask"][0]
@@ -1005,25 +1059,26 @@ def _update(
     args: MappoArgs,
     iteration: int,
 ) -> dict[str, float]:
-    """``epochs`` passes of clipped PPO over the rollout's controlled, live samples."""
+    """``epochs`` passes of clipped PPO over the rollout's controlled, live samples.
+
+    ``critic`` is the value network of ``loss_module``: the local critic, or the centralized
+    one as :func:`_split_critic`.
+    """
     torch = _torch()
     from tensordict import TensorDict
 
     obs, state = data["obs"], data["state"]
-    n_agents = obs.shape[2]
+    n_steps, n_swarms, n_agents = obs.shape[:3]
+    local = args.critic == "ippo"
     with torch.no_grad():
-        # One step at a time: all (step, swarm, agent) critic inputs at once would be
-        # T·B·N·(S + D) floats, about 600 MB on paper-s1 with B = 8.
-        values = torch.stack(
-            [
-                critic(
-                    _critic_input(
-                        args.critic, state[t].unsqueeze(1).expand(-1, n_agents, -1), obs[t]
-                    )
-                ).squeeze(-1)
-                for t in range(obs.shape[0])
-            ]
-        )
+        if local:
+            values = critic(obs).squeeze(-1)
+        else:
+            # each (step, swarm) state once, its agents reading it
+            group = torch.arange(n_steps * n_swarms).reshape(n_steps, n_swarms, 1)
+            values = critic.values(
+                state.reshape(n_steps * n_swarms, -1), obs, group.expand(-1, -1, n_agents)
+            ).squeeze(-1)
         loc, scale = actor(obs)
         log_prob = torch.distributions.Normal(loc, scale).log_prob(data["act"]).sum(-1)
     advantages, targets = _advantages(data, values, args)
@@ -1037,10 +1092,16 @@ def _update(
         order = torch.randperm(n_samples, generator=generator)
         for chunk in order.split(args.minibatch_size):
             t, b, i = t_idx[chunk], b_idx[chunk], i_idx[chunk]
+            if local:
+                inputs = {"critic_input": obs[t, b, i]}
+            else:
+                rows, group = torch.unique(t * n_swarms + b, return_inverse=True)
+                critic.states = state.reshape(n_steps * n_swarms, -1)[rows]
+                inputs = {"group": group}
             batch = TensorDict(
                 {
                     "observation": obs[t, b, i],
-                    "critic_input": _critic_input(args.critic, state[t, b], obs[t, b, i]),
+                    **inputs,
                     "action": data["act"][t, b, i],
                     sample_log_prob: log_prob[t, b, i],
                     "advantage": advantages[t, b, i].unsqueeze(-1),

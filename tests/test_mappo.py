@@ -17,8 +17,10 @@ from agents.loading import load_policy
 from agents.mappo import (
     MappoArgs,
     TorchRLPolicy,
+    _build_critic,
     _checkpoint,
     _save,
+    _split_critic,
     build_actor,
     load_checkpoint,
     parse_scenario_entry,
@@ -538,3 +540,20 @@ def test_scenario_mix_refuses_sizes_one_network_cannot_take(tmp_path):
     )
     with pytest.raises(ValueError, match=r"scenario_mix\[1\] 'paper-3d' has observation"):
         train_mappo(mixed_dims, progress=False)
+
+
+def test_split_critic_computes_what_the_concatenated_critic_computes():
+    # the centralized critic's first layer split into the state's part, computed once per
+    # (step, swarm) group, and the agent's: the same function of the same parameters
+    torch.manual_seed(0)
+    state_dim, obs_dim = 30, 7
+    critic = _build_critic(state_dim + obs_dim, (16, 16))
+    critic[0].fit(torch.randn(500, state_dim + obs_dim) * 3.0 + 1.0)
+    states = torch.randn(5, state_dim) * 4.0
+    group = torch.tensor([0, 0, 3, 1, 4, 4, 4, 2, 0])
+    obs = torch.randn(len(group), obs_dim)
+    want = critic(torch.cat([states[group], obs], dim=-1))
+    split = _split_critic(critic, state_dim)
+    split.states = states
+    torch.testing.assert_close(split(group, obs), want, rtol=1e-5, atol=1e-6)
+    assert {id(p) for p in split.parameters()} == {id(p) for p in critic.parameters()}
