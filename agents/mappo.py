@@ -74,7 +74,6 @@ from agents.common import (
     check_fault_mix,
     check_teacher,
     fault_case,
-    torch_threads,
     write_atomic,
 )
 from agents.tblog import TensorBoardLog, check_logger
@@ -200,10 +199,10 @@ class MappoArgs(RunArgs):
         ``"csv"`` (``progress.csv`` only) or ``"tensorboard"`` (also TensorBoard scalars in
         ``RUN_DIR/tensorboard``, :mod:`agents.tblog`; needs the tensorboard package).
     threads
-        Torch's intra-op threads of the rollouts and PPO passes (DAgger's small steps run on
-        one). A fixed count, not the machine's, so that a run's numbers do not depend on
-        where it runs; the PPO passes, not the env, take most of an iteration, and two
-        threads cut an iteration by about a quarter on two cores.
+        Torch's intra-op threads. A fixed count, not the machine's, so that a run's numbers
+        do not depend on where it runs. The networks' passes (PPO's and DAgger's), not the
+        env, take most of a run; two threads cut a PPO iteration by about a quarter on two
+        cores.
 
     Raises
     ------
@@ -977,10 +976,7 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
             )
         actor.load_state_dict(warm["actor"])
     elif args.teacher is not None:
-        # one thread: DAgger's 256-sample steps are bound by per-operation overhead, which a
-        # second thread only adds to
-        with torch_threads(1):
-            history = dagger_warm_start(actor, args)
+        history = dagger_warm_start(actor, args)
         write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
     value_net = critic if args.critic == "ippo" else _split_critic(critic, state_dim)
     loss_module = _loss_module(actor, value_net, args)
