@@ -879,6 +879,9 @@ class Simulator:
 
         The configured reference with stale broadcasts and overrides applied, before the
         safety filter (which :meth:`step` applies to whatever desired positions it is given).
+        Kept until one of the simulator's methods changes what it depends on (state, time,
+        overrides, broadcasts, blends, networks), so asking again costs a copy; a copy is
+        returned each time.
         """
         key = (self._revision, self.t, self.reference_fn, self.reference)
         cached = self._desired_cache
