@@ -97,6 +97,7 @@ CHECKPOINT_FORMAT = "swarm-cover-mappo/1"
 # (a moved run resumes from its new place).
 _RESUMABLE_FIELDS = ("iterations", "resume", "out", "logger")
 FIT_SAMPLES = 50_000  # samples of the first rollout the critic's input statistics are fitted on
+VALUE_ROWS = 65_536  # (step, swarm, agent) rows per chunk of the value pass before an update
 # DAgger warm start (formations from agents.common.DAGGER_SEED_BASE); the fit follows
 # agents.dagger's settings.
 DAGGER_EPOCHS, DAGGER_BATCH, DAGGER_LR = 20, 256, 1e-3
@@ -1067,14 +1068,23 @@ def _update(
     n_steps, n_swarms, n_agents = obs.shape[:3]
     local = args.critic == "ippo"
     with torch.no_grad():
-        if local:
-            values = critic(obs).squeeze(-1)
-        else:
+        # a few steps at a time, so that the hidden layers of every (step, swarm, agent) at
+        # once (T·B·N·H floats, gigabytes for large swarms) are never held together
+        span = max(1, VALUE_ROWS // (n_swarms * n_agents))
+        group = torch.arange(n_swarms).reshape(n_swarms, 1).expand(-1, n_agents)
+        parts = []
+        for first in range(0, n_steps, span):
+            last = min(first + span, n_steps)
+            if local:
+                parts.append(critic(obs[first:last]).squeeze(-1))
+                continue
             # each (step, swarm) state once, its agents reading it
-            group = torch.arange(n_steps * n_swarms).reshape(n_steps, n_swarms, 1)
-            values = critic.values(
-                state.reshape(n_steps * n_swarms, -1), obs, group.expand(-1, -1, n_agents)
-            ).squeeze(-1)
+            rows = torch.arange(last - first).reshape(-1, 1, 1) * n_swarms + group
+            part = critic.values(
+                state[first:last].reshape(-1, state.shape[-1]), obs[first:last], rows
+            )
+            parts.append(part.squeeze(-1))
+        values = torch.cat(parts)
         loc, scale = actor(obs)
         log_prob = torch.distributions.Normal(loc, scale).log_prob(data["act"]).sum(-1)
     advantages, targets = _advantages(data, values, args)
