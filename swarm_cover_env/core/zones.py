@@ -90,9 +90,12 @@ class TargetZone:
         """
         pts = as_finite_array(points, "points", last_dim=self.dim)
         scale = 1.0 + check_positive(margin, "margin", allow_zero=True)
-        flat = pts.reshape(-1, self.dim)
-        inside = self._contains_unscaled(self.center + (flat - self.center) / scale)
+        inside = self._contains_scaled(pts.reshape(-1, self.dim), scale)
         return inside.reshape(pts.shape[:-1])
+
+    def _contains_scaled(self, flat: np.ndarray, scale: float) -> np.ndarray:
+        """``(M,)`` membership of checked ``(M, n)`` points in the zone scaled by ``scale``."""
+        return self._contains_unscaled(self.center + (flat - self.center) / scale)
 
     def grid_samples(self, spacing: float) -> np.ndarray:
         """Samples of the zone on a regular grid of ``spacing`` metres aligned with the centre.
@@ -206,17 +209,14 @@ class _RoundZone(TargetZone):
         offset = points - self.center
         return np.einsum("ij,ij->i", offset, offset) <= self.radius**2 * (1 + 1e-12)
 
-    def contains(self, points: Any, margin: float = 0.0) -> np.ndarray:
-        """As :meth:`TargetZone.contains`, in one compiled pass when numba is on (same values)."""
+    def _contains_scaled(self, flat: np.ndarray, scale: float) -> np.ndarray:
+        # one compiled pass when numba is on, the same operations as the numpy path
         kernel = ball_contains_kernel()
         if kernel is None:
-            return super().contains(points, margin)
-        pts = as_finite_array(points, "points", last_dim=self.dim)
-        scale = 1.0 + check_positive(margin, "margin", allow_zero=True)
-        flat = np.ascontiguousarray(pts.reshape(-1, self.dim))
+            return super()._contains_scaled(flat, scale)
         out = np.empty(len(flat), dtype=bool)
-        kernel(flat, self.center, scale, self.radius**2 * (1 + 1e-12), out)
-        return out.reshape(pts.shape[:-1])
+        kernel(np.ascontiguousarray(flat), self.center, scale, self.radius**2 * (1 + 1e-12), out)
+        return out
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounding box ``center ± radius``."""
