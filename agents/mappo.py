@@ -851,10 +851,14 @@ def dagger_warm_start(actor: Any, args: MappoArgs) -> list[dict[str, float]]:
         obs, target = torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ys))
         if round_index == 0:
             actor.normalize.fit(obs)
+        with torch.no_grad():
+            # The statistics are frozen, so normalizing every sample once is the same,
+            # element for element, as normalizing each minibatch again in every epoch.
+            normalized = actor.normalize(obs)
         loss = fit_mean(
-            lambda batch: actor(batch)[0],
+            actor.body,
             optimizer,
-            obs,
+            normalized,
             target,
             DAGGER_EPOCHS,
             functools.partial(_shuffled_batches, len(obs), generator),

@@ -203,6 +203,7 @@ class SwarmBatch:
             self.coverage,
             plan=(self.config.observation.k_neighbors, (self.config.reward.safety_distance,)),
             hint=None if self.frame is None else self.frame.planned_neighbours,
+            credit=self.config.reward.coverage_credit > 0,
         )
 
     # State -------------------------------------------------------------------------------
@@ -335,8 +336,11 @@ class SwarmBatch:
         crashed = episode.crashed()
         newly = crashed & self.alive
         self.frame = self._new_frame()
-        rewards = self.reward_model(self.frame, actions, self.controlled)
+        # The Lloyd search runs aside while the neighbour pass and the observation run here;
+        # the reward waits for it.
+        self.frame.start_coverage()
         obs = self.observe()
+        rewards = self.reward_model(self.frame, actions, self.controlled)
         self.alive = self.alive & ~crashed
         if newly.any():
             self.frame = self._new_frame()

@@ -40,6 +40,7 @@ from swarm_cover_env.core.kernels import (
     sample_tiles,
 )
 from swarm_cover_env.core.roles import Role
+from swarm_cover_env.core.workers import Pending, run_aside
 from swarm_cover_env.core.zones import TargetZone, zone_groups
 
 __all__ = [
@@ -265,7 +266,13 @@ class CoverageTracker:
 
         NaN for a swarm with no live agent.
         """
-        d2 = self.squared_distances(positions, alive, index)
+        return self.cost_of(self.squared_distances(positions, alive, index), alive)
+
+    def cost_of(self, d2: np.ndarray, alive: np.ndarray) -> np.ndarray:
+        """``(B,)`` Lloyd cost (m²) from ``(M,)`` squared nearest distances (inf where none).
+
+        NaN for a swarm with no live agent in ``alive (B, N)``.
+        """
         cost = self.targets.swarm_mean(np.where(np.isfinite(d2), d2, 0.0))
         return np.where(alive.any(axis=1), cost, np.nan)
 
@@ -410,6 +417,9 @@ class StepFrame:
         ``(B·N, h)`` flat indices of likely neighbours, e.g. the previous frame's
         :attr:`planned_neighbours`: the compiled pass runs faster with them and gives the same
         result whatever they hold.
+    credit
+        Whether this step will ask for :attr:`coverage_credit`: the compiled Lloyd search then
+        finds each sample's second-nearest agent in the pass that gives the cost.
     """
 
     def __init__(
@@ -423,8 +433,11 @@ class StepFrame:
         coverage: CoverageTracker,
         plan: tuple[int, Sequence[float]] = (1, ()),
         hint: np.ndarray | None = None,
+        credit: bool = False,
     ) -> None:
         self.positions = positions
+        self._credit = bool(credit)
+        self._lloyd_pending: Pending[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
         self._hint = hint
         self._plan_k, self._plan_distances = int(plan[0]), [float(d) for d in plan[1]]
         self.planar = np.ascontiguousarray(positions[..., :dim])
@@ -448,12 +461,36 @@ class StepFrame:
             out[swarms] = zone.contains(self.planar[swarms][..., : zone.dim], margin=self._margin)
         return out
 
+    def start_coverage(self) -> None:
+        """Start the compiled Lloyd search on the helper thread (:mod:`~.core.workers`).
+
+        :attr:`coverage_cost` and :attr:`coverage_credit` wait for it. Does nothing on the
+        numpy backend, whose search shares the k-d tree with the rest of the step, or when the
+        search has already run or started.
+        """
+        started = "_lloyd" in self.__dict__ or self._lloyd_pending is not None
+        if nearest_two_kernel() is None or started:
+            return
+        self._lloyd_pending = run_aside(self._lloyd_search)
+
+    def _lloyd_search(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        best, second = self._coverage.nearest_two(self.planar, self.alive, need_second=self._credit)
+        return best, second, self._coverage.nearest
+
+    @cached_property
+    def _lloyd(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The compiled search's ``(best_d2, second_d2, nearest)`` (second: inf unless credit)."""
+        pending, self._lloyd_pending = self._lloyd_pending, None
+        return pending.result() if pending is not None else self._lloyd_search()
+
     @cached_property
     def coverage_cost(self) -> np.ndarray:
         """``(B,)`` Lloyd cost (m²), mean squared distance of a sample to its nearest agent.
 
         NaN for a swarm with no live agent.
         """
+        if nearest_two_kernel() is not None:
+            return self._coverage.cost_of(self._lloyd[0], self.alive)
         return self._coverage.cost(self.planar, self.alive, lambda: self.index)
 
     @cached_property
@@ -468,9 +505,11 @@ class StepFrame:
         """
         targets = self._targets
         if nearest_two_kernel() is not None:
-            best, second = self._coverage.nearest_two(self.planar, self.alive, need_second=True)
+            best, second, who = self._lloyd  # waits for a search started aside
+            if not self._credit:  # that search left the second-nearest out
+                best, second = self._coverage.nearest_two(self.planar, self.alive, need_second=True)
+                who = self._coverage.nearest
             gain = np.where(np.isfinite(second), second - best, 0.0)
-            who = self._coverage.nearest
         else:
             dist, found = self.index.query(targets.points, targets.swarm, 2)
             pair = np.isfinite(dist[:, 1])

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from swarm_cover_env.batch import SwarmCoverBatchEnv
 from swarm_cover_env.config import ActionConfig, ObservationConfig, RewardConfig
+from swarm_cover_env.core.workers import use_threads
 from swarm_cover_env.env import SwarmCoverEnv
 from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
 from swarm_cover_env.vector import SwarmCoverVecEnv
@@ -238,3 +239,56 @@ def test_neighbours_break_exact_ties_by_index_whatever_the_batch():
             dist = np.linalg.norm(grid - grid[i], axis=1)
             order = [j for j in np.lexsort((np.arange(25), dist)) if j != i][:k]
             assert w1[0, i].tolist() == order
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"scenario": "small", "faults": ("crash:2@0.5",), "mission_time": 2.0},
+        {"scenario": "small", "reward": RewardConfig(coverage_credit=1.0), "mission_time": 2.0},
+    ],
+    ids=["cost", "cost-and-credit"],
+)
+def test_a_step_is_the_same_bit_for_bit_with_the_lloyd_search_aside_or_inline(kwargs):
+    def rollout(count: int) -> list[np.ndarray]:
+        with use_threads(count):
+            env = SwarmCoverBatchEnv(3, **kwargs)
+            obs, _ = env.reset(seed=[4, 9, 11])
+            rng = np.random.default_rng(1)
+            out = [obs]
+            for _ in range(env.batch.max_cycles):
+                obs, rew, term, _, infos = env.step(rng.uniform(-1, 1, env.action_space.shape))
+                out += [infos.get("final_obs", obs), rew, term, env.batch.coverage_costs()]
+            return out
+
+    inline, aside = rollout(1), rollout(2)
+    assert len(inline) == len(aside)
+    for a, b in zip(inline, aside, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_credit_asked_of_a_frame_that_did_not_plan_it_equals_a_planned_one():
+    env = SwarmCoverBatchEnv(2, scenario="small")
+    env.reset(seed=[1, 2])
+    env.step(np.random.default_rng(0).uniform(-1, 1, env.action_space.shape))
+    batch = env.batch
+    frames = [
+        StepFrame(
+            batch.running().sim.positions,
+            batch.alive,
+            batch.dim,
+            batch.zone_groups,
+            0.1,
+            batch.targets,
+            CoverageTracker(batch.targets, batch.n_agents),
+            credit=credit,
+        )
+        for credit in (False, True)
+    ]
+    with use_threads(2):
+        for frame in frames:
+            frame.start_coverage()
+        unplanned, planned = (frame.coverage_credit for frame in frames)
+    np.testing.assert_array_equal(unplanned, planned)
+    np.testing.assert_array_equal(frames[0].coverage_cost, frames[1].coverage_cost)
+    assert np.any(planned > 0)

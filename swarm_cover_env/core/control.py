@@ -176,7 +176,8 @@ def closed_loop_rates(
     singular: Literal["raise", "flag"] = "raise",
     eps: float = SINGULAR_EPS,
     out: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    inputs: bool = True,
+) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Fused controller and model on component-first arrays (the simulator's hot path).
 
     Computes ``u = M1⁻¹ (v − M2)`` for the tracking law toward ``desired`` and, when ``out`` is
@@ -193,11 +194,14 @@ def closed_loop_rates(
         As in :func:`control_input`.
     out
         Optional ``(14, ...)`` array for the derivative.
+    inputs
+        With ``out`` given, False skips gathering ``u`` (the simulator reads only ``out``).
 
     Returns
     -------
     u
-        ``(4, ...)`` inputs, component first.
+        ``(4, ...)`` inputs, component first (None when ``inputs`` is False and ``out`` is
+        given).
     singular_mask
         ``(...)`` bool.
     saturated_mask
@@ -212,7 +216,7 @@ def closed_loop_rates(
     """
     kernel = closed_loop_kernel() if out is not None and x.ndim == 2 else None
     if kernel is not None:
-        return _closed_loop_compiled(kernel, x, desired, gains, params, singular, eps, out)
+        return _closed_loop_compiled(kernel, x, desired, gains, params, singular, eps, out, inputs)
     sin, cos = np.sin(x[6:9]), np.cos(x[6:9])
     sphi, stheta, spsi = sin[0], sin[1], sin[2]
     cphi, ctheta, cpsi = cos[0], cos[1], cos[2]
@@ -296,7 +300,7 @@ def closed_loop_rates(
         out[11] = u4
         out[12] = x[13]
         out[13] = u1
-        if u is None:
+        if u is None and inputs:
             u = out[[13, 9, 10, 11]]
     return u, bad, saturated, out
 
@@ -310,7 +314,8 @@ def _closed_loop_compiled(
     singular: Literal["raise", "flag"],
     eps: float,
     out: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    inputs: bool,
+) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None, np.ndarray]:
     """:func:`closed_loop_rates` on the compiled kernel (``(14, K)`` states, ``out`` given)."""
     count = x.shape[1]
     bad = np.empty(count, dtype=bool)
@@ -340,7 +345,8 @@ def _closed_loop_compiled(
     )
     if singular == "raise" and bad.any():
         raise SingularControlError(np.flatnonzero(bad))
-    return out[[13, 9, 10, 11]], bad, saturated if params.has_limits else None, out
+    u = out[[13, 9, 10, 11]] if inputs else None
+    return u, bad, saturated if params.has_limits else None, out
 
 
 def control_input(

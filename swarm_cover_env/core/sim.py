@@ -810,7 +810,13 @@ class Simulator:
             # measured, not true, position and velocity in the tracking law (core/world.py)
             desired = np.add(desired, self._desired_shift, out=self._shifted)
         _, bad, saturated, _ = closed_loop_rates(
-            x, desired, self._gains, self._params, singular=self.config.singular, out=out
+            x,
+            desired,
+            self._gains,
+            self._params,
+            singular=self.config.singular,
+            out=out,
+            inputs=False,
         )
         if self._observer_on:
             self._model_accel[self._stage_index][:] = out[3:6]

@@ -1,0 +1,138 @@
+"""A helper thread for work that can overlap the rest of a step.
+
+The compiled kernels release the GIL (numba's ``nogil``), so a kernel handed to another thread
+runs on another core while the calling thread carries on with Python and numpy. The batched
+env uses this for the Lloyd coverage search, which nothing else in a step depends on until the
+reward: it runs beside the neighbour pass and the observations. Results do not depend on the
+thread count: the work handed aside is a pure function of its inputs, and its caller waits for
+it before anything reads what it writes.
+
+The count is chosen once per process from the environment variable ``SWARM_COVER_THREADS``
+(a positive integer; by default 2, or 1 on a one-core machine); :func:`use_threads` changes it
+in a ``with`` block and :func:`set_threads` for the rest of the process. With 1 thread, the
+work handed aside runs in the calling thread when its result is first asked for, which is
+exactly the order of a step without this module.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
+from typing import Any, Generic, TypeVar
+
+__all__ = ["THREADS_ENV_VAR", "Pending", "run_aside", "set_threads", "threads", "use_threads"]
+
+THREADS_ENV_VAR = "SWARM_COVER_THREADS"
+MAX_THREADS = 2  # the calling thread and one helper: a step has one piece of work to hand aside
+
+T = TypeVar("T")
+
+
+def _available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - platforms without affinity (macOS, Windows)
+        return os.cpu_count() or 1
+
+
+def _checked(value: Any, source: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"{source} must be an int, got {type(value).__name__}")
+    if value < 1:
+        raise ValueError(f"{source} must be >= 1, got {value}")
+    return value
+
+
+def _from_environment() -> int:
+    text = os.environ.get(THREADS_ENV_VAR, "").strip()
+    if not text:
+        return min(MAX_THREADS, _available_cores())
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"{THREADS_ENV_VAR} must be a positive integer, got {text!r}") from None
+    return _checked(value, THREADS_ENV_VAR)
+
+
+_threads = _from_environment()
+_executor: ThreadPoolExecutor | None = None
+_lock = threading.Lock()
+
+
+def _forget_executor() -> None:
+    # A forked child inherits the executor object but not its thread: submitting to it would
+    # wait forever, so the child starts its own on first use.
+    global _executor, _lock
+    _executor, _lock = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_executor)
+
+
+def threads() -> int:
+    """The number of threads a step may use (1: everything in the calling thread)."""
+    return _threads
+
+
+def set_threads(count: int) -> None:
+    """Use ``count`` threads from now on; counts above 2 act as 2 (one helper is all a step uses).
+
+    Raises
+    ------
+    TypeError
+        If ``count`` is not an int.
+    ValueError
+        If ``count`` < 1.
+    """
+    global _threads
+    _threads = _checked(count, "threads")
+
+
+@contextmanager
+def use_threads(count: int) -> Iterator[int]:
+    """Run a block with ``count`` threads (see :func:`set_threads`); restores the previous count."""
+    previous = _threads
+    set_threads(count)
+    try:
+        yield count
+    finally:
+        set_threads(previous)
+
+
+class Pending(Generic[T]):
+    """The result of work handed aside by :func:`run_aside`; :meth:`result` waits for it."""
+
+    def __init__(self, future: Future[T] | None, work: Callable[[], T] | None) -> None:
+        self._future, self._work = future, work
+        self._done = False
+        self._value: T | None = None
+
+    def result(self) -> T:
+        """The work's return value (its exception is raised here, in the caller's thread)."""
+        if not self._done:
+            if self._future is not None:
+                self._value = self._future.result()
+            else:
+                assert self._work is not None
+                self._value = self._work()
+            self._done, self._work = True, None
+        return self._value  # type: ignore[return-value]
+
+
+def run_aside(work: Callable[..., T], *args: Any) -> Pending[T]:
+    """Start ``work(*args)`` on the helper thread, or defer it to :meth:`Pending.result` with 1.
+
+    ``work`` must not touch state that the caller changes before it asks for the result.
+    """
+    global _executor
+    if _threads < 2:
+        return Pending(None, lambda: work(*args))
+    with _lock:
+        if _executor is None:
+            _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="swarm-cover")
+        executor = _executor
+    return Pending(executor.submit(work, *args), None)
