@@ -216,21 +216,14 @@ class SwarmBatch:
     def roles(self) -> np.ndarray:
         """``(B, N)`` current role codes (active faulty agents count as uncooperative)."""
         episode = self.running()
-        key = (episode.t, self._fault_count())
+        # roles change with fault onsets (time), injections and re-planning (the revision);
+        # the episode is held, so a new episode never matches an old key
+        key = (episode, episode.t, episode.roles_revision)
         held = self._roles_key
-        if (
-            held is None
-            or held[0] != key
-            or any(a is not b for a, b in zip(held[1], episode.networks, strict=True))
-        ):
-            # the networks are compared by identity (held references, so no id is reused)
+        if held is None or any(a is not b and a != b for a, b in zip(held, key, strict=True)):
             self._roles = episode.roles()
-            self._roles_key = (key, list(episode.networks))
+            self._roles_key = key
         return self._roles
-
-    def _fault_count(self) -> tuple[int, ...]:
-        # roles change with the networks, fault onsets (time) and injections (schedule length)
-        return tuple(len(s.agents) for s in self.running().schedules)
 
     @property
     def controlled(self) -> np.ndarray:

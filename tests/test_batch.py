@@ -292,3 +292,16 @@ def test_credit_asked_of_a_frame_that_did_not_plan_it_equals_a_planned_one():
     np.testing.assert_array_equal(unplanned, planned)
     np.testing.assert_array_equal(frames[0].coverage_cost, frames[1].coverage_cost)
     assert np.any(planned > 0)
+
+
+def test_roles_follow_an_injection_between_steps():
+    env = SwarmCoverBatchEnv(2, scenario="small")
+    env.reset(seed=[1, 2])
+    env.step(np.zeros(env.action_space.shape))
+    batch = env.batch
+    before = batch.roles.copy()
+    chosen = batch.running().inject("static:1:unknown", k=1)  # onset now, no re-planning
+    after = batch.roles
+    assert after[1, chosen[0]] != before[1, chosen[0]]
+    np.testing.assert_array_equal(after, batch.running().roles())
+    np.testing.assert_array_equal(after[0], before[0])

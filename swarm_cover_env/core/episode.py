@@ -213,6 +213,9 @@ class Episode:
         detecting.
     detections
         Every :class:`~swarm_cover_env.core.detection.DetectionEvent` so far, in time order.
+    roles_revision
+        Bumped whenever a network is replaced or a fault injected: with the time, what
+        :meth:`roles` depends on (a caller may keep its roles while both are unchanged).
 
     Raises
     ------
@@ -268,6 +271,7 @@ class Episode:
         self._flagged = [np.zeros(0, dtype=np.int64) for _ in scens]
         self._held: list[dict[int, np.ndarray]] = [{} for _ in scens]  # flagged, holding still
         self.networks = [self._build(k, known) for k, known in enumerate(self._known)]
+        self.roles_revision = 0
         # the world's draws come from children of each swarm's generator (spawning draws
         # nothing from it, so the faults' draws stay what they are)
         self.sim = Simulator(
@@ -579,6 +583,7 @@ class Episode:
                 self._held[k][agent] = positions[agent].copy()
         self._flagged[k] = np.union1d(self._flagged[k], agents)
         self.networks[k] = self._build(k, np.union1d(self._known[k], self._flagged[k]))
+        self.roles_revision += 1
         self._watch[k] = self._watched(k)
 
     def _apply_holds(self) -> None:
@@ -641,6 +646,7 @@ class Episode:
             self.rngs[k],
         )
         sched.extend(extra)
+        self.roles_revision += 1
         self._apply_faults()
         return chosen
 
@@ -664,6 +670,7 @@ class Episode:
             if not np.array_equal(known, self._known[k]):
                 self._known[k] = known
                 self.networks[k] = self._build(k, np.union1d(known, self._flagged[k]))
+                self.roles_revision += 1
                 rebuilt = True
                 if self.detector is not None:
                     self._watch[k] = self._watched(k)
