@@ -192,7 +192,8 @@ class MappoArgs(RunArgs):
     init_from
         A checkpoint or ``policy.pt`` of this script whose actor (weights, σ and observation
         statistics) starts a fresh run, e.g. a policy trained on ``small`` fine-tuned on
-        ``paper-s1``. Its statistics are kept, not refitted; the critic starts fresh.
+        ``paper-s1``. Its statistics are kept, not refitted; the critic starts fresh. (SB3:
+        a model ``.zip`` of that trainer, value function included.)
     coverage_credit
         Weight of the per-agent coverage credit in the reward (``env``'s reward may repeat it,
         not contradict it). The shipped models train with 5.

@@ -96,6 +96,11 @@ class TrainArgs(RunArgs):
         DAgger rounds (round 0 flies the teacher, later ones the model).
     dagger_episodes
         DAgger episodes per round.
+    init_from
+        A model ``.zip`` of this trainer (read through the allow-list, like ``sb3:``) whose
+        policy starts a fresh run: weights, σ, observation statistics and value function,
+        e.g. to fine-tune a shipped model in another world. The sizes of its observations,
+        actions and layers must be this run's; no DAgger, DNN-preserving start or refit.
     coverage_credit
         Weight of the per-agent coverage credit in the reward (``env``'s reward may repeat it,
         not contradict it).
@@ -140,6 +145,7 @@ class TrainArgs(RunArgs):
     teacher: str | None = None
     dagger_rounds: int = 3
     dagger_episodes: int = 4
+    init_from: str | None = None
     coverage_credit: float = 0.0
     observation_norm: bool = True
     fault_mix: tuple[str, ...] = ()
@@ -154,6 +160,8 @@ class TrainArgs(RunArgs):
         check_logger(self.logger)
         if self.teacher is not None:
             check_teacher(self.teacher)
+            if self.init_from is not None:
+                raise ValueError("give teacher or init_from, not both: each sets the start")
         if self.algo not in ("ppo", "sac"):
             raise ValueError(f"algo must be 'ppo' or 'sac', got {self.algo!r}")
         for name in ("timesteps", "n_envs", "checkpoint_every", "n_epochs"):
@@ -422,6 +430,37 @@ def _fit_on_dnn_episodes(model: Any, args: TrainArgs) -> None:
     fit_observation_statistics(model, obs)
 
 
+def _start_from(model: Any, path: str) -> None:
+    """Copy the policy of the SB3 model at ``path`` into ``model`` (``TrainArgs.init_from``).
+
+    Raises
+    ------
+    ValueError
+        If the file is not an SB3 model of the same algorithm, or its observation or action
+        space or its layers differ from ``model``'s (named).
+    """
+    from agents.model_pickles import load_sb3_model
+
+    source = load_sb3_model(path)
+    if type(source) is not type(model):
+        raise ValueError(
+            f"init_from: {path!r} is a {type(source).__name__} model, this run trains "
+            f"{type(model).__name__}"
+        )
+    for space in ("observation_space", "action_space"):
+        got, want = getattr(source, space).shape, getattr(model, space).shape
+        if got != want:
+            raise ValueError(f"init_from: {path!r} has {space} {got}, this run has {want}")
+    ours, theirs = model.policy.state_dict(), source.policy.state_dict()
+    if set(ours) != set(theirs) or any(ours[k].shape != theirs[k].shape for k in ours):
+        shapes = {k: tuple(v.shape) for k, v in theirs.items() if k.endswith("weight")}
+        raise ValueError(
+            f"init_from: {path!r} has other layers than this run's --hidden ({shapes}); "
+            "give the hidden widths it was trained with"
+        )
+    model.policy.load_state_dict(theirs)
+
+
 def train(args: TrainArgs) -> dict[str, Any]:
     """Train (or resume) and evaluate; returns the summary also written to ``summary.json``.
 
@@ -459,7 +498,9 @@ def train(args: TrainArgs) -> dict[str, Any]:
         else:
             model = algo("MlpPolicy", vec, **_algo_kwargs(args, vec.num_envs))
             vec.drop_pending_seeds()  # the first episodes fly formation_seed() + b, not SB3's
-            if config.action.mode == "residual":
+            if args.init_from is not None:
+                _start_from(model, args.init_from)
+            elif config.action.mode == "residual":
                 dnn_preserving_start(model, args.log_std_init)
             if args.teacher is not None:
                 from agents.dagger import DaggerArgs, dagger
@@ -480,7 +521,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
                     model=model,
                 )
                 write_atomic(run_dir / "dagger.json", json.dumps(history, indent=2))
-            elif args.observation_norm:
+            elif args.observation_norm and args.init_from is None:
                 _fit_on_dnn_episodes(model, args)
         logger = _csv_logger(
             run_dir,

@@ -304,3 +304,33 @@ def test_observation_statistics_refuse_bad_samples():
     assert not bool(features.fitted)  # a refused fit leaves the identity
     with pytest.raises(ValueError, match="1-D Box"):
         NormalizedFeatures(gymnasium.spaces.Box(-1, 1, (2, 3), np.float32))
+
+
+def test_init_from_starts_a_fresh_sb3_run_from_a_saved_policy(tmp_path):
+    import torch
+
+    env_fields = {"mission_time": 2.0}
+    first = train(small_train_args(tmp_path / "a", timesteps=64, env=env_fields))
+    source = make_policy(f"sb3:{first['model']}").model.policy.state_dict()
+    # a learning rate that moves nothing: the fresh run must begin where the source ended
+    warm = small_train_args(
+        tmp_path / "b",
+        timesteps=64,
+        init_from=first["model"],
+        learning_rate=1e-30,
+        env={**env_fields, "rejoin_speed": 4.0},
+    )
+    summary = train(warm)
+    after = make_policy(f"sb3:{summary['model']}").model.policy.state_dict()
+    assert set(after) == set(source)
+    for name, tensor in source.items():
+        torch.testing.assert_close(after[name], tensor, rtol=0, atol=1e-20, msg=name)
+    assert bool(after["features_extractor.fitted"])  # statistics kept, not refitted
+    with pytest.raises(ValueError, match="other layers than this run's --hidden"):
+        train(
+            small_train_args(
+                tmp_path / "c", timesteps=64, init_from=first["model"], hidden=(8,), env=env_fields
+            )
+        )
+    with pytest.raises(ValueError, match="give teacher or init_from"):
+        TrainArgs(teacher="dnn-lloyd", init_from=first["model"])
