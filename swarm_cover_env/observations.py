@@ -199,7 +199,7 @@ class CoverageTracker:
         pts, swarm = self.targets.points, self.targets.swarm
         kernel = nearest_two_kernel()
         if kernel is not None:
-            d2, _ = self.nearest_two(positions, alive, need_second=False)
+            d2, _, _ = self.nearest_two(positions, alive, need_second=False)
             return d2
         n = positions.shape[-1]
         flat = positions.reshape(-1, n)
@@ -231,12 +231,15 @@ class CoverageTracker:
 
     def nearest_two(
         self, positions: np.ndarray, alive: np.ndarray, *, need_second: bool
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Compiled exact search: squared distances ``(M,)`` to the nearest and second agent.
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Compiled exact search: ``(best_d2, second_d2, nearest)``, each ``(M,)``.
 
-        The second is exact with ``need_second`` (inf where none), not searched (inf) without.
-        ``nearest`` is updated to the flat index of each sample's nearest agent (see
+        Squared distances to the nearest and second agent (the second exact with
+        ``need_second``, inf where none; not searched, inf, without) and the flat index of
+        each sample's nearest agent (-1 where none), which is also kept as ``nearest`` (see
         :func:`~swarm_cover_env.core.kernels.nearest_two_kernel`). Only on the numba backend.
+        The returned arrays are this call's own: a caller on another thread reads no shared
+        state.
         """
         kernel = nearest_two_kernel()
         targets = self.targets
@@ -252,9 +255,10 @@ class CoverageTracker:
             second,
             local,
         )
-        self.nearest = np.where(local >= 0, local + targets.swarm * self.n_agents, -1)
+        nearest = np.where(local >= 0, local + targets.swarm * self.n_agents, -1)
+        self.nearest = nearest
         self.bound.fill(-np.inf)  # the numpy path's bounds no longer hold: it re-queries all
-        return best, second
+        return best, second, nearest
 
     def cost(
         self,
@@ -474,8 +478,7 @@ class StepFrame:
         self._lloyd_pending = run_aside(self._lloyd_search)
 
     def _lloyd_search(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        best, second = self._coverage.nearest_two(self.planar, self.alive, need_second=self._credit)
-        return best, second, self._coverage.nearest
+        return self._coverage.nearest_two(self.planar, self.alive, need_second=self._credit)
 
     @cached_property
     def _lloyd(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -507,8 +510,9 @@ class StepFrame:
         if nearest_two_kernel() is not None:
             best, second, who = self._lloyd  # waits for a search started aside
             if not self._credit:  # that search left the second-nearest out
-                best, second = self._coverage.nearest_two(self.planar, self.alive, need_second=True)
-                who = self._coverage.nearest
+                best, second, who = self._coverage.nearest_two(
+                    self.planar, self.alive, need_second=True
+                )
             gain = np.where(np.isfinite(second), second - best, 0.0)
         else:
             dist, found = self.index.query(targets.points, targets.swarm, 2)
