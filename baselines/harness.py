@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -29,6 +28,7 @@ from swarm_cover_env.batch import SwarmBatch, batch_infos
 from swarm_cover_env.config import EnvConfig
 from swarm_cover_env.core import metrics
 from swarm_cover_env.core.faults import parse_fault_spec
+from swarm_cover_env.core.workers import available_cores
 from swarm_cover_env.env import SwarmCoverEnv
 from swarm_cover_env.results import INPUTS, ResultsFile, file_digest
 from swarm_cover_env.viewer import Flight, FlightRecorder
@@ -203,13 +203,6 @@ def _batch_rates(batch: SwarmBatch) -> np.ndarray:
     return rates
 
 
-def _cores() -> int:
-    """Cores this process may use (a pinned worker of the fault benchmark has one)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
 def run_batch(
     config: EnvConfig,
     policy: Any,
@@ -254,7 +247,7 @@ def run_batch(
     # The end-of-episode metrics (W2's optimal matching above all) release the GIL: the
     # swarms' rows are computed on the cores this process may use, each from its own data
     # and seed.
-    with ThreadPoolExecutor(max_workers=min(len(seeds), _cores())) as pool:
+    with ThreadPoolExecutor(max_workers=min(len(seeds), available_cores())) as pool:
         return list(pool.map(row_of, range(len(seeds))))
 
 
@@ -589,7 +582,7 @@ def evaluate(
             if on_result:
                 on_result(row)
 
-        pool = stack.enter_context(ThreadPoolExecutor(max_workers=_cores()))
+        pool = stack.enter_context(ThreadPoolExecutor(max_workers=available_cores()))
         pending: list[tuple[Any, Any]] = []  # the last batch's rows, being computed
         for policy in chosen:
             todo = []

@@ -83,7 +83,7 @@ def test_bad_thread_counts_are_refused_and_nothing_changes(value, error, match):
 def test_the_environment_variable_sets_the_count(monkeypatch, text, expected):
     monkeypatch.setenv(workers.THREADS_ENV_VAR, text)
     if expected is None:
-        expected = min(workers.MAX_THREADS, workers._available_cores())
+        expected = min(workers.MAX_THREADS, workers.available_cores())
     assert workers._from_environment() == expected
 
 

@@ -10,8 +10,8 @@ it before anything reads what it writes.
 The count is chosen once per process from the environment variable ``SWARM_COVER_THREADS``
 (a positive integer; by default 2, or 1 on a one-core machine); :func:`use_threads` changes it
 in a ``with`` block and :func:`set_threads` for the rest of the process. With 1 thread, the
-work handed aside runs in the calling thread when its result is first asked for, which is
-exactly the order of a step without this module.
+work handed aside runs in the calling thread when its result is first asked for (a step's
+values are the same either way; only where the search runs changes).
 """
 
 from __future__ import annotations
@@ -19,11 +19,19 @@ from __future__ import annotations
 import os
 import threading
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any, Generic, TypeVar
 
-__all__ = ["THREADS_ENV_VAR", "Pending", "run_aside", "set_threads", "threads", "use_threads"]
+__all__ = [
+    "THREADS_ENV_VAR",
+    "Pending",
+    "available_cores",
+    "run_aside",
+    "set_threads",
+    "threads",
+    "use_threads",
+]
 
 THREADS_ENV_VAR = "SWARM_COVER_THREADS"
 MAX_THREADS = 2  # the calling thread and one helper: a step has one piece of work to hand aside
@@ -31,7 +39,8 @@ MAX_THREADS = 2  # the calling thread and one helper: a step has one piece of wo
 T = TypeVar("T")
 
 
-def _available_cores() -> int:
+def available_cores() -> int:
+    """Cores this process may use (its CPU affinity; a pinned worker may have one)."""
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - platforms without affinity (macOS, Windows)
@@ -49,7 +58,7 @@ def _checked(value: Any, source: str) -> int:
 def _from_environment() -> int:
     text = os.environ.get(THREADS_ENV_VAR, "").strip()
     if not text:
-        return min(MAX_THREADS, _available_cores())
+        return min(MAX_THREADS, available_cores())
     try:
         value = int(text)
     except ValueError:
@@ -104,22 +113,20 @@ def use_threads(count: int) -> Iterator[int]:
 
 
 class Pending(Generic[T]):
-    """The result of work handed aside by :func:`run_aside`; :meth:`result` waits for it."""
+    """The result of work handed aside by :func:`run_aside`; :meth:`result` waits for it.
 
-    def __init__(self, future: Future[T] | None, work: Callable[[], T] | None) -> None:
-        self._future, self._work = future, work
-        self._done = False
+    ``fetch`` gives the value: a running future's ``result``, or the deferred work itself.
+    """
+
+    def __init__(self, fetch: Callable[[], T]) -> None:
+        self._fetch: Callable[[], T] | None = fetch
         self._value: T | None = None
 
     def result(self) -> T:
         """The work's return value (its exception is raised here, in the caller's thread)."""
-        if not self._done:
-            if self._future is not None:
-                self._value = self._future.result()
-            else:
-                assert self._work is not None
-                self._value = self._work()
-            self._done, self._work = True, None
+        if self._fetch is not None:
+            self._value = self._fetch()
+            self._fetch = None
         return self._value  # type: ignore[return-value]
 
 
@@ -130,9 +137,9 @@ def run_aside(work: Callable[..., T], *args: Any) -> Pending[T]:
     """
     global _executor
     if _threads < 2:
-        return Pending(None, lambda: work(*args))
+        return Pending(lambda: work(*args))
     with _lock:
         if _executor is None:
             _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="swarm-cover")
         executor = _executor
-    return Pending(executor.submit(work, *args), None)
+    return Pending(executor.submit(work, *args).result)
