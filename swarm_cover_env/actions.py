@@ -54,22 +54,37 @@ class ActionMap:
             return np.asarray(self.workspace_scale, dtype=np.float64)[:, None, None]
         return self.config.max_offset
 
-    def base(self, positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """``(B, N, n)`` point that the zero action commands, from positions and reference."""
+    @property
+    def uses_positions(self) -> bool:
+        """Whether :meth:`base` reads the agents' positions (offset mode only)."""
+        return self.config.mode == "offset"
+
+    def base(self, positions: np.ndarray | None, reference: np.ndarray) -> np.ndarray:
+        """``(B, N, n)`` point that the zero action commands, from positions and reference.
+
+        ``positions`` may be None unless :attr:`uses_positions`.
+
+        Raises
+        ------
+        ValueError
+            If offset mode is given no positions.
+        """
         if self.config.mode == "offset":
+            if positions is None:
+                raise ValueError("offset actions need the agents' positions, got None")
             return positions
         if self.config.mode == "residual":
             return reference
         return np.broadcast_to(np.asarray(self.zone_center)[:, None, :], positions.shape)
 
     def desired(
-        self, actions: np.ndarray, positions: np.ndarray, reference: np.ndarray
+        self, actions: np.ndarray, positions: np.ndarray | None, reference: np.ndarray
     ) -> np.ndarray:
         """``(B, N, n)`` desired positions ``base + a · scale`` for actions in [-1, 1]."""
         return self.base(positions, reference) + actions * self.scale
 
     def actions(
-        self, desired: np.ndarray, positions: np.ndarray, reference: np.ndarray
+        self, desired: np.ndarray, positions: np.ndarray | None, reference: np.ndarray
     ) -> np.ndarray:
         """``(B, N, n)`` float32 actions commanding ``desired``, clipped to [-1, 1].
 

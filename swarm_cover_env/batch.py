@@ -31,7 +31,7 @@ from swarm_cover_env.core.faults import FAULT_MODES, parse_fault_spec
 from swarm_cover_env.core.registry import make_scenario
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.scenarios import Scenario
-from swarm_cover_env.core.transport import TransportNetwork, quintic
+from swarm_cover_env.core.transport import quintic
 from swarm_cover_env.core.world import as_world
 from swarm_cover_env.observations import (
     OBS_BOUND,
@@ -69,7 +69,8 @@ class SwarmBatch:
     scenarios
         The B scenarios of the episode.
     alive
-        ``(B, N)`` bool, agents not terminated.
+        ``(B, N)`` bool, agents not terminated; read-only (a step that loses an agent
+        replaces the array, so one read earlier keeps its values).
     step_count
         Steps since reset.
 
@@ -144,7 +145,7 @@ class SwarmBatch:
             episode_config = dataclasses.replace(episode_config, world=opts[0]["world"])
         self.episode = Episode(scenarios, episode_config, swarm_faults=faults, rngs=self.rngs)
         self.step_count = 0
-        self.alive = np.ones((B, self.n_agents), dtype=bool)
+        self.alive = _frozen(np.ones((B, self.n_agents), dtype=bool))
         centers = np.stack([s.zone.center for s in scenarios])
         self.scale = np.array(
             [float(np.max(np.linalg.norm(s.positions - s.zone.center, axis=1))) for s in scenarios]
@@ -153,8 +154,9 @@ class SwarmBatch:
         self.targets = TargetSet([s.targets for s in scenarios])
         self.coverage = CoverageTracker(self.targets, self.n_agents)
         self.observer.reset(self.targets, centers, self.scale)
-        self._networks_seen: list[TransportNetwork] = []
+        self._mentors_key: tuple[Episode, int] | None = None
         self._roles_key: tuple[Any, ...] | None = None
+        self._controlled_key: tuple[np.ndarray, np.ndarray] | None = None
         self._zone_groups = zone_groups([s.zone for s in scenarios])
         self.frame = self._new_frame()
         credit = self.frame.coverage_credit if self.config.reward.coverage_credit > 0 else None
@@ -227,23 +229,35 @@ class SwarmBatch:
 
     @property
     def controlled(self) -> np.ndarray:
-        """``(B, N)`` bool, agents whose actions drive them (cooperative, healthy, alive)."""
-        return (self.roles == Role.COOPERATIVE) & self.alive
+        """``(B, N)`` bool, agents whose actions drive them (cooperative, healthy, alive).
+
+        Read-only: kept while the roles and the ``alive`` array are the same objects (a step
+        replaces ``alive`` only when an agent is lost).
+        """
+        roles, alive = self.roles, self.alive
+        held = self._controlled_key
+        if held is None or held[0] is not roles or held[1] is not alive:
+            mask = (roles == Role.COOPERATIVE) & alive
+            mask.flags.writeable = False
+            self._controlled, self._controlled_key = mask, (roles, alive)
+        return self._controlled
 
     def beta(self) -> np.ndarray:
         """``(B,)`` the weight schedule β(t) of each swarm's current network."""
         # the swarms' networks share t0 and tf (the simulator's reference checks it)
         reference = self.running().sim.reference
-        return quintic(np.full(self.n_envs, self.time), reference.t0, reference.tf)
+        return np.full(self.n_envs, quintic(self.time, reference.t0, reference.tf))
 
     def mentors(self) -> np.ndarray:
         """``(B, N, n+1)`` mentor indices of the current networks (-1 where none)."""
-        nets = self.running().networks
-        if len(self._networks_seen) != len(nets) or any(
-            a is not b for a, b in zip(self._networks_seen, nets, strict=True)
-        ):
-            self._mentors = np.stack([net.mentors for net in nets])
-            self._networks_seen = list(nets)
+        episode = self.running()
+        # a network is replaced only with a bump of the revision; the episode is held, so a
+        # new episode never matches an old key
+        key = (episode, episode.roles_revision)
+        held = self._mentors_key
+        if held is None or held[0] is not key[0] or held[1] != key[1]:
+            self._mentors = np.stack([net.mentors for net in episode.networks])
+            self._mentors_key = key
         return self._mentors
 
     def reference(self) -> np.ndarray:
@@ -269,7 +283,11 @@ class SwarmBatch:
     def reference_actions(self) -> np.ndarray:
         """``(B, N, n)`` float32 actions reproducing the DNN reference (clipped to [-1, 1])."""
         ref = self.reference()[..., : self.dim]
-        return self.action_map.actions(ref, self.measured_positions(), ref)
+        return self.action_map.actions(ref, self._positions_for_actions(), ref)
+
+    def _positions_for_actions(self) -> np.ndarray | None:
+        # the measured positions are the base only of offset actions (ActionMap.base)
+        return self.measured_positions() if self.action_map.uses_positions else None
 
     def action_for_desired(self, desired: np.ndarray) -> np.ndarray:
         """``(B, N, n)`` float32 actions that command ``desired (B, N, n)`` positions.
@@ -285,15 +303,16 @@ class SwarmBatch:
             raise ValueError(f"desired must be a finite {shape} array, got shape {want.shape}")
         ref = self.reference()[..., : self.dim]
         # relative to the measured position, as step() reads the action back
-        return self.action_map.actions(want, self.measured_positions(), ref)
+        return self.action_map.actions(want, self._positions_for_actions(), ref)
 
     def fault_codes(self) -> np.ndarray:
         """``(B, N)`` int64 active fault mode (index in ``FAULT_MODES``), NO_FAULT for none."""
         codes = np.full((self.n_envs, self.n_agents), NO_FAULT, dtype=np.int64)
-        for b, sched in enumerate(self.running().schedules):
-            if len(sched.agents):  # only swarms with faults
-                modes = np.array([FAULT_MODES.index(m) for m in sched.modes], dtype=np.int64)
-                codes[b, sched.agents[sched.active]] = modes[sched.active]
+        episode = self.running()
+        for b in episode.faulty_swarms():
+            sched = episode.schedules[b]
+            modes = np.array([FAULT_MODES.index(m) for m in sched.modes], dtype=np.int64)
+            codes[b, sched.agents[sched.active]] = modes[sched.active]
         return codes
 
     def detected(self) -> np.ndarray:
@@ -320,10 +339,10 @@ class SwarmBatch:
         self.last_actions = actions
         reference = self.reference()
         desired = reference.copy()
-        # an action is relative to where the agent believes it is (the measured position)
-        measured = self.measured_positions()
-        commanded = self.action_map.desired(actions, measured, reference[..., : self.dim])
-        desired[..., : self.dim] = np.where(ctrl[..., None], commanded, reference[..., : self.dim])
+        # an offset action is relative to where the agent believes it is (measured position)
+        planar = reference[..., : self.dim]
+        commanded = self.action_map.desired(actions, self._positions_for_actions(), planar)
+        desired[..., : self.dim] = np.where(ctrl[..., None], commanded, planar)
         episode.step(desired)
         self.step_count += 1
         crashed = episode.crashed()
@@ -334,8 +353,9 @@ class SwarmBatch:
         self.frame.start_coverage()
         obs = self.observe()
         rewards = self.reward_model(self.frame, actions, self.controlled)
-        self.alive = self.alive & ~crashed
         if newly.any():
+            # a new array, so that what was handed out of the old one (frames, masks) stays
+            self.alive = _frozen(self.alive & ~crashed)
             self.frame = self._new_frame()
         return obs, rewards, newly, self.step_count >= self.max_cycles
 
@@ -382,6 +402,11 @@ class SwarmBatch:
         return self.reward_model.initial_cost.copy()
 
 
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
 def batch_infos(batch: SwarmBatch) -> dict[str, np.ndarray]:
     """Per-agent info arrays ``(B, N, ...)`` now: masks, roles, faults, flags, DNN actions.
 
@@ -392,7 +417,7 @@ def batch_infos(batch: SwarmBatch) -> dict[str, np.ndarray]:
     roles = batch.roles
     sim = batch.running().sim
     return {
-        "controlled": (roles == Role.COOPERATIVE) & batch.alive,
+        "controlled": batch.controlled.copy(),
         "alive": batch.alive.copy(),
         "role": roles.astype(np.int64),
         "fault": batch.fault_codes(),
@@ -611,7 +636,7 @@ class SwarmCoverBatchEnv:
             raise ValueError("step() before reset(): call reset() first")
         batch = self.batch
         acts = check_actions(actions, self.action_space.shape)
-        was_alive = batch.alive.copy()
+        was_alive = batch.alive  # read-only; a step replaces it rather than changing it
         obs, rewards, terminated, done = batch.step(acts)
         rewards = np.where(was_alive, rewards, 0.0)
         self._returns += rewards

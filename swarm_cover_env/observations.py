@@ -460,8 +460,12 @@ class StepFrame:
     @cached_property
     def inside(self) -> np.ndarray:
         """``(B, N)`` bool: inside the zone scaled by ``1 + margin`` (paper Section VII)."""
+        if len(self._zones) == 1 and len(self._zones[0][1]) == self.n_swarms:
+            # one zone for every swarm: no gather, no scatter
+            zone = self._zones[0][0]
+            return zone.contains(self.planar[..., : zone.dim], margin=self._margin)
         out = np.zeros(self.alive.shape, dtype=bool)
-        for zone, swarms in self._zones:  # distinct zones, usually one
+        for zone, swarms in self._zones:  # distinct zones
             out[swarms] = zone.contains(self.planar[swarms][..., : zone.dim], margin=self._margin)
         return out
 
@@ -801,7 +805,9 @@ class Observer:
         # and the clip to ±10 (exact in float32) commutes with that rounding
         out = (np.zeros if cfg.reference else np.empty)((B, N, self.size), dtype=np.float32)
         kernel(
-            np.ascontiguousarray(state, dtype=np.float64),
+            # the simulator's state view is strided (its rows are the state components); the
+            # kernel reads it in place instead of copying it
+            np.asarray(state, dtype=np.float64),
             n,
             params.thrust_scale,
             params.g,

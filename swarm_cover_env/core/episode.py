@@ -272,6 +272,7 @@ class Episode:
         self._held: list[dict[int, np.ndarray]] = [{} for _ in scens]  # flagged, holding still
         self.networks = [self._build(k, known) for k, known in enumerate(self._known)]
         self.roles_revision = 0
+        self._faulty_key: int | None = None
         # the world's draws come from children of each swarm's generator (spawning draws
         # nothing from it, so the faults' draws stay what they are)
         self.sim = Simulator(
@@ -375,21 +376,24 @@ class Episode:
 
     def roles(self) -> np.ndarray:
         """``(B, N)`` int8 roles now: the networks' roles, active faulty agents uncooperative."""
-        networks = self.networks
         cached = getattr(self, "_network_roles", None)
-        if (
-            cached is None
-            or len(cached[0]) != len(networks)
-            or any(a is not b for a, b in zip(cached[0], networks, strict=True))
-        ):
-            # the graphs' roles change only when a network is replaced (re-planning)
-            cached = (list(networks), np.stack([net.graph.roles for net in networks]))
+        if cached is None or cached[0] != self.roles_revision:
+            # the graphs' roles change only when a network is replaced, which bumps the revision
+            cached = (self.roles_revision, np.stack([net.graph.roles for net in self.networks]))
             self._network_roles = cached
         roles = cached[1].copy()
-        for k, sched in enumerate(self.schedules):
-            if len(sched.agents):
-                roles[k, sched.agents[sched.active]] = Role.UNCOOPERATIVE
+        for k in self.faulty_swarms():
+            sched = self.schedules[k]
+            roles[k, sched.agents[sched.active]] = Role.UNCOOPERATIVE
         return roles
+
+    def faulty_swarms(self) -> list[int]:
+        """Indices of the swarms whose fault schedule names at least one agent (any onset)."""
+        # schedules gain agents only through inject(), which bumps the revision
+        if self._faulty_key != self.roles_revision:
+            self._faulty = [k for k, s in enumerate(self.schedules) if len(s.agents)]
+            self._faulty_key = self.roles_revision
+        return self._faulty
 
     def active_faulty(self, k: int = 0) -> np.ndarray:
         """Sorted agents of swarm ``k`` whose fault has started."""
@@ -403,9 +407,9 @@ class Episode:
         counts (as a miss if it is one).
         """
         mask = self.nominal_roles == Role.COOPERATIVE
-        for k, sched in enumerate(self.schedules):  # only swarms with faults
-            if len(sched.agents):
-                mask[k, sched.agents[sched.active]] = False
+        for k in self.faulty_swarms():
+            sched = self.schedules[k]
+            mask[k, sched.agents[sched.active]] = False
         return mask
 
     def scored_agents(self, k: int = 0) -> np.ndarray:
@@ -429,8 +433,10 @@ class Episode:
     def crashed(self) -> np.ndarray:
         """``(B, N)`` bool: below the ground, tilted beyond ``max_tilt``, or singular control."""
         state = self.sim.state
-        tilt = np.abs(state[..., EULER][..., :2]).max(axis=-1)
-        return (state[..., POS][..., 2] < 0.0) | (tilt > self.config.max_tilt) | self.sim.singular
+        roll, pitch = state[..., EULER.start], state[..., EULER.start + 1]
+        # the larger of |φ| and |θ| without a reduction over a last axis of 2 (same values)
+        tilt = np.maximum(np.abs(roll), np.abs(pitch))
+        return (state[..., POS.start + 2] < 0.0) | (tilt > self.config.max_tilt) | self.sim.singular
 
     def dnn_reference(self) -> np.ndarray:
         """``(B, N, 3)`` the DNN transport's desired positions now (stale broadcasts, overrides)."""
@@ -653,7 +659,7 @@ class Episode:
     def _apply_faults(self) -> None:
         """Advance every swarm's faults to ``t``; rebuild networks whose known set changed."""
         t, period = self.sim.t, self.config.sim.period
-        live = [k for k, s in enumerate(self.schedules) if len(s.agents) and not s.settled(t)]
+        live = [k for k in self.faulty_swarms() if not self.schedules[k].settled(t)]
         if not live:
             return
         positions = self.sim.positions
