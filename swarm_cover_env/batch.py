@@ -432,13 +432,13 @@ def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     arr = np.asarray(actions)
     if arr.dtype.kind not in "fiu":
         raise ValueError(f"actions must be numeric, got dtype {arr.dtype}")
-    arr = arr.astype(np.float64)
     if arr.shape != shape:
         raise ValueError(f"actions must have shape {shape}, got {arr.shape}")
-    finite = np.isfinite(arr).reshape(len(arr), -1).all(axis=1)
-    if not finite.all():
+    # the row search runs only when something is wrong; the clip makes the float64 copy
+    if not np.isfinite(arr).all():
+        finite = np.isfinite(arr).reshape(len(arr), -1).all(axis=1)
         raise ValueError(f"actions are not finite at index {int(np.argmin(finite))}")
-    return np.clip(arr, -1.0, 1.0)
+    return np.clip(arr, -1.0, 1.0, dtype=np.float64)
 
 
 def check_reset_arguments(

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from swarm_cover_env.batch import SwarmCoverBatchEnv
 from swarm_cover_env.config import ActionConfig, ObservationConfig, RewardConfig
+from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.workers import use_threads
 from swarm_cover_env.env import SwarmCoverEnv
 from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
@@ -162,6 +163,11 @@ def test_array_env_masks_autoreset_and_episode_statistics():
         env.step(np.zeros((2, 20, 3)))
     with pytest.raises(ValueError, match="not finite"):
         env.step(np.full(env.action_space.shape, np.nan))
+    for bad in (np.inf, -np.inf):  # the clip to [-1, 1] must not turn them into valid actions
+        infinite = np.zeros(env.action_space.shape)
+        infinite[1, 3, 0] = bad
+        with pytest.raises(ValueError, match="not finite at index 1"):
+            env.step(infinite)
     with pytest.raises(ValueError, match="seed must be"):
         env.reset(seed=[1, 2, 3])
 
@@ -305,3 +311,27 @@ def test_roles_follow_an_injection_between_steps():
     assert after[1, chosen[0]] != before[1, chosen[0]]
     np.testing.assert_array_equal(after, batch.running().roles())
     np.testing.assert_array_equal(after[0], before[0])
+
+
+def test_alive_and_controlled_follow_a_loss_and_earlier_reads_keep_their_values():
+    env = SwarmCoverBatchEnv(2, scenario="small", faults=("crash:2@0.5",), mission_time=3.0)
+    env.reset(seed=[3, 5])
+    batch = env.batch
+    before_alive, before_ctrl = batch.alive, batch.controlled
+    with pytest.raises(ValueError, match="read-only"):
+        before_alive[0, 0] = False
+    with pytest.raises(ValueError, match="read-only"):
+        before_ctrl[0, 0] = False
+    lost = np.zeros_like(before_alive)
+    for _ in range(batch.max_cycles - 1):
+        _, _, term, _, infos = env.step(np.zeros(env.action_space.shape))
+        lost |= term
+        # the mask the batch keeps equals the one computed from scratch, every step
+        fresh = (batch.roles == Role.COOPERATIVE) & batch.alive
+        np.testing.assert_array_equal(batch.controlled, fresh)
+        np.testing.assert_array_equal(infos["controlled"], fresh)
+        np.testing.assert_array_equal(batch.alive, ~lost)
+    assert lost.sum() == 4  # two crashes in each swarm
+    assert before_alive.all()  # what was read before the losses is unchanged
+    assert before_ctrl[lost].all()  # the crashed agents were controlled before their fault
+    assert not batch.controlled[lost].any()

@@ -17,9 +17,9 @@ values are the same either way; only where the search runs changes).
 from __future__ import annotations
 
 import os
+import queue
 import threading
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any, Generic, TypeVar
 
@@ -67,19 +67,67 @@ def _from_environment() -> int:
 
 
 _threads = _from_environment()
-_executor: ThreadPoolExecutor | None = None
+_jobs: queue.SimpleQueue[_Job] | None = None  # the helper's inbox; None until first used
 _lock = threading.Lock()
 
 
-def _forget_executor() -> None:
-    # A forked child inherits the executor object but not its thread: submitting to it would
-    # wait forever, so the child starts its own on first use.
-    global _executor, _lock
-    _executor, _lock = None, threading.Lock()
+class _Job:
+    """One piece of work for the helper: its call, and its outcome behind a held lock."""
+
+    __slots__ = ("args", "done", "error", "value", "work")
+
+    def __init__(self, work: Callable[..., Any], args: tuple[Any, ...]) -> None:
+        self.work, self.args = work, args
+        self.value: Any = None
+        self.error: BaseException | None = None
+        self.done = threading.Lock()
+        self.done.acquire()  # released by the helper when the outcome is in
+
+    def run(self) -> None:
+        try:
+            self.value = self.work(*self.args)
+        except BaseException as exc:  # handed to the caller's thread, raised there
+            self.error = exc
+        finally:
+            self.work = self.args = None  # type: ignore[assignment]
+            self.done.release()
+
+    def outcome(self) -> Any:
+        with self.done:  # waits for the helper
+            pass
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
+def _serve(jobs: queue.SimpleQueue[_Job]) -> None:
+    while True:
+        jobs.get().run()
+
+
+def _inbox() -> queue.SimpleQueue[_Job]:
+    # A lean hand-off (one queue put, one lock per job): a thread pool's submit costs tens of
+    # microseconds a step, comparable to the small scenario's whole search.
+    global _jobs
+    with _lock:
+        if _jobs is None:
+            _jobs = queue.SimpleQueue()
+            # daemon: a search nobody waits for must not hold the interpreter at exit
+            threading.Thread(
+                target=_serve, args=(_jobs,), name="swarm-cover-helper", daemon=True
+            ).start()
+        return _jobs
+
+
+def _forget_helper() -> None:
+    # A forked child inherits the inbox but not the thread serving it: handing it work would
+    # wait forever, so the child starts its own helper on first use.
+    global _jobs, _lock
+    _jobs, _lock = None, threading.Lock()
 
 
 if hasattr(os, "register_at_fork"):
-    os.register_at_fork(after_in_child=_forget_executor)
+    os.register_at_fork(after_in_child=_forget_helper)
 
 
 def threads() -> int:
@@ -135,11 +183,8 @@ def run_aside(work: Callable[..., T], *args: Any) -> Pending[T]:
 
     ``work`` must not touch state that the caller changes before it asks for the result.
     """
-    global _executor
     if _threads < 2:
         return Pending(lambda: work(*args))
-    with _lock:
-        if _executor is None:
-            _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="swarm-cover")
-        executor = _executor
-    return Pending(executor.submit(work, *args).result)
+    job = _Job(work, args)
+    _inbox().put(job)
+    return Pending(job.outcome)
