@@ -441,7 +441,7 @@ class StepFrame:
     ) -> None:
         self.positions = positions
         self._credit = bool(credit)
-        self._lloyd_pending: Pending[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+        self._lloyd_pending: Pending[tuple[np.ndarray, ...]] | None = None
         self._hint = hint
         self._plan_k, self._plan_distances = int(plan[0]), [float(d) for d in plan[1]]
         self.planar = np.ascontiguousarray(positions[..., :dim])
@@ -481,12 +481,17 @@ class StepFrame:
             return
         self._lloyd_pending = run_aside(self._lloyd_search)
 
-    def _lloyd_search(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return self._coverage.nearest_two(self.planar, self.alive, need_second=self._credit)
+    def _lloyd_search(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        best, second, nearest = self._coverage.nearest_two(
+            self.planar, self.alive, need_second=self._credit
+        )
+        # the cost from the search's own result, on the same thread (the reward needs it)
+        return best, second, nearest, self._coverage.cost_of(best, self.alive)
 
     @cached_property
-    def _lloyd(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The compiled search's ``(best_d2, second_d2, nearest)`` (second: inf unless credit)."""
+    def _lloyd(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The compiled search's ``(best_d2, second_d2, nearest, cost)`` (second: inf unless
+        credit; cost ``(B,)`` as :attr:`coverage_cost`)."""
         pending, self._lloyd_pending = self._lloyd_pending, None
         return pending.result() if pending is not None else self._lloyd_search()
 
@@ -497,7 +502,7 @@ class StepFrame:
         NaN for a swarm with no live agent.
         """
         if nearest_two_kernel() is not None:
-            return self._coverage.cost_of(self._lloyd[0], self.alive)
+            return self._lloyd[3]
         return self._coverage.cost(self.planar, self.alive, lambda: self.index)
 
     @cached_property
@@ -512,7 +517,7 @@ class StepFrame:
         """
         targets = self._targets
         if nearest_two_kernel() is not None:
-            best, second, who = self._lloyd  # waits for a search started aside
+            best, second, who, _ = self._lloyd  # waits for a search started aside
             if not self._credit:  # that search left the second-nearest out
                 best, second, who = self._coverage.nearest_two(
                     self.planar, self.alive, need_second=True
