@@ -460,6 +460,11 @@ class StepFrame:
     @cached_property
     def inside(self) -> np.ndarray:
         """``(B, N)`` bool: inside the zone scaled by ``1 + margin`` (paper Section VII)."""
+        if self._lloyd_pending is not None or "_lloyd" in self.__dict__:
+            return self._lloyd[4]  # computed beside the search
+        return self._inside()
+
+    def _inside(self) -> np.ndarray:
         if len(self._zones) == 1 and len(self._zones[0][1]) == self.n_swarms:
             # one zone for every swarm: no gather, no scatter
             zone = self._zones[0][0]
@@ -472,7 +477,8 @@ class StepFrame:
     def start_coverage(self) -> None:
         """Start the compiled Lloyd search on the helper thread (:mod:`~.core.workers`).
 
-        :attr:`coverage_cost` and :attr:`coverage_credit` wait for it. Does nothing on the
+        :attr:`coverage_cost`, :attr:`coverage_credit` and :attr:`inside` (computed beside the
+        search) wait for it. Does nothing on the
         numpy backend, whose search shares the k-d tree with the rest of the step, or when the
         search has already run or started.
         """
@@ -481,17 +487,21 @@ class StepFrame:
             return
         self._lloyd_pending = run_aside(self._lloyd_search)
 
-    def _lloyd_search(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _lloyd_search(self) -> tuple[np.ndarray, ...]:
         best, second, nearest = self._coverage.nearest_two(
             self.planar, self.alive, need_second=self._credit
         )
-        # the cost from the search's own result, on the same thread (the reward needs it)
-        return best, second, nearest, self._coverage.cost_of(best, self.alive)
+        # the reward's other reads of the frame, on the same thread: the cost from the search's
+        # own result, and the zone membership
+        return best, second, nearest, self._coverage.cost_of(best, self.alive), self._inside()
 
     @cached_property
-    def _lloyd(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The compiled search's ``(best_d2, second_d2, nearest, cost)`` (second: inf unless
-        credit; cost ``(B,)`` as :attr:`coverage_cost`)."""
+    def _lloyd(self) -> tuple[np.ndarray, ...]:
+        """The compiled search's ``(best_d2, second_d2, nearest, cost, inside)``.
+
+        ``second_d2`` is inf unless the credit was planned; ``cost`` is :attr:`coverage_cost`
+        and ``inside`` :attr:`inside`, computed beside the search on the same thread.
+        """
         pending, self._lloyd_pending = self._lloyd_pending, None
         return pending.result() if pending is not None else self._lloyd_search()
 
@@ -517,7 +527,7 @@ class StepFrame:
         """
         targets = self._targets
         if nearest_two_kernel() is not None:
-            best, second, who, _ = self._lloyd  # waits for a search started aside
+            best, second, who = self._lloyd[:3]  # waits for a search started aside
             if not self._credit:  # that search left the second-nearest out
                 best, second, who = self._coverage.nearest_two(
                     self.planar, self.alive, need_second=True
