@@ -256,11 +256,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from swarm_cover_env.core.sim import SimConfig
 
     seeds = args.seeds if args.seeds is not None else [args.seed]
+    if args.safety_in_zone and _safety_of(args) == 0:
+        raise CLIError(
+            "--safety-in-zone needs the flight-time filter: --separation D or --safety D"
+        )
     try:
         config = SimConfig(
             dt=args.dt,
             reference=args.reference,
             safety_distance=_safety_of(args),
+            safety_in_zone=args.safety_in_zone,
             disturbance_observer=args.disturbance_observer,
         )
     except ValueError as exc:
@@ -361,6 +366,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         "leaders": args.leaders,
         "spread_m": _spread_of(args),
         "safety_m": _safety_of(args),
+        "safety_in_zone": bool(args.safety_in_zone),
         "rejoin_m_s": args.rejoin,
         "wall_seconds": wall,
         "distribution": distribution,
@@ -676,6 +682,12 @@ def _add_dnn_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="D",
         help="flight-time safety filter at D m only (overrides --separation for the flight)",
+    )
+    parser.add_argument(
+        "--safety-in-zone",
+        action="store_true",
+        help="the safety filter never pushes a set point in the zone out of it (a crowded zone"
+        " keeps its agents, closer than the safety distance)",
     )
 
 

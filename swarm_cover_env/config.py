@@ -196,6 +196,10 @@ class EnvConfig:
     safety_distance
         When > 0 (m), the flight-time pairwise separation filter on every desired position
         (any policy's, and the world-driven leaders'); 0 is off.
+    safety_in_zone
+        With the filter on: it does not push a desired position that lies in the target zone
+        out of it (``SimConfig.safety_in_zone``), so a zone too small for the team at the
+        safety distance keeps its agents, closer than that distance. Off by default.
     rejoin_speed
         When > 0 (m/s), the rejoin rule is part of the world: after ``tf``, a cooperative
         agent whose DNN set point lies outside the zone (a mentor stopped or crashed unknown)
@@ -237,6 +241,7 @@ class EnvConfig:
     leaders: str = "static"
     separation: float = 0.0
     safety_distance: float = 0.0
+    safety_in_zone: bool = False
     rejoin_speed: float = 0.0
     detect: bool = False
     uncooperative_awareness: str = "known"
@@ -278,6 +283,7 @@ class EnvConfig:
                 reference="hold",
                 lam=self.lam,
                 safety_distance=self.safety_distance,
+                safety_in_zone=self.safety_in_zone,
                 disturbance_observer=self.disturbance_observer,
             )
             return EpisodeConfig(

@@ -116,6 +116,23 @@ def test_run_with_flying_leaders_and_separation(tmp_path):
     assert proc.returncode == 2 and "must be finite and >= 0" in proc.stderr
 
 
+def test_run_with_the_safety_filter_kept_in_the_zone(tmp_path):
+    out = tmp_path / "run.json"
+    # formation 375: a zone of 1.6 m² per agent, too small for the filter's metre
+    args = ["run", "irregular", "--seed", "375", "--dt", "0.05", "--json", str(out)]
+    args += ["--leaders", "zone", "--separation", "1.0"]
+    proc = run_cli(*args)
+    assert proc.returncode == 0, proc.stderr
+    pushed = json.loads(out.read_text())
+    assert pushed["safety_in_zone"] is False and pushed["seeds"][0]["rate"] < 0.9
+    proc = run_cli(*args, "--safety-in-zone")
+    assert proc.returncode == 0, proc.stderr
+    kept = json.loads(out.read_text())
+    assert kept["safety_in_zone"] is True and kept["seeds"][0]["rate"] == 1.0
+    proc = run_cli("run", "small", "--safety-in-zone")
+    assert proc.returncode == 2 and "--safety-in-zone needs the flight-time filter" in proc.stderr
+
+
 def test_run_with_the_rejoin_rule(tmp_path):
     # paper-s2 with its uncooperative agents unknown to the DNN: formations 0-3 lose agents
     # (about 3 %); with the rule every one of them converges

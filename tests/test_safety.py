@@ -146,3 +146,62 @@ def test_separated_flights_keep_one_metre_and_converge(name, floor, leaders):
     pairs = [metrics.collision_pairs(r.positions, 1.0) for r in safe]
     plain_pairs = [metrics.collision_pairs(r.positions, 1.0) for r in plain]
     assert sum(pairs) <= 0.05 * sum(plain_pairs), (sum(pairs), sum(plain_pairs))
+
+
+# Irregular formations whose zones hold 1.6-1.7 m² per agent: too little for the filter's 1 m
+# (and its look-ahead buffer), so without the zone rule it pushes agents out.
+CROWDED = (375, 306)
+
+
+def test_the_zone_rule_keeps_every_set_point_that_was_in_the_zone_in_it():
+    scens = [make_scenario("irregular", s) for s in CROWDED]
+    nets = [build_network(s.positions, s.targets, leaders="zone", separation=1.0) for s in scens]
+    config = SimConfig(
+        dt=0.05, control_period=0.1, reference="hold", safety_distance=1.0, safety_in_zone=True
+    )
+    sim = Simulator(nets, config, zones=[s.zone for s in scens])
+    held_back = 0
+    for _ in range(250):
+        wanted = sim.desired_positions()[..., :2]
+        sim.step(sim.desired_positions())
+        flown = sim.last_held[:2].T.reshape(wanted.shape)
+        for k, scen in enumerate(scens):
+            was_in = scen.zone.contains(wanted[k])
+            assert scen.zone.contains(flown[k][was_in]).all()
+            held_back += int(np.sum(was_in & (np.linalg.norm(flown[k] - wanted[k], axis=1) > 0)))
+    assert held_back > 0  # the filter did act on set points in the zone
+
+
+def test_the_zone_rule_keeps_a_crowded_team_in_its_zone_where_the_filter_alone_does_not():
+    def rates(in_zone: bool) -> np.ndarray:
+        config = SimConfig(dt=0.05, safety_distance=1.0, safety_in_zone=in_zone)
+        flights = run_missions("irregular", CROWDED, config=config, leaders="zone", separation=1.0)
+        return np.array([r.rate for r in flights])
+
+    assert np.all(rates(True) == 1.0)
+    assert np.all(rates(False) < 0.9)
+
+
+def test_the_zone_rule_is_off_bit_for_bit_without_crowding_and_checks_its_input():
+    scen = make_scenario("small", 4)
+    net = build_network(scen.positions, scen.targets, leaders="zone", separation=1.0)
+    plain = Simulator([net], SimConfig(dt=0.05, safety_distance=1.0))
+    with_zone = Simulator(
+        [net], SimConfig(dt=0.05, safety_distance=1.0, safety_in_zone=True), zones=[scen.zone]
+    )
+    for _ in range(40):  # small's zone has room: no push leaves it, nothing is held back
+        plain.step()
+        with_zone.step()
+    np.testing.assert_array_equal(plain.state, with_zone.state)
+    with pytest.raises(ValueError, match="needs a safety_distance > 0"):
+        SimConfig(safety_in_zone=True)
+    with pytest.raises(TypeError, match="must be a bool"):
+        SimConfig(safety_distance=1.0, safety_in_zone="yes")
+    config = SimConfig(safety_distance=1.0, safety_in_zone=True)
+    with pytest.raises(ValueError, match="needs the swarms' zones"):
+        Simulator([net], config)
+    with pytest.raises(ValueError, match=r"one zone per swarm \(1\), got 2"):
+        Simulator([net], config, zones=[scen.zone, scen.zone])
+    ball = make_scenario("paper-3d", 0).zone
+    with pytest.raises(ValueError, match="zones\\[0\\] is 3D, the missions are 2D"):
+        Simulator([net], config, zones=[ball])

@@ -281,6 +281,7 @@ class Episode:
             altitude=self.altitude,
             world=self.config.world,
             world_rngs=self.rngs,
+            zones=[s.zone for s in scens],
         )
         self.rejoin = (
             RejoinRule(

@@ -47,6 +47,7 @@ from swarm_cover_env.core.safety import PredictiveSeparation
 from swarm_cover_env.core.transport import TransportNetwork
 from swarm_cover_env.core.validation import as_finite_array, check_positive
 from swarm_cover_env.core.world import BlockDraws, CommsChannel, WindField, WorldConfig
+from swarm_cover_env.core.zones import TargetZone, zone_groups
 
 __all__ = [
     "MAX_LAMBDA_DT",
@@ -64,6 +65,7 @@ ReferenceMode = Literal["exact", "hold"]
 # integration diverged from λ·dt ≈ 1.6 on the paper scenarios (measured: stable at 1.4). One
 # keeps a margin and, at the default λ = 2, allows dt up to 0.5 s.
 MAX_LAMBDA_DT = 1.0
+ZONE_BISECTIONS = 8  # halvings of a push held at the zone's edge: within 0.4 % of its length
 SAFETY_PERIOD = 0.1  # s between safety-filter updates at RK stages ("exact" reference mode)
 
 
@@ -90,6 +92,12 @@ class SimConfig:
         When > 0 (m), every desired position the agents track (DNN reference or a policy's)
         passes the pairwise-separation filter of :mod:`~swarm_cover_env.core.safety`, with
         agents under overrides as fixed obstacles; 0 (default) is the paper's controller.
+    safety_in_zone
+        With the filter on: a desired position that lies in its swarm's target zone is not
+        pushed out of it. Its push is shortened along its line to the zone's edge (bisection
+        on the zone's membership, :data:`ZONE_BISECTIONS` halvings), so a zone too small for
+        its team at the safety distance keeps the agents inside, closer than that distance.
+        Needs the zones (``Simulator(zones=...)``). Off by default.
     disturbance_observer
         When > 0, the time constant τ (s, >= the control period) of an acceleration-disturbance
         observer: each agent compares its measured velocity change over a period with what its
@@ -114,9 +122,16 @@ class SimConfig:
     params: QuadParams = field(default_factory=QuadParams)
     singular: Literal["flag", "raise"] = "flag"
     safety_distance: float = 0.0
+    safety_in_zone: bool = False
     disturbance_observer: float = 0.0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.safety_in_zone, bool | np.bool_):
+            raise TypeError(
+                f"SimConfig.safety_in_zone must be a bool, got {type(self.safety_in_zone).__name__}"
+            )
+        if self.safety_in_zone and not self.safety_distance > 0:
+            raise ValueError("SimConfig.safety_in_zone needs a safety_distance > 0 (the filter)")
         check_positive(self.safety_distance, "SimConfig.safety_distance", allow_zero=True)
         check_positive(self.disturbance_observer, "SimConfig.disturbance_observer", allow_zero=True)
         if not (np.isfinite(self.dt) and self.dt > 0):
@@ -340,6 +355,15 @@ class Simulator:
     world_rngs
         One generator per swarm for the world's draws (default: seeds 0 … B−1); each model
         draws from its own child of it, so switching one model on leaves the others' draws.
+    zones
+        One target zone per swarm (:class:`~swarm_cover_env.core.zones.TargetZone`): needed by
+        ``config.safety_in_zone``, ignored otherwise.
+
+    Raises
+    ------
+    ValueError
+        If ``config.safety_in_zone`` is on with a safety distance and ``zones`` is missing,
+        of another length than B, or of another dimension than the missions.
 
     Attributes
     ----------
@@ -361,6 +385,7 @@ class Simulator:
         reference_fn: Callable[[np.ndarray, float], np.ndarray] | None = None,
         world: WorldConfig | None = None,
         world_rngs: Sequence[np.random.Generator] | None = None,
+        zones: Sequence[TargetZone] | None = None,
     ) -> None:
         nets = [networks] if isinstance(networks, TransportNetwork) else list(networks)
         if not nets:
@@ -409,6 +434,7 @@ class Simulator:
         )
         self._safety_correction: np.ndarray | None = None
         self._safety_next = -np.inf
+        self._safety_zones = self._zones_kept(zones) if self._safety is not None else None
         self._any_stale = False
         # Re-planning blends (see blend_from): anchor, per-column start time, active columns.
         self._blend_anchor = np.zeros((3, n_total))
@@ -935,11 +961,57 @@ class Simulator:
             filtered[:axes] = self._safety(
                 desired[:axes].T, chain, self._env_index, fixed, t, priority=self.reference.priority
             ).T
+            if self._safety_zones is not None:
+                filtered[:axes] = self._kept_in_zone(desired[:axes], filtered[:axes])
             if stage:
                 self._safety_correction = filtered - desired
                 self._safety_next = t + SAFETY_PERIOD - 1e-9
             desired[:] = filtered
         return desired
+
+    def _zones_kept(
+        self, zones: Sequence[TargetZone] | None
+    ) -> list[tuple[TargetZone, np.ndarray]] | None:
+        """The zone groups for ``safety_in_zone``: ``[(zone, flat agent columns), ...]``."""
+        if not self.config.safety_in_zone:
+            return None
+        if zones is None:
+            raise ValueError("SimConfig.safety_in_zone needs the swarms' zones: pass zones=[...]")
+        zones = list(zones)
+        if len(zones) != self.n_envs:
+            raise ValueError(
+                f"zones must hold one zone per swarm ({self.n_envs}), got {len(zones)}"
+            )
+        for k, zone in enumerate(zones):
+            if zone.dim != self.reference.dim:
+                raise ValueError(
+                    f"zones[{k}] is {zone.dim}D, the missions are {self.reference.dim}D"
+                )
+        columns = np.arange(self.n_envs * self.n_agents).reshape(self.n_envs, self.n_agents)
+        return [(zone, columns[swarms].ravel()) for zone, swarms in zone_groups(zones)]
+
+    def _kept_in_zone(self, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+        """``(n, K)`` filtered positions, pushes out of the zone shortened to stay in it.
+
+        Only desired positions that were in their zone before the filter are held back: the
+        largest share of the push found by :data:`ZONE_BISECTIONS` halvings that keeps the
+        position in the zone (0 keeps the position as it was).
+        """
+        out = after.copy()
+        for zone, cols in self._safety_zones or ():
+            start, end = before[:, cols].T, after[:, cols].T
+            leaving = zone.contains(start) & ~zone.contains(end)
+            if not leaving.any():
+                continue
+            rows = cols[leaving]
+            start, push = start[leaving], end[leaving] - start[leaving]
+            low, high = np.zeros(len(rows)), np.ones(len(rows))
+            for _ in range(ZONE_BISECTIONS):
+                middle = 0.5 * (low + high)
+                inside = zone.contains(start + middle[:, None] * push)
+                low, high = np.where(inside, middle, low), np.where(inside, high, middle)
+            out[:, rows] = (start + low[:, None] * push).T
+        return out
 
     def _rk4(self, dt: float, held: np.ndarray | None) -> None:
         x, (k1, k2, k3, k4), stage, t = self._x, self._k, self._stage, self.t
