@@ -11,7 +11,12 @@ from scipy.stats import qmc
 
 from swarm_cover_env import make_scenario
 from swarm_cover_env.core import registry
-from swarm_cover_env.core.formations import irregular_formation, poisson_disk_sample
+from swarm_cover_env.core.formations import (
+    HULL_ATTEMPTS,
+    NoRoomError,
+    irregular_formation,
+    poisson_disk_sample,
+)
 from swarm_cover_env.core.kernels import use_backend
 from swarm_cover_env.core.registry import ZONE_KINDS, irregular_zone
 
@@ -146,3 +151,19 @@ def test_an_empty_interior_is_refused_instead_of_drawn_for_ever():
     rng = np.random.default_rng(0)
     with pytest.raises(ValueError, match="region where interior agents may go holds 0 of"):
         polygon_formation(20, 6, 10.0, rng, min_separation=0.0, edge_margin=50.0)
+
+
+def test_a_hull_too_thin_for_the_interior_is_drawn_again_and_a_fitting_one_is_kept():
+    # about 3 seeds in 1000 of `irregular` draw a first hull with no room for 48 interior
+    # agents 4 m apart (434 and 486 among the first 500): they get the next hull instead
+    for seed in (434, 486):
+        scenario = make_scenario("irregular", seed)
+        assert len(scenario.positions) == 60
+    # the retry keeps the draw deterministic: one generator state, one formation and one
+    # state after it (the shipped models' card episodes on irregular pin the unchanged draws)
+    direct, retried = np.random.default_rng(7), np.random.default_rng(7)
+    first = irregular_formation(60, 2, direct, min_separation=4.0)
+    np.testing.assert_array_equal(first, irregular_formation(60, 2, retried, min_separation=4.0))
+    assert direct.random() == retried.random()
+    with pytest.raises(NoRoomError, match=f"in {HULL_ATTEMPTS} random hulls"):
+        irregular_formation(400, 2, np.random.default_rng(0), min_separation=4.0)

@@ -20,7 +20,9 @@ from swarm_cover_env.core.kernels import poisson_accept_kernel
 from swarm_cover_env.core.validation import as_finite_array, check_positive
 
 __all__ = [
+    "HULL_ATTEMPTS",
     "POLYTOPES",
+    "NoRoomError",
     "irregular_formation",
     "poisson_disk_sample",
     "polygon_formation",
@@ -35,6 +37,7 @@ MAX_POISSON_CELLS = 1e5
 # Uniform draws per requested interior agent before a fill gives up: a formation's interior
 # takes a quarter or more of its bounding box, so a fill this far from done is an empty region.
 MAX_REJECTION_DRAWS = 1000
+HULL_ATTEMPTS = 8  # random hulls drawn for one irregular formation before giving up
 
 
 # The attributes of SciPy's PoissonDisk (1.10 to 1.17) that its sampling loop reads; where one
@@ -125,6 +128,10 @@ def poisson_disk_sample(engine: qmc.PoissonDisk, n: int) -> np.ndarray:
     return np.array(drawn)
 
 
+class NoRoomError(ValueError):
+    """A region holds fewer Poisson-disk spaced points than asked for."""
+
+
 def _fill_interior(
     inside: Callable[[np.ndarray], np.ndarray],
     low: np.ndarray,
@@ -188,7 +195,7 @@ def _fill_interior(
         candidates = low + side * engine.fill_space()
         candidates = candidates[inside(candidates)]
     if len(candidates) < count:
-        raise ValueError(
+        raise NoRoomError(
             f"min_separation={min_separation} m leaves room for {len(candidates)} interior agents,"
             f" {count} requested; lower min_separation or enlarge the formation"
         )
@@ -383,7 +390,9 @@ def irregular_formation(
     Raises
     ------
     ValueError
-        On a bad dimension or counts, or if the hull holds fewer than N agents.
+        On a bad dimension or counts, or if the hull holds fewer than N agents
+        (:class:`NoRoomError` when :data:`HULL_ATTEMPTS` random hulls leave no room for the
+        interior at ``min_separation``).
     """
     if dim not in (2, 3):
         raise ValueError(f"dim must be 2 or 3, got {dim}")
@@ -398,6 +407,29 @@ def irregular_formation(
         ctr = np.array([0.0, 0.0]) if dim == 2 else np.array([0.0, 0.0, 60.0])
     else:
         ctr = as_finite_array(center, "center", ndim=1, last_dim=dim)
+    # A random hull can be too thin for the interior at this spacing (about 3 draws in 1000 at
+    # the scenarios' settings): the hull is then drawn again from the same generator, so a
+    # formation that fits at once is the same as without the retry.
+    for attempt in range(HULL_ATTEMPTS):
+        try:
+            return _irregular_draw(n_agents, dim, rng, radius, count, sep, edge_agents, ctr)
+        except NoRoomError as exc:
+            if attempt == HULL_ATTEMPTS - 1:
+                raise NoRoomError(f"{exc} (in {HULL_ATTEMPTS} random hulls)") from None
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _irregular_draw(
+    n_agents: int,
+    dim: int,
+    rng: np.random.Generator,
+    radius: float,
+    count: int,
+    sep: float,
+    edge_agents: int,
+    ctr: np.ndarray,
+) -> np.ndarray:
+    """One draw of :func:`irregular_formation`'s hull and agents (checked arguments)."""
     # Stratified directions with jitter: irregular, yet around the whole centre (a hull from
     # directions bunched on one side would be a sliver with no room for the interior).
     if dim == 2:
