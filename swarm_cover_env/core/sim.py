@@ -111,7 +111,10 @@ class SimConfig:
     ValueError
         On a non-positive step, a step with ``max(lam, lam_yaw) * dt > 1`` (beyond it the RK4
         integration of the closed loop is not reliably stable, see :data:`MAX_LAMBDA_DT`), a
-        period that is not a multiple of ``dt``, or an unknown mode.
+        period that is not a multiple of ``dt``, an unknown mode, or ``safety_in_zone`` without
+        a safety distance.
+    TypeError
+        If ``safety_in_zone`` is not a bool.
     """
 
     dt: float = 0.01
