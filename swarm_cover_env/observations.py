@@ -24,7 +24,7 @@ from __future__ import annotations
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from functools import cached_property
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -394,6 +394,16 @@ class SensingField:
         return count, moment.reshape(positions.shape[0], positions.shape[1], n)
 
 
+class _Search(NamedTuple):
+    """One compiled Lloyd search of a frame, and the reads computed beside it on its thread."""
+
+    best: np.ndarray  # (M,) squared distance of each sample to its nearest agent (m²)
+    second: np.ndarray  # (M,) to the second-nearest; inf unless the credit was planned
+    nearest: np.ndarray  # (M,) flat index of the nearest agent, -1 where none
+    cost: np.ndarray  # (B,) Lloyd cost, StepFrame.coverage_cost
+    inside: np.ndarray  # (B, N) zone membership, StepFrame.inside
+
+
 class StepFrame:
     """Geometry of one step of B swarms, each piece computed on first use.
 
@@ -441,7 +451,7 @@ class StepFrame:
     ) -> None:
         self.positions = positions
         self._credit = bool(credit)
-        self._lloyd_pending: Pending[tuple[np.ndarray, ...]] | None = None
+        self._lloyd_pending: Pending[_Search] | None = None
         self._hint = hint
         self._plan_k, self._plan_distances = int(plan[0]), [float(d) for d in plan[1]]
         self.planar = np.ascontiguousarray(positions[..., :dim])
@@ -461,7 +471,7 @@ class StepFrame:
     def inside(self) -> np.ndarray:
         """``(B, N)`` bool: inside the zone scaled by ``1 + margin`` (paper Section VII)."""
         if self._lloyd_pending is not None or "_lloyd" in self.__dict__:
-            return self._lloyd[4]  # computed beside the search
+            return self._lloyd.inside  # computed beside the search
         return self._inside()
 
     def _inside(self) -> np.ndarray:
@@ -487,21 +497,19 @@ class StepFrame:
             return
         self._lloyd_pending = run_aside(self._lloyd_search)
 
-    def _lloyd_search(self) -> tuple[np.ndarray, ...]:
+    def _lloyd_search(self) -> _Search:
         best, second, nearest = self._coverage.nearest_two(
             self.planar, self.alive, need_second=self._credit
         )
         # the reward's other reads of the frame, on the same thread: the cost from the search's
         # own result, and the zone membership
-        return best, second, nearest, self._coverage.cost_of(best, self.alive), self._inside()
+        return _Search(
+            best, second, nearest, self._coverage.cost_of(best, self.alive), self._inside()
+        )
 
     @cached_property
-    def _lloyd(self) -> tuple[np.ndarray, ...]:
-        """The compiled search's ``(best_d2, second_d2, nearest, cost, inside)``.
-
-        ``second_d2`` is inf unless the credit was planned; ``cost`` is :attr:`coverage_cost`
-        and ``inside`` :attr:`inside`, computed beside the search on the same thread.
-        """
+    def _lloyd(self) -> _Search:
+        """The compiled search and what is computed beside it (:class:`_Search`)."""
         pending, self._lloyd_pending = self._lloyd_pending, None
         return pending.result() if pending is not None else self._lloyd_search()
 
@@ -512,7 +520,7 @@ class StepFrame:
         NaN for a swarm with no live agent.
         """
         if nearest_two_kernel() is not None:
-            return self._lloyd[3]
+            return self._lloyd.cost
         return self._coverage.cost(self.planar, self.alive, lambda: self.index)
 
     @cached_property
@@ -527,7 +535,8 @@ class StepFrame:
         """
         targets = self._targets
         if nearest_two_kernel() is not None:
-            best, second, who = self._lloyd[:3]  # waits for a search started aside
+            search = self._lloyd  # waits for a search started aside
+            best, second, who = search.best, search.second, search.nearest
             if not self._credit:  # that search left the second-nearest out
                 best, second, who = self._coverage.nearest_two(
                     self.planar, self.alive, need_second=True

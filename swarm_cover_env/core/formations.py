@@ -410,13 +410,16 @@ def irregular_formation(
     # A random hull can be too thin for the interior at this spacing (about 3 draws in 1000 at
     # the scenarios' settings): the hull is then drawn again from the same generator, so a
     # formation that fits at once is the same as without the retry.
-    for attempt in range(HULL_ATTEMPTS):
+    args = (n_agents, dim, rng, radius, count, sep, edge_agents, ctr)
+    for _ in range(HULL_ATTEMPTS - 1):
         try:
-            return _irregular_draw(n_agents, dim, rng, radius, count, sep, edge_agents, ctr)
-        except NoRoomError as exc:
-            if attempt == HULL_ATTEMPTS - 1:
-                raise NoRoomError(f"{exc} (in {HULL_ATTEMPTS} random hulls)") from None
-    raise AssertionError("unreachable")  # pragma: no cover
+            return _irregular_draw(*args)
+        except NoRoomError:
+            pass
+    try:
+        return _irregular_draw(*args)
+    except NoRoomError as exc:
+        raise NoRoomError(f"{exc} (in {HULL_ATTEMPTS} random hulls)") from None
 
 
 def _irregular_draw(
