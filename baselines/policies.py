@@ -34,6 +34,10 @@ dnn-lloyd-     dnn-lloyd, and after t_f an agent whose DNN desired position is o
 rejoin         (a mentor stopped or lost) flies toward the nearest point of D at 4 m/s
 dnn-zone-      dnn-lloyd-rejoin in dnn-zone-safe's world (flying leaders, spread, safety
 safe-rejoin    filter): the teacher of the zone-safe learned models
+dnn-cvt-       dnn-lloyd-rejoin with the Lloyd step measured from the DNN's set point and
+rejoin         clipped to ±8 m: the agent settles on its Voronoi centroid, not halfway to it
+dnn-zone-      dnn-cvt-rejoin in dnn-zone-safe-return's world (flying leaders, spread, safety
+safe-cvt       filter, rejoin rule): the teacher of the CVT learned models
 lloyd          Lloyd/CVT coverage: each controlled agent tracks the centroid of its Voronoi
                cell of the target samples (cells from all live agents; leaders hold)
 assignment     optimal-transport style: k-means goals, optimal assignment, minimum-jerk paths
@@ -60,12 +64,14 @@ __all__ = [
     "POLICIES",
     "ArrayPolicy",
     "AssignmentPolicy",
+    "DNNCVTRejoinPolicy",
     "DNNCentroidPolicy",
     "DNNLloydPolicy",
     "DNNLloydRejoinPolicy",
     "DNNPolicy",
     "DNNSafePolicy",
     "DNNZonePolicy",
+    "DNNZoneSafeCVTPolicy",
     "DNNZoneSafePolicy",
     "DNNZoneSafeRejoinPolicy",
     "DNNZoneSafeReturnPolicy",
@@ -303,6 +309,7 @@ def _voronoi_centroids(batch: SwarmBatch) -> tuple[np.ndarray, np.ndarray]:
 
 
 LLOYD_STEP = 2.0  # m: largest per-axis Lloyd correction of the dnn-lloyd teacher
+CVT_STEP = 8.0  # m: largest per-axis distance of dnn-cvt-rejoin's set point from the DNN's
 
 
 class DNNLloydPolicy(_DesiredPolicy):
@@ -312,18 +319,25 @@ class DNNLloydPolicy(_DesiredPolicy):
     transport's desired position and ``c_i`` the centroid of its Voronoi cell of the target
     samples (cells from every live agent). An agent whose cell is empty keeps the DNN's ``r_d``.
     Local: an agent needs its Voronoi neighbours and the samples of its cell.
+
+    Because the step is measured from the agent's position ``r_i``, a tracked set point
+    settles where ``r_i = r_d + (c_i − r_i)``: halfway between the DNN's set point and the
+    centroid (:class:`DNNCVTRejoinPolicy` measures it from ``r_d`` and settles on ``c_i``).
     """
 
     name = "dnn-lloyd"
     description = "DNN desired position + Lloyd step toward the own Voronoi centroid (±2 m)"
+    lloyd_step: float = LLOYD_STEP
+    # The point the Lloyd step is measured from: the agent's position, or the DNN's set point.
+    step_from: str = "position"
 
     def desired(self) -> np.ndarray:
         """The DNN's desired positions, shifted by the clipped Lloyd step for controlled agents."""
         batch = self.batch
-        pos = batch.frame.planar
         ref = batch.reference()[..., : batch.dim]
         centroid, counts = _voronoi_centroids(batch)
-        step = np.clip(centroid - pos, -LLOYD_STEP, LLOYD_STEP)
+        origin = batch.frame.planar if self.step_from == "position" else ref
+        step = np.clip(centroid - origin, -self.lloyd_step, self.lloyd_step)
         shift = np.where((counts > 0)[..., None] & batch.controlled[..., None], step, 0.0)
         return ref + shift
 
@@ -367,6 +381,40 @@ class DNNLloydRejoinPolicy(DNNLloydPolicy):
         if stranded.any():
             desired[stranded] = self._rule.set_points(ref, stranded, late)[stranded]
         return desired
+
+
+class DNNCVTRejoinPolicy(DNNLloydRejoinPolicy):
+    """``dnn-lloyd-rejoin`` whose Lloyd step ends on the Voronoi centroid: a stronger teacher.
+
+    Each controlled agent asks for ``r_d + clip(c_i − r_d, ±CVT_STEP)``: its own Voronoi
+    centroid of the target samples ``c_i`` whenever that lies within :data:`CVT_STEP` (8 m per
+    axis) of the DNN's desired position ``r_d``, else the point that far toward it. A tracked
+    set point therefore settles on ``c_i`` (Lloyd's fixed point, a centroidal Voronoi
+    tessellation of D; Cortés et al. 2004) where ``dnn-lloyd`` settles halfway, while the
+    DNN's transport still decides where each agent goes first. Stranded agents follow the
+    rejoin rule as in :class:`DNNLloydRejoinPolicy`. Local, like ``dnn-lloyd``: an agent
+    needs its DNN set point, its Voronoi neighbours and the samples of its cell.
+    """
+
+    name = "dnn-cvt-rejoin"
+    description = "dnn-lloyd-rejoin, Lloyd step from the DNN set point (±8 m): ends on the centroid"
+    lloyd_step = CVT_STEP
+    step_from = "reference"
+
+
+class DNNZoneSafeCVTPolicy(DNNCVTRejoinPolicy):
+    """``dnn-cvt-rejoin`` in ``dnn-zone-safe-return``'s world: the teacher of the CVT models.
+
+    The leaders fly into the zone, the final positions are spread to 1 m, every desired
+    position passes the flight-time safety filter and the reference applies the rejoin rule
+    (:class:`DNNZoneSafeReturnPolicy`'s ``env_overrides``); on top, each controlled agent asks
+    for :class:`DNNCVTRejoinPolicy`'s set point. A learned policy trained in that world with
+    ``--teacher dnn-cvt-rejoin`` distils exactly this controller.
+    """
+
+    name = "dnn-zone-safe-cvt"
+    description = "dnn-cvt-rejoin with flying leaders, spread to 1 m, safety filter, rejoin rule"
+    env_overrides = DNNZoneSafeReturnPolicy.env_overrides
 
 
 class LloydPolicy(_DesiredPolicy):
@@ -502,6 +550,8 @@ POLICIES: dict[str, Callable[[], Any]] = {
     "dnn-lloyd": DNNLloydPolicy,
     "dnn-lloyd-rejoin": DNNLloydRejoinPolicy,
     "dnn-zone-safe-rejoin": DNNZoneSafeRejoinPolicy,
+    "dnn-cvt-rejoin": DNNCVTRejoinPolicy,
+    "dnn-zone-safe-cvt": DNNZoneSafeCVTPolicy,
     "lloyd": LloydPolicy,
     "assignment": AssignmentPolicy,
     "hover": HoverPolicy,

@@ -114,6 +114,43 @@ def test_rejoin_teacher_is_dnn_lloyd_without_faults():
     )
 
 
+def test_cvt_teacher_asks_for_its_voronoi_centroid_within_its_step():
+    # Every step of a small episode: controlled agents with a non-empty cell ask for
+    # r_d + clip(c_i − r_d, ±CVT_STEP), the others for r_d; at t_f the set points of the agents
+    # within CVT_STEP of their centroid are the centroids themselves.
+    from baselines.policies import CVT_STEP, DNNCVTRejoinPolicy, _voronoi_centroids
+
+    env = SwarmCoverEnv(scenario="small")
+    obs, infos = env.reset(seed=4, options={"formation_seed": 4})
+    cvt = DNNCVTRejoinPolicy()
+    cvt.reset(env, 4)
+    on_centroid = 0
+    while env.agents:
+        want = cvt.desired()[0]
+        ref = env.reference_positions()
+        centroid, counts = (a[0] for a in _voronoi_centroids(cvt.batch))
+        moved = env.controlled & (counts > 0)
+        expected = np.where(moved[:, None], ref + np.clip(centroid - ref, -CVT_STEP, CVT_STEP), ref)
+        np.testing.assert_allclose(want, expected, rtol=0, atol=1e-12)
+        near = moved & np.all(np.abs(centroid - ref) <= CVT_STEP, axis=1)
+        np.testing.assert_allclose(want[near], centroid[near], rtol=0, atol=1e-12)
+        on_centroid += int(near.sum())
+        obs, _, _, _, infos = env.step(cvt.act(obs, infos))
+    assert on_centroid > 0
+
+
+def test_cvt_teacher_covers_better_than_the_halfway_teacher():
+    # dnn-lloyd's step from the agent's position settles halfway to the centroid; the CVT
+    # teacher's from the DNN set point settles on it: lower final cost, every agent kept.
+    rows = {
+        n: [run_episode(SwarmCoverEnv(scenario="small"), make_policy(n), s) for s in (5, 6)]
+        for n in ("dnn-lloyd-rejoin", "dnn-cvt-rejoin")
+    }
+    for halfway, cvt in zip(rows["dnn-lloyd-rejoin"], rows["dnn-cvt-rejoin"], strict=True):
+        assert cvt["rate"] == halfway["rate"] == 1.0
+        assert cvt["coverage"] < 0.95 * halfway["coverage"]
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_assignment_matches_brute_force(seed):
     rng = np.random.default_rng(seed)
