@@ -37,7 +37,7 @@ safe-rejoin    filter): the teacher of the zone-safe learned models
 dnn-cvt-       dnn-lloyd-rejoin with the Lloyd step measured from the DNN's set point and
 rejoin         clipped to ±8 m: the agent settles on its Voronoi centroid, not halfway to it
 dnn-zone-      dnn-cvt-rejoin in dnn-zone-safe-return's world (flying leaders, spread, safety
-safe-cvt       filter, rejoin rule): the teacher of the CVT learned models
+safe-cvt       filter, rejoin rule), where the zone-return learned models fly
 lloyd          Lloyd/CVT coverage: each controlled agent tracks the centroid of its Voronoi
                cell of the target samples (cells from all live agents; leaders hold)
 assignment     optimal-transport style: k-means goals, optimal assignment, minimum-jerk paths
@@ -49,7 +49,7 @@ random         uniform random actions (seeded)
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from scipy.cluster.vq import kmeans2
@@ -329,7 +329,7 @@ class DNNLloydPolicy(_DesiredPolicy):
     description = "DNN desired position + Lloyd step toward the own Voronoi centroid (±2 m)"
     lloyd_step: float = LLOYD_STEP
     # The point the Lloyd step is measured from: the agent's position, or the DNN's set point.
-    step_from: str = "position"
+    step_from: Literal["position", "reference"] = "position"
 
     def desired(self) -> np.ndarray:
         """The DNN's desired positions, shifted by the clipped Lloyd step for controlled agents."""
@@ -399,11 +399,11 @@ class DNNCVTRejoinPolicy(DNNLloydRejoinPolicy):
     name = "dnn-cvt-rejoin"
     description = "dnn-lloyd-rejoin, Lloyd step from the DNN set point (±8 m): ends on the centroid"
     lloyd_step = CVT_STEP
-    step_from = "reference"
+    step_from: Literal["position", "reference"] = "reference"
 
 
 class DNNZoneSafeCVTPolicy(DNNCVTRejoinPolicy):
-    """``dnn-cvt-rejoin`` in ``dnn-zone-safe-return``'s world: the teacher of the CVT models.
+    """``dnn-cvt-rejoin`` in ``dnn-zone-safe-return``'s world: the centroid script there.
 
     The leaders fly into the zone, the final positions are spread to 1 m, every desired
     position passes the flight-time safety filter and the reference applies the rejoin rule

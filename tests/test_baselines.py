@@ -116,7 +116,7 @@ def test_rejoin_teacher_is_dnn_lloyd_without_faults():
 
 def test_cvt_teacher_asks_for_its_voronoi_centroid_within_its_step():
     # Every step of a small episode: controlled agents with a non-empty cell ask for
-    # r_d + clip(c_i − r_d, ±CVT_STEP), the others for r_d; at t_f the set points of the agents
+    # r_d + clip(c_i − r_d, ±CVT_STEP), the others for r_d; the set points of the agents
     # within CVT_STEP of their centroid are the centroids themselves.
     from baselines.policies import CVT_STEP, DNNCVTRejoinPolicy, _voronoi_centroids
 
