@@ -65,6 +65,7 @@ __all__ = [
     "ArrayPolicy",
     "AssignmentPolicy",
     "DNNCVTRejoinPolicy",
+    "DNNCVTTargetsPolicy",
     "DNNCentroidPolicy",
     "DNNLloydPolicy",
     "DNNLloydRejoinPolicy",
@@ -249,6 +250,30 @@ class DNNZoneSafeReturnPolicy(DNNPolicy):
     }
 
 
+CVT_SWEEPS = 40  # constrained Lloyd sweeps of dnn-cvt-targets' final positions (settled by ~20)
+
+
+class DNNCVTTargetsPolicy(DNNPolicy):
+    """``dnn-zone-safe-return`` whose final positions are refined toward a CVT of D.
+
+    The world adds ``cvt_sweeps`` (:data:`CVT_SWEEPS`) to ``dnn-zone-safe-return``'s: before
+    the spread, the abstraction's final positions ``p_i`` take constrained Lloyd sweeps, each
+    follower kept in its mentors' ε-shrunk final simplex
+    (:func:`~swarm_cover_env.core.transport.build_network`), so the transport ends near a
+    centroidal Voronoi tessellation of D with the paper's graph, weights and set points
+    (Theorem 1). The refinement is part of the network build, which the paper also computes
+    before flight; in flight the agents only track the DNN reference, as ``dnn`` does. It is
+    the world the ``-cvt`` learned models correct.
+    """
+
+    name = "dnn-cvt-targets"
+    description = "dnn-zone-safe-return, final positions refined toward a CVT of D (40 sweeps)"
+    env_overrides: dict[str, Any] = {  # noqa: RUF012 - read-only class data
+        **DNNZoneSafeReturnPolicy.env_overrides,
+        "cvt_sweeps": CVT_SWEEPS,
+    }
+
+
 class DNNCentroidPolicy(_DesiredPolicy):
     """The DNN transport with ``empty="centroid"``: its own networks, the engine's known V_u."""
 
@@ -275,6 +300,7 @@ class DNNCentroidPolicy(_DesiredPolicy):
                 tf=cfg.tf,
                 leaders=cfg.leaders,  # type: ignore[arg-type]
                 separation=cfg.separation,
+                cvt_sweeps=cfg.cvt_sweeps,
             )
             self._known[b] = unc
         return self.nets[b]  # type: ignore[return-value]
@@ -546,6 +572,7 @@ POLICIES: dict[str, Callable[[], Any]] = {
     "dnn-safe": DNNSafePolicy,
     "dnn-zone-safe": DNNZoneSafePolicy,
     "dnn-zone-safe-return": DNNZoneSafeReturnPolicy,
+    "dnn-cvt-targets": DNNCVTTargetsPolicy,
     "dnn-centroid": DNNCentroidPolicy,
     "dnn-lloyd": DNNLloydPolicy,
     "dnn-lloyd-rejoin": DNNLloydRejoinPolicy,

@@ -197,6 +197,7 @@ def _cmd_network(args: argparse.Namespace) -> int:
         tf=args.tf,
         leaders=args.leaders,
         separation=_spread_of(args),
+        cvt_sweeps=args.cvt_sweeps,
     )
     elapsed = time.perf_counter() - started
     summary = {
@@ -223,6 +224,7 @@ def _cmd_network(args: argparse.Namespace) -> int:
         ("guarded p_i", summary["n_guarded"]),
         ("mode / empty rule", f"{summary['mode']} / {summary['empty']}"),
         ("leaders / spread d_min", f"{summary['leaders']} / {summary['separation']:g} m"),
+        ("CVT sweeps (most)", summary["cvt_sweeps"]),
         ("build time", f"{elapsed * 1e3:.1f} ms"),
     ]
     for name, value in rows:
@@ -300,6 +302,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         tf=args.tf,
         leaders=args.leaders,
         separation=_spread_of(args),
+        cvt_sweeps=args.cvt_sweeps,
         rejoin_speed=args.rejoin,
         detect=args.detect,
         uncooperative_awareness=args.uncooperative,
@@ -668,6 +671,14 @@ def _add_dnn_options(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         metavar="D",
         help="keep agents D m apart: spread final positions and filter the flight (0: off)",
+    )
+    parser.add_argument(
+        "--cvt-sweeps",
+        type=_nonneg_int,
+        default=0,
+        metavar="K",
+        help="refine the final positions toward a centroidal Voronoi tessellation of D with at"
+        " most K constrained Lloyd sweeps, the graph kept (0: the paper's abstraction)",
     )
     parser.add_argument(
         "--spread",

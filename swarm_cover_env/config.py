@@ -193,6 +193,11 @@ class EnvConfig:
     separation
         ``d_min`` (m) of the spread target abstraction (final positions at least this far
         apart where the zone has room); 0 is the paper's abstraction.
+    cvt_sweeps
+        When > 0, at most this many constrained Lloyd sweeps move the abstraction's final
+        positions toward a centroidal Voronoi tessellation of D, each follower kept in its
+        mentors' final simplex (docs/design.md, "Final positions on a centroidal
+        tessellation"); 0 is the paper's abstraction.
     safety_distance
         When > 0 (m), the flight-time pairwise separation filter on every desired position
         (any policy's, and the world-driven leaders'); 0 is off.
@@ -240,6 +245,7 @@ class EnvConfig:
     max_tilt: float = DEFAULT_MAX_TILT
     leaders: str = "static"
     separation: float = 0.0
+    cvt_sweeps: int = 0
     safety_distance: float = 0.0
     safety_in_zone: bool = False
     rejoin_speed: float = 0.0
@@ -294,6 +300,7 @@ class EnvConfig:
                 max_tilt=self.max_tilt,
                 leaders=self.leaders,
                 separation=self.separation,
+                cvt_sweeps=self.cvt_sweeps,
                 rejoin_speed=self.rejoin_speed,
                 detect=self.detect,
                 uncooperative_awareness=self.uncooperative_awareness,

@@ -151,6 +151,29 @@ def test_cvt_teacher_covers_better_than_the_halfway_teacher():
         assert cvt["coverage"] < 0.95 * halfway["coverage"]
 
 
+def test_cvt_targets_end_the_transport_on_the_refined_final_positions():
+    # dnn-cvt-targets is dnn-zone-safe-return with the abstraction refined toward a CVT of D:
+    # the same flights, lower final cost, every agent kept, no pair under a metre.
+    policy = make_policy("dnn-cvt-targets")
+    assert policy.env_overrides == {
+        **make_policy("dnn-zone-safe-return").env_overrides,
+        "cvt_sweeps": 40,
+    }
+    rows = evaluate("small", ["dnn-zone-safe-return", "dnn-cvt-targets"], [5, 6])
+    plain = [r for r in rows if r["policy"] == "dnn-zone-safe-return"]
+    refined = [r for r in rows if r["policy"] == "dnn-cvt-targets"]
+    for before, after in zip(plain, refined, strict=True):
+        assert after["rate"] == before["rate"] == 1.0
+        assert after["collisions"] == 0
+        assert after["coverage"] < 0.7 * before["coverage"]
+    # Its world's network ends on the refined final positions (Theorem 1's s(t_f) = p).
+    env = SwarmCoverEnv(scenario="small", **policy.env_overrides)
+    env.reset(seed=5, options={"formation_seed": 5})
+    net = env.batch.running().networks[0]
+    assert net.cvt_sweeps == 40
+    np.testing.assert_allclose(net.setpoints(net.tf), net.final_positions, atol=1e-9)
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_assignment_matches_brute_force(seed):
     rng = np.random.default_rng(seed)

@@ -354,6 +354,10 @@ def test_bad_config():
         EnvConfig(reward=swarm_cover_env.config.RewardConfig(local_mix=2.0))
     with pytest.raises(ValueError, match="mode must be one of"):
         SwarmCoverEnv().reset(options={"faults": ["explode:1"]})
+    with pytest.raises(ValueError, match="EnvConfig: cvt_sweeps must be >= 0, got -2"):
+        EnvConfig(cvt_sweeps=-2)
+    with pytest.raises(ValueError, match=r"EnvConfig: cvt_sweeps must be an int, got 2\.5"):
+        EnvConfig(cvt_sweeps=2.5)
 
 
 # Gymnasium facade ---------------------------------------------------------------------------

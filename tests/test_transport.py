@@ -11,8 +11,10 @@ from hypothesis import strategies as st
 from scipy.spatial import ConvexHull, cKDTree
 
 from swarm_cover_env import build_network, make_scenario
+from swarm_cover_env.core.metrics import coverage_cost
 from swarm_cover_env.core.network import _barycentric, barycentric_inverse
 from swarm_cover_env.core.transport import (
+    CVT_TOLERANCE,
     DEGENERACY_EPS,
     closest_points_on_simplex,
     place_leaders,
@@ -400,6 +402,21 @@ def test_place_leaders_and_options_reject_bad_input():
             build_network(scen.positions, scen.targets, separation=bad)
 
 
+def _assert_same_graph_and_guarantees(net, base, positions: np.ndarray) -> None:
+    """``net`` (final positions reworked) keeps ``base``'s graph and the paper's guarantees."""
+    coop, p = net.cooperative, net.final_positions
+    # Positivity and the hull: ϖ >= ε, Σ ϖ = 1, p_i = Σ_j ϖ_ij p_j (paper eqs. (13), (17)).
+    assert net.final_weights[coop].min(initial=1.0) >= DEGENERACY_EPS - 1e-12
+    np.testing.assert_allclose(net.final_weights[coop].sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("kj,kjd->kd", net.final_weights[coop], p[net.mentors[coop]]), p[coop], atol=1e-9
+    )
+    # Same graph and initial weights; uncooperative agents hold a_i.
+    np.testing.assert_array_equal(net.mentors, base.mentors)
+    np.testing.assert_array_equal(net.initial_weights, base.initial_weights)
+    np.testing.assert_array_equal(p[net.uncooperative], positions[list(net.uncooperative)])
+
+
 @given(problems, st.sampled_from(["static", "zone"]))
 def test_spread_keeps_the_guarantees_and_never_adds_close_pairs(problem, leaders):
     positions, targets, unc, mode, empty = problem
@@ -408,16 +425,8 @@ def test_spread_keeps_the_guarantees_and_never_adds_close_pairs(problem, leaders
     net = build_network(
         positions, targets, unc, mode=mode, empty=empty, leaders=leaders, separation=d_min
     )
-    coop, p = net.cooperative, net.final_positions
-    m = net.mentors[coop]
-    assert net.final_weights[coop].min(initial=1.0) >= DEGENERACY_EPS - 1e-12
-    np.testing.assert_allclose(net.final_weights[coop].sum(axis=1), 1.0, atol=1e-12)
-    np.testing.assert_allclose(
-        np.einsum("kj,kjd->kd", net.final_weights[coop], p[m]), p[coop], atol=1e-9
-    )
-    # Same graph, same initial weights; sources untouched when static.
-    np.testing.assert_array_equal(net.initial_weights, base.initial_weights)
-    np.testing.assert_array_equal(p[net.uncooperative], positions[list(net.uncooperative)])
+    p = net.final_positions
+    _assert_same_graph_and_guarantees(net, base, positions)
 
     def deficit(points: np.ndarray) -> float:
         dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
@@ -425,6 +434,78 @@ def test_spread_keeps_the_guarantees_and_never_adds_close_pairs(problem, leaders
         return float(gaps.sum())
 
     assert deficit(p) <= deficit(base.final_positions) + 1e-9
+
+
+@given(problems, st.sampled_from(["static", "zone"]), st.integers(1, 30))
+def test_cvt_sweeps_keep_the_guarantees_and_the_graph(problem, leaders, sweeps):
+    positions, targets, unc, mode, empty = problem
+    base = build_network(positions, targets, unc, mode=mode, empty=empty, leaders=leaders)
+    net = build_network(
+        positions, targets, unc, mode=mode, empty=empty, leaders=leaders, cvt_sweeps=sweeps
+    )
+    p = net.final_positions
+    _assert_same_graph_and_guarantees(net, base, positions)
+    if leaders == "static":
+        np.testing.assert_array_equal(p[net.leaders], positions[net.leaders])
+    else:
+        assert np.all(_in_hull(p[net.leaders], targets, tol=1e-9 * np.ptp(targets)))
+    # Theorem 1 still ends the set points on the refined p.
+    np.testing.assert_allclose(net.setpoints(net.tf), p, atol=1e-9 * max(1.0, np.abs(p).max()))
+    assert net.summary()["cvt_sweeps"] == sweeps
+
+
+def _cell_centroids(points: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids and sizes of the Voronoi cells of ``points`` over ``samples`` (brute force)."""
+    owner = np.argmin(((samples[:, None, :] - points[None, :, :]) ** 2).sum(axis=2), axis=1)
+    counts = np.bincount(owner, minlength=len(points))
+    sums = np.stack([np.bincount(owner, column, len(points)) for column in samples.T], axis=1)
+    return sums / np.maximum(counts, 1)[:, None], counts
+
+
+@pytest.mark.parametrize("name", ["paper-s1", "irregular", "paper-3d"])
+def test_cvt_sweeps_end_on_lloyds_fixed_point(name):
+    scen = make_scenario(name, 3)
+    for leaders in ("static", "zone"):
+        net = build_network(
+            scen.positions, scen.targets, scen.uncooperative, leaders=leaders, cvt_sweeps=2000
+        )
+        p, coop = net.final_positions, net.cooperative
+        centroid, counts = _cell_centroids(p, scen.targets)
+        # A follower whose ϖ is strictly inside the ε-shrunk simplex is not held by its
+        # mentors: at the fixed point it sits on the centroid of its own cell.
+        free = coop[
+            (net.final_weights[coop].min(axis=1) > DEGENERACY_EPS + 1e-6) & (counts[coop] > 0)
+        ]
+        assert len(free) >= 3, (name, leaders, len(free))
+        assert np.abs(centroid[free] - p[free]).max() < CVT_TOLERANCE
+
+
+@pytest.mark.parametrize("name", ["paper-s1", "paper-s2", "irregular", "paper-3d"])
+def test_cvt_sweeps_lower_the_lloyd_cost_of_the_final_positions(name):
+    for seed in (3, 4):
+        scen = make_scenario(name, seed)
+        for leaders in ("static", "zone"):
+            args = (scen.positions, scen.targets, scen.uncooperative)
+            base = build_network(*args, leaders=leaders, separation=1.0)
+            net = build_network(*args, leaders=leaders, separation=1.0, cvt_sweeps=40)
+            before = coverage_cost(base.final_positions, scen.targets)
+            after = coverage_cost(net.final_positions, scen.targets)
+            assert after <= before * (1 + 1e-9), (name, seed, leaders)
+            if leaders == "zone" and name.startswith("paper-s"):
+                assert after <= 0.7 * before, (name, seed, after / before)
+
+
+def test_cvt_sweeps_zero_is_the_paper_and_bad_counts_raise():
+    scen = make_scenario("paper-s2", 1)
+    default = build_network(scen.positions, scen.targets, scen.uncooperative)
+    explicit = build_network(scen.positions, scen.targets, scen.uncooperative, cvt_sweeps=0)
+    np.testing.assert_array_equal(default.final_positions, explicit.final_positions)
+    np.testing.assert_array_equal(default.final_weights, explicit.final_weights)
+    with pytest.raises(ValueError, match="cvt_sweeps must be >= 0, got -1"):
+        build_network(scen.positions, scen.targets, cvt_sweeps=-1)
+    for bad in (1.5, True, "3"):
+        with pytest.raises(TypeError, match="cvt_sweeps must be an int"):
+            build_network(scen.positions, scen.targets, cvt_sweeps=bad)
 
 
 @pytest.mark.parametrize("name", ["paper-s1", "paper-s2", "paper-3d"])

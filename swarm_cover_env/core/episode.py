@@ -94,6 +94,10 @@ class EpisodeConfig:
     separation
         ``d_min`` (m) of the spread target abstraction; 0 is the paper's. The flight-time
         safety filter is ``sim.safety_distance``.
+    cvt_sweeps
+        Most constrained Lloyd sweeps toward a centroidal Voronoi tessellation of D applied
+        to the abstraction's final positions (see
+        :func:`~swarm_cover_env.core.transport.build_network`); 0 is the paper's.
     rejoin_speed
         When > 0 (m/s), the rejoin rule (:mod:`~swarm_cover_env.core.rejoin`) is part of the
         reference: after ``tf``, cooperative agents whose DNN set point lies outside the zone
@@ -115,7 +119,8 @@ class EpisodeConfig:
     Raises
     ------
     ValueError
-        On an unknown mode or rule, ``tf <= 0``, a tilt out of range or a negative separation.
+        On an unknown mode or rule, ``tf <= 0``, a tilt out of range, a negative separation
+        or a negative ``cvt_sweeps``.
     """
 
     sim: SimConfig = field(default_factory=SimConfig)
@@ -125,6 +130,7 @@ class EpisodeConfig:
     max_tilt: float = DEFAULT_MAX_TILT
     leaders: str = "static"
     separation: float = 0.0
+    cvt_sweeps: int = 0
     rejoin_speed: float = 0.0
     detect: bool = False
     replan_blend: float = DEFAULT_REPLAN_BLEND
@@ -145,6 +151,10 @@ class EpisodeConfig:
         if self.leaders not in LEADER_RULES:
             raise ValueError(f"leaders must be one of {LEADER_RULES}, got {self.leaders!r}")
         check_positive(self.separation, "separation", allow_zero=True)
+        if isinstance(self.cvt_sweeps, bool) or not isinstance(self.cvt_sweeps, int | np.integer):
+            raise TypeError(f"cvt_sweeps must be an int, got {self.cvt_sweeps!r}")
+        if self.cvt_sweeps < 0:
+            raise ValueError(f"cvt_sweeps must be >= 0, got {self.cvt_sweeps}")
         check_positive(self.rejoin_speed, "rejoin_speed", allow_zero=True)
         if self.mode not in ("prune", "clamp-first"):
             raise ValueError(f"mode must be 'prune' or 'clamp-first', got {self.mode!r}")
@@ -348,6 +358,7 @@ class Episode:
             cfg.tf,
             cfg.leaders,
             cfg.separation,
+            cfg.cvt_sweeps,
         )
 
         def build() -> TransportNetwork:
@@ -360,6 +371,7 @@ class Episode:
                 tf=cfg.tf,
                 leaders=cfg.leaders,  # type: ignore[arg-type]
                 separation=cfg.separation,
+                cvt_sweeps=cfg.cvt_sweeps,
             )
             for holder in (net, net.graph):
                 for value in vars(holder).values():

@@ -130,6 +130,7 @@ def run_missions(
     faults: Any = (),
     leaders: str = "static",
     separation: float = 0.0,
+    cvt_sweeps: int = 0,
     rejoin_speed: float = 0.0,
     detect: bool = False,
     uncooperative_awareness: str = "known",
@@ -160,6 +161,9 @@ def run_missions(
         Leader rule and spread ``d_min`` (m) of the network, see
         :class:`~swarm_cover_env.core.episode.EpisodeConfig`; the flight-time safety filter is
         ``config.safety_distance``.
+    cvt_sweeps
+        Most constrained Lloyd sweeps of the final positions toward a CVT of D (0: the
+        paper's abstraction), see :func:`~swarm_cover_env.core.transport.build_network`.
     rejoin_speed
         When > 0 (m/s), the rejoin rule of :mod:`~swarm_cover_env.core.rejoin`: after ``tf``,
         set points the DNN leaves outside the zone return to D at this speed (0: the paper).
@@ -204,6 +208,7 @@ def run_missions(
             empty=empty,
             leaders=leaders,
             separation=separation,
+            cvt_sweeps=cvt_sweeps,
             rejoin_speed=rejoin_speed,
             detect=detect,
             uncooperative_awareness=uncooperative_awareness,

@@ -62,6 +62,7 @@ LEADER_RULES = ("static", "zone")
 MAX_STRETCH = 3.0
 SPREAD_PATIENCE = 20  # sweeps without a smaller total deficit before the spread stops (no room)
 SPREAD_ITERATIONS = 100  # sweeps of the separation spread per layer (it stops once no pair is left)
+CVT_TOLERANCE = 1e-3  # m: the Lloyd refinement stops once no final position moves farther
 DEGENERACY_EPS = 0.02  # ε: smallest final barycentric weight (docs/design.md, "Degeneracy guard")
 # A final mentor simplex whose shape ratio (|det| over the longest edge to the n-th power) is
 # below this is a sliver: barycentric coordinates in it carry errors of about 1e-16 / ratio,
@@ -413,7 +414,6 @@ def _spread(
     final, weights
         The spread positions ``(N, n)`` and weights ``(N, n+1)``.
     """
-    n = final.shape[1]
     pos = final.copy()
     varpi = weights.copy()
     normals, offsets = zone
@@ -449,23 +449,106 @@ def _spread(
         wanted = pos + scale[:, None] * push
         if leaders is not None:
             pos[leaders] = wanted[leaders]
-        for members in layers:
-            verts = pos[mentors[members]]
-            inverse, _ = barycentric_inverse(verts)
-            lam = np.where(
-                movable[members, None], _barycentric(inverse, wanted[members]), varpi[members]
+        _place_followers(pos, varpi, wanted, mentors, layers, movable, epsilon)
+    return pos, varpi
+
+
+def _place_followers(
+    pos: np.ndarray,
+    varpi: np.ndarray,
+    wanted: np.ndarray,
+    mentors: np.ndarray,
+    layers: list[np.ndarray],
+    movable: np.ndarray,
+    epsilon: float,
+) -> None:
+    """Put each follower, in layer order, where its mentors' ε-shrunk simplex is nearest ``wanted``.
+
+    In place on ``pos`` ``(N, n)`` and ``varpi`` ``(N, n+1)``. A movable follower takes the
+    point of ``{Σ λ_k v_k : λ_k >= ε}`` (``v_k`` its mentors' current final positions) nearest
+    its ``wanted`` row; the others keep their ϖ and follow their mentors. Afterwards every
+    follower has ``ϖ_i >= ε`` and ``p_i = Σ_j ϖ_ij p_j`` exactly, so the paper's positivity
+    and hull guarantees hold.
+    """
+    n = pos.shape[1]
+    for members in layers:
+        verts = pos[mentors[members]]
+        inverse, _ = barycentric_inverse(verts)
+        lam = np.where(
+            movable[members, None], _barycentric(inverse, wanted[members]), varpi[members]
+        )
+        out = lam.min(axis=1) < epsilon
+        if np.any(out):
+            shrunk = (1 - (n + 1) * epsilon) * verts[out] + epsilon * verts[out].sum(
+                axis=1, keepdims=True
             )
-            out = lam.min(axis=1) < epsilon
-            if np.any(out):
-                shrunk = (1 - (n + 1) * epsilon) * verts[out] + epsilon * verts[out].sum(
-                    axis=1, keepdims=True
-                )
-                nearest = closest_points_on_simplex(wanted[members[out]], shrunk)
-                lam[out] = _barycentric(inverse[out], nearest)
-            lam = np.maximum(lam, epsilon)
-            lam /= lam.sum(axis=1, keepdims=True)
-            varpi[members] = lam
-            pos[members] = np.einsum("kj,kjd->kd", lam, verts)
+            nearest = closest_points_on_simplex(wanted[members[out]], shrunk)
+            lam[out] = _barycentric(inverse[out], nearest)
+        lam = np.maximum(lam, epsilon)
+        lam /= lam.sum(axis=1, keepdims=True)
+        varpi[members] = lam
+        pos[members] = np.einsum("kj,kjd->kd", lam, verts)
+
+
+def _lloyd_refine(
+    final: np.ndarray,
+    weights: np.ndarray,
+    mentors: np.ndarray,
+    layers: list[np.ndarray],
+    movable: np.ndarray,
+    targets: np.ndarray,
+    epsilon: float,
+    zone: tuple[np.ndarray, np.ndarray],
+    leaders: np.ndarray | None,
+    sweeps: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Move the final positions toward a centroidal Voronoi tessellation of D, graph kept.
+
+    Constrained Lloyd iteration (Lloyd 1982; Cortés et al. 2004) on the abstraction's
+    output. Each sweep assigns every sample of D to its nearest final position (every agent
+    owns a cell: sources, uncooperative agents and static leaders too) and asks every movable
+    agent for the centroid of its cell (an agent with an empty cell stays). Flying leaders
+    step toward it as far as conv(D) allows; then, in layer order, every movable follower
+    takes the point of its mentors' ε-shrunk final simplex nearest its centroid
+    (:func:`_place_followers`), so ϖ_i >= ε and ``p_i = Σ_j ϖ_ij p_j`` hold after every sweep:
+    the hull, positivity and Theorem 1's set points are the paper's, only ``p`` differs.
+    Lloyd's cost ``Σ_s min_i ‖s − p_i‖²`` does not increase over an unconstrained sweep; the
+    projections make it a heuristic here, which is why the sweep count is bounded. It stops
+    after ``sweeps`` sweeps or when no position moves by more than 1 mm.
+
+    Parameters
+    ----------
+    final, weights, mentors, layers, movable, epsilon, zone, leaders
+        As for :func:`_spread`.
+    targets
+        ``(M, n)`` samples D.
+    sweeps
+        Maximum number of sweeps, >= 1.
+
+    Returns
+    -------
+    final, weights
+        The refined positions ``(N, n)`` and weights ``(N, n+1)``.
+    """
+    n = final.shape[1]
+    pos = final.copy()
+    varpi = weights.copy()
+    normals, offsets = zone
+    for _ in range(sweeps):
+        _, owner = cKDTree(pos).query(targets)
+        counts = np.bincount(owner, minlength=len(pos))
+        sums = np.stack(
+            [np.bincount(owner, weights=targets[:, d], minlength=len(pos)) for d in range(n)],
+            axis=1,
+        )
+        centroid = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], pos)
+        before = pos.copy()
+        if leaders is not None:
+            step = centroid[leaders] - pos[leaders]
+            pos[leaders] += _step_within(pos[leaders], step, normals, offsets)[:, None] * step
+        _place_followers(pos, varpi, centroid, mentors, layers, movable, epsilon)
+        if np.abs(pos - before).max() < CVT_TOLERANCE:
+            break
     return pos, varpi
 
 
@@ -500,6 +583,9 @@ class TransportNetwork:
         affine image of their polytope placed by :func:`place_leaders`).
     separation
         The ``d_min`` (m) the final positions were spread to (0: the paper's abstraction).
+    cvt_sweeps
+        Most constrained Lloyd sweeps applied to the final positions (0: the paper's
+        abstraction).
     t0, tf
         Start and end of the weight schedule (s).
     build_seconds
@@ -520,6 +606,7 @@ class TransportNetwork:
     tf: float
     leader_rule: str = "static"
     separation: float = 0.0
+    cvt_sweeps: int = 0
     build_seconds: float = 0.0
     _layers: list[np.ndarray] = field(default_factory=list, repr=False)
     _safe_mentors: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
@@ -689,6 +776,7 @@ class TransportNetwork:
             "empty": self.empty,
             "leaders": self.leader_rule,
             "separation": self.separation,
+            "cvt_sweeps": self.cvt_sweeps,
             "t0": self.t0,
             "tf": self.tf,
             "build_seconds": self.build_seconds,
@@ -760,6 +848,7 @@ def build_network(
     leaders: LeaderRule = "static",
     leader_inset: float = 0.0,
     separation: float = 0.0,
+    cvt_sweeps: int = 0,
 ) -> TransportNetwork:
     """Build the DNN transport of a formation toward a target set (paper Sections III-V).
 
@@ -794,8 +883,14 @@ def build_network(
     separation
         ``d_min`` (m): when > 0, each layer's final positions are spread to at least ``d_min``
         from every agent placed before them and from each other where their mentors' simplices
-        leave room, keeping ϖ >= ε (see :func:`_spread_layer`); 0 (default) is the paper's
+        leave room, keeping ϖ >= ε (see :func:`_spread`); 0 (default) is the paper's
         abstraction.
+    cvt_sweeps
+        When > 0, at most this many constrained Lloyd sweeps move the abstraction's final
+        positions toward a centroidal Voronoi tessellation of D before the spread, each
+        follower kept in its mentors' ε-shrunk final simplex (see :func:`_lloyd_refine`;
+        docs/design.md, "Final positions on a centroidal tessellation"); 0 (default) is the
+        paper's abstraction.
 
     Returns
     -------
@@ -817,6 +912,10 @@ def build_network(
     if not (np.isfinite(t0) and np.isfinite(tf) and tf > t0):
         raise ValueError(f"need finite t0 < tf, got t0={t0}, tf={tf}")
     check_positive(separation, "separation", allow_zero=True)
+    if isinstance(cvt_sweeps, bool) or not isinstance(cvt_sweeps, (int, np.integer)):
+        raise TypeError(f"cvt_sweeps must be an int, got {type(cvt_sweeps).__name__}")
+    if cvt_sweeps < 0:
+        raise ValueError(f"cvt_sweeps must be >= 0, got {cvt_sweeps}")
     static = leaders == "static"
     if graph is None:
         pts = _check_formation(positions)
@@ -916,7 +1015,7 @@ def build_network(
         varpi[members] = weights
         counts[members] = count
 
-    if separation > 0:
+    if separation > 0 or cvt_sweeps > 0:
         movable = coop_mask.copy()
         if degenerate:
             movable[np.concatenate(degenerate)] = False  # sliver simplices: ϖ would be noise
@@ -926,9 +1025,23 @@ def build_network(
             movable[graph.leaders] = True
             flying = graph.leaders
             offsets = offsets + leader_inset
-        p, varpi = _spread(
-            p, varpi, mentors, layers, movable, separation, epsilon, (normals, offsets), flying
-        )
+        if cvt_sweeps > 0:
+            p, varpi = _lloyd_refine(
+                p,
+                varpi,
+                mentors,
+                layers,
+                movable,
+                tgt,
+                epsilon,
+                (normals, offsets),
+                flying,
+                cvt_sweeps,
+            )
+        if separation > 0:
+            p, varpi = _spread(
+                p, varpi, mentors, layers, movable, separation, epsilon, (normals, offsets), flying
+            )
 
     return TransportNetwork(
         graph=graph,
@@ -949,6 +1062,7 @@ def build_network(
         tf=float(tf),
         leader_rule=leaders,
         separation=float(separation),
+        cvt_sweeps=int(cvt_sweeps),
         build_seconds=time.perf_counter() - started,
         _layers=layers,
         _safe_mentors=np.where(mentors >= 0, mentors, 0),
