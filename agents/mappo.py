@@ -918,7 +918,6 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
         run's (other than ``iterations``).
     """
     torch = _torch()
-    from tqdm.auto import tqdm
 
     envs = _training_envs(args)  # a mix that cannot train fails before the run directory
     run_dir = args.run_dir
@@ -943,6 +942,29 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
                 f"{args.iterations} is fewer (give at least {saved['iteration']})"
             )
     check_args_file(args, run_dir, _RESUMABLE_FIELDS)
+    torch.set_num_threads(args.threads)
+    # With two intra-op threads the centralized critic's backward pass summed in a varying
+    # order (its weights differed in the 8th digit after one update, and runs diverged from
+    # the third iteration); torch's deterministic kernels cost nothing measurable here.
+    was_deterministic = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True)
+    try:
+        return _train(args, progress, envs, run_dir, saved)
+    finally:
+        torch.use_deterministic_algorithms(was_deterministic)
+
+
+def _train(
+    args: MappoArgs,
+    progress: bool,
+    envs: list[Any],
+    run_dir: Path,
+    saved: dict[str, Any] | None,
+) -> dict[str, Any]:
+    """:func:`train_mappo`'s body once the run directory and the resume point are settled."""
+    torch = _torch()
+    from tqdm.auto import tqdm
+
     config = args.env_config()
     env = envs[0]
     obs_dim, act_dim = env.single_observation_space.shape[0], env.single_action_space.shape[0]
@@ -950,8 +972,6 @@ def train_mappo(args: MappoArgs, progress: bool = True) -> dict[str, Any]:
     state_dim = env.batch.state().shape[-1]
     dims = {"obs": obs_dim, "act": act_dim, "state": state_dim}
     critic_dim = obs_dim if args.critic == "ippo" else state_dim + obs_dim
-
-    torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     actor = build_actor(obs_dim, act_dim, args.hidden, args.log_std_init)
     critic = _build_critic(critic_dim, args.hidden)

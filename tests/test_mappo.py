@@ -130,6 +130,23 @@ def test_resume_repeats_the_uninterrupted_run_exactly(tmp_path):
         }
 
 
+def test_two_runs_of_one_command_give_the_same_networks_bit_for_bit(tmp_path):
+    # Full-length episodes and a large minibatch: big enough that torch splits the critic's
+    # backward reductions over its two threads, which made runs differ before the trainer
+    # asked for deterministic kernels (TINY's passes are too small to show it).
+    runs = []
+    for name in ("a", "b"):
+        args = MappoArgs(
+            n_envs=4, iterations=1, threads=2, eval_seeds=(7,), out=str(tmp_path / name)
+        )
+        train_mappo(args, progress=False)
+        runs.append(torch.load(args.run_dir / "checkpoint_00001.pt", weights_only=True))
+    for net in ("actor", "critic"):
+        for name, tensor in runs[0][net].items():
+            assert torch.equal(tensor, runs[1][net][name]), (net, name)
+    assert not torch.are_deterministic_algorithms_enabled()  # the caller's setting restored
+
+
 def test_resume_refuses_changed_arguments_and_missing_checkpoints(tmp_path):
     with pytest.raises(ValueError, match="no readable checkpoint"):
         train_mappo(MappoArgs(resume=True, out=str(tmp_path), **TINY), progress=False)
