@@ -251,6 +251,10 @@ class DNNZoneSafeReturnPolicy(DNNPolicy):
 
 
 CVT_SWEEPS = 40  # constrained Lloyd sweeps of dnn-cvt-targets' final positions (settled by ~20)
+# The safety filter's distance there (m). At 1 m, tracking lag let 5 of 320 fault-free
+# flights of paper-s1/s2 (tuning seeds 7040-7199) bring one pair under 1 m; 1.25 m left none,
+# the rates and H_T/H_0 unchanged (also under 10 % unknown static, drift and crash faults).
+CVT_SAFETY_DISTANCE = 1.25
 
 
 class DNNCVTTargetsPolicy(DNNPolicy):
@@ -262,8 +266,10 @@ class DNNCVTTargetsPolicy(DNNPolicy):
     (:func:`~swarm_cover_env.core.transport.build_network`), so the transport ends near a
     centroidal Voronoi tessellation of D with the paper's graph, weights and set points
     (Theorem 1). The refinement is part of the network build, which the paper also computes
-    before flight; in flight the agents only track the DNN reference, as ``dnn`` does. It is
-    the world the ``-cvt`` learned models correct.
+    before flight; in flight the agents only track the DNN reference, as ``dnn`` does. Its
+    safety filter keeps :data:`CVT_SAFETY_DISTANCE` between desired positions, a margin over
+    the 1 m at which close pairs are counted. It is the world the ``-cvt`` learned models
+    correct.
     """
 
     name = "dnn-cvt-targets"
@@ -271,6 +277,7 @@ class DNNCVTTargetsPolicy(DNNPolicy):
     env_overrides: dict[str, Any] = {  # noqa: RUF012 - read-only class data
         **DNNZoneSafeReturnPolicy.env_overrides,
         "cvt_sweeps": CVT_SWEEPS,
+        "safety_distance": CVT_SAFETY_DISTANCE,
     }
 
 

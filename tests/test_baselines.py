@@ -153,11 +153,13 @@ def test_cvt_teacher_covers_better_than_the_halfway_teacher():
 
 def test_cvt_targets_end_the_transport_on_the_refined_final_positions():
     # dnn-cvt-targets is dnn-zone-safe-return with the abstraction refined toward a CVT of D:
-    # the same flights, lower final cost, every agent kept, no pair under a metre.
+    # the same flights (its safety filter with a margin), lower final cost, every agent kept,
+    # no pair under a metre.
     policy = make_policy("dnn-cvt-targets")
     assert policy.env_overrides == {
         **make_policy("dnn-zone-safe-return").env_overrides,
         "cvt_sweeps": 40,
+        "safety_distance": 1.25,
     }
     rows = evaluate("small", ["dnn-zone-safe-return", "dnn-cvt-targets"], [5, 6])
     plain = [r for r in rows if r["policy"] == "dnn-zone-safe-return"]
