@@ -255,6 +255,10 @@ CVT_SWEEPS = 40  # constrained Lloyd sweeps of dnn-cvt-targets' final positions 
 # flights of paper-s1/s2 (tuning seeds 7040-7199) bring one pair under 1 m; 1.25 m left none,
 # the rates and H_T/H_0 unchanged (also under 10 % unknown static, drift and crash faults).
 CVT_SAFETY_DISTANCE = 1.25
+# And its shortest look-ahead (s). Residual corrections of the cvt models made two agents
+# swap sides within a second in 3 of 80 fault-free tuning flights (7200-7239), closer than
+# 1 m, under the filter's standard 1 s; a 0.5 s look-ahead left none, at the same rate and cost.
+CVT_NEAR_HORIZON = 0.5
 
 
 class DNNCVTTargetsPolicy(DNNPolicy):
@@ -268,8 +272,8 @@ class DNNCVTTargetsPolicy(DNNPolicy):
     (Theorem 1). The refinement is part of the network build, which the paper also computes
     before flight; in flight the agents only track the DNN reference, as ``dnn`` does. Its
     safety filter keeps :data:`CVT_SAFETY_DISTANCE` between desired positions, a margin over
-    the 1 m at which close pairs are counted. It is the world the ``-cvt`` learned models
-    correct.
+    the 1 m at which close pairs are counted, and also looks :data:`CVT_NEAR_HORIZON` ahead.
+    It is the world the ``-cvt`` learned models correct.
     """
 
     name = "dnn-cvt-targets"
@@ -278,6 +282,7 @@ class DNNCVTTargetsPolicy(DNNPolicy):
         **DNNZoneSafeReturnPolicy.env_overrides,
         "cvt_sweeps": CVT_SWEEPS,
         "safety_distance": CVT_SAFETY_DISTANCE,
+        "safety_near_horizon": CVT_NEAR_HORIZON,
     }
 
 

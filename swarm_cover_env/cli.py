@@ -262,12 +262,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise CLIError(
             "--safety-in-zone needs the flight-time filter: --separation D or --safety D"
         )
+    if args.safety_near_horizon and _safety_of(args) == 0:
+        raise CLIError(
+            "--safety-near-horizon needs the flight-time filter: --separation D or --safety D"
+        )
     try:
         config = SimConfig(
             dt=args.dt,
             reference=args.reference,
             safety_distance=_safety_of(args),
             safety_in_zone=args.safety_in_zone,
+            safety_near_horizon=args.safety_near_horizon,
             disturbance_observer=args.disturbance_observer,
         )
     except ValueError as exc:
@@ -370,6 +375,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         "spread_m": _spread_of(args),
         "safety_m": _safety_of(args),
         "safety_in_zone": bool(args.safety_in_zone),
+        "safety_near_horizon_s": args.safety_near_horizon,
         "rejoin_m_s": args.rejoin,
         "wall_seconds": wall,
         "distribution": distribution,
@@ -699,6 +705,14 @@ def _add_dnn_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the safety filter never pushes a set point in the zone out of it (a crowded zone"
         " keeps its agents, closer than the safety distance)",
+    )
+    parser.add_argument(
+        "--safety-near-horizon",
+        type=_nonneg_float,
+        default=0.0,
+        metavar="S",
+        help="one more, shorter look-ahead of the safety filter (s), for agents that swap"
+        " sides within a second (0: the standard 1-3 s look-ahead)",
     )
 
 

@@ -205,6 +205,11 @@ class EnvConfig:
         With the filter on: it does not push a desired position that lies in the target zone
         out of it (``SimConfig.safety_in_zone``), so a zone too small for the team at the
         safety distance keeps its agents, closer than that distance. Off by default.
+    safety_near_horizon
+        With the filter on and > 0 (s): one more, shorter look-ahead of the filter
+        (``SimConfig.safety_near_horizon``), which keeps apart agents whose set points swap
+        sides within a second (a learned residual's corrections can ask for that); 0 is the
+        standard look-ahead (1-3 s at λ = 2).
     rejoin_speed
         When > 0 (m/s), the rejoin rule is part of the world: after ``tf``, a cooperative
         agent whose DNN set point lies outside the zone (a mentor stopped or crashed unknown)
@@ -248,6 +253,7 @@ class EnvConfig:
     cvt_sweeps: int = 0
     safety_distance: float = 0.0
     safety_in_zone: bool = False
+    safety_near_horizon: float = 0.0
     rejoin_speed: float = 0.0
     detect: bool = False
     uncooperative_awareness: str = "known"
@@ -290,6 +296,7 @@ class EnvConfig:
                 lam=self.lam,
                 safety_distance=self.safety_distance,
                 safety_in_zone=self.safety_in_zone,
+                safety_near_horizon=self.safety_near_horizon,
                 disturbance_observer=self.disturbance_observer,
             )
             return EpisodeConfig(
@@ -357,8 +364,9 @@ def env_config_to_dict(config: EnvConfig) -> dict[str, Any]:
     data = dataclasses.asdict(config)
     data["scenario"] = str(config.scenario)
     data["faults"] = [dataclasses.asdict(f) for f in config.faults]
-    if not config.disturbance_observer:
-        del data["disturbance_observer"]  # the default, as below
+    for optional in ("disturbance_observer", "safety_near_horizon"):
+        if not data[optional]:
+            del data[optional]  # the default, as below
     if config.world.ideal:
         # the ideal world is the default: leaving it out keeps every file and experiment
         # key written before the world models existed

@@ -160,6 +160,7 @@ def test_cvt_targets_end_the_transport_on_the_refined_final_positions():
         **make_policy("dnn-zone-safe-return").env_overrides,
         "cvt_sweeps": 40,
         "safety_distance": 1.25,
+        "safety_near_horizon": 0.5,
     }
     rows = evaluate("small", ["dnn-zone-safe-return", "dnn-cvt-targets"], [5, 6])
     plain = [r for r in rows if r["policy"] == "dnn-zone-safe-return"]

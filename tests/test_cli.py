@@ -133,6 +133,18 @@ def test_run_with_the_safety_filter_kept_in_the_zone(tmp_path):
     assert proc.returncode == 2 and "--safety-in-zone needs the flight-time filter" in proc.stderr
 
 
+def test_run_with_the_near_look_ahead(tmp_path):
+    out = tmp_path / "run.json"
+    args = ["run", "small", "--seed", "3", "--dt", "0.05", "--duration", "6", "--json", str(out)]
+    proc = run_cli(*args, "--safety", "1.0", "--safety-near-horizon", "0.5")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(out.read_text())["safety_near_horizon_s"] == 0.5
+    proc = run_cli("run", "small", "--safety-near-horizon", "0.5")
+    assert proc.returncode == 2 and "--safety-near-horizon needs the flight-time" in proc.stderr
+    proc = run_cli("run", "small", "--safety", "1", "--safety-near-horizon", "-1")
+    assert proc.returncode == 2 and "must be finite and >= 0" in proc.stderr
+
+
 def test_run_with_the_rejoin_rule(tmp_path):
     # paper-s2 with its uncooperative agents unknown to the DNN: formations 0-3 lose agents
     # (about 3 %); with the rule every one of them converges

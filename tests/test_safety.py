@@ -86,7 +86,8 @@ def test_coincident_points_are_parted_deterministically():
 @pytest.mark.parametrize("lam", [1.0, 2.0, 3.0])
 def test_prediction_matches_the_closed_loop_chain(lam):
     """r̂ at each horizon equals the chain r⁗ = λ⁴(r_d − r) − 4λ³ṙ − 6λ²r̈ − 4λr⃛ integrated."""
-    filt = PredictiveSeparation(1.0, lam)
+    filt = PredictiveSeparation(1.0, lam, near_horizon=0.25)  # every horizon, the near one too
+    assert len(filt.horizons) == len(PredictiveSeparation(1.0, lam).horizons) + 1
     rng = np.random.default_rng(0)
     r, v, a, j = (rng.normal(size=3) for _ in range(4))
     desired = rng.normal(size=3)
@@ -99,6 +100,55 @@ def test_prediction_matches_the_closed_loop_chain(lam):
         predicted = desired + phi[0] * (r - desired) + phi[1] * v + phi[2] * a + phi[3] * j
         np.testing.assert_allclose(predicted, exact, atol=1e-12)
         assert 0 < filt.gain[k] < 1
+
+
+def _closest_crossing(near_horizon: float, speed: float, offset: float, lam: float = 2.0) -> float:
+    """Two agents 6 m apart close head-on, each asking for a set point on the other's side.
+
+    Their chains are integrated as the filter predicts them (r⁗ = λ⁴(r_d − r) − …, small
+    Euler steps), the filter called every 0.1 s; returns their closest distance (m).
+    """
+    filt = PredictiveSeparation(1.0, lam, near_horizon=near_horizon)
+    r = np.array([[-3.0, 0.0], [3.0, offset]])
+    v = np.array([[speed, 0.0], [-speed, 0.0]])
+    a, j = np.zeros((2, 2)), np.zeros((2, 2))
+    heading = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    dt, period, t, closest, desired = 0.005, 0.1, 0.0, np.inf, r
+    for step in range(int(4.0 / dt)):
+        if step % round(period / dt) == 0:
+            # the asked set points run ahead of the agents, through each other
+            desired = filt(r + heading * 4.0 * speed / lam, (r, v, a, j), np.zeros(2, int), t=t)
+        snap = -(lam**4) * (r - desired) - 4 * lam**3 * v - 6 * lam**2 * a - 4 * lam * j
+        r, v, a, j = r + dt * v, v + dt * a, a + dt * j, j + dt * snap
+        t += dt
+        closest = min(closest, float(np.linalg.norm(r[0] - r[1])))
+    return closest
+
+
+@pytest.mark.parametrize("speed", [2.5, 3.5])
+@pytest.mark.parametrize("offset", [0.0, 0.3])
+def test_the_near_horizon_keeps_agents_that_swap_sides_apart(speed, offset):
+    # Closing at 5-7 m/s, the pair crosses within the standard shortest look-ahead (1 s at
+    # λ = 2): the predictions there are already past each other and the filter lets go.
+    assert _closest_crossing(0.0, speed, offset) < 1.0
+    assert _closest_crossing(0.5, speed, offset) >= 1.0
+
+
+def test_the_near_horizon_is_off_bit_for_bit_and_checks_its_input():
+    rng = np.random.default_rng(3)
+    desired = rng.uniform(0, 30, (12, 2))
+    chain = (desired + rng.normal(0, 2, (12, 2)), *(rng.normal(0, 1, (12, 2)) for _ in range(3)))
+    index = np.zeros(12, int)
+    np.testing.assert_array_equal(
+        PredictiveSeparation(1.0, 2.0, near_horizon=0.0)(desired, chain, index),
+        PredictiveSeparation(1.0, 2.0)(desired, chain, index),
+    )
+    with pytest.raises(ValueError, match="near_horizon"):
+        PredictiveSeparation(1.0, 2.0, near_horizon=-0.5)
+    with pytest.raises(ValueError, match="safety_near_horizon needs a safety_distance"):
+        SimConfig(safety_near_horizon=0.5)
+    with pytest.raises(ValueError, match="safety_near_horizon"):
+        SimConfig(safety_distance=1.0, safety_near_horizon=float("nan"))
 
 
 def test_batched_flight_with_the_filter_equals_single_flights():

@@ -265,20 +265,38 @@ class PredictiveSeparation:
         Closed-loop pole λ (1/s) of the position chain.
     buffer
         Extra distance (m) kept between predicted positions.
+    near_horizon
+        When > 0, one more look-ahead (s), shorter than the standard ``HORIZON_POLES/λ``
+        (1 s at λ = 2): two agents whose set points lie on each other's side close at several
+        m/s and cross within the shortest standard look-ahead, so their predicted positions
+        there are already past each other and the filter lets go as they pass. Separating
+        the positions predicted ``near_horizon`` ahead (applied last, with the little
+        authority a desired position has over so short a time) keeps them apart. 0: the
+        standard horizons only.
 
     Raises
     ------
     ValueError
-        On a non-positive distance or pole, or a negative buffer.
+        On a non-positive distance or pole, or a negative buffer or near horizon.
     """
 
-    def __init__(self, distance: float, lam: float, buffer: float = SAFETY_BUFFER) -> None:
+    def __init__(
+        self,
+        distance: float,
+        lam: float,
+        buffer: float = SAFETY_BUFFER,
+        near_horizon: float = 0.0,
+    ) -> None:
         check_positive(distance, "distance")
         check_positive(lam, "lam")
         check_positive(buffer, "buffer", allow_zero=True)
+        check_positive(near_horizon, "near_horizon", allow_zero=True)
         self.distance = float(distance)
         self.buffer = float(buffer)
-        self.horizons = np.asarray(HORIZON_POLES) / lam
+        horizons = np.asarray(HORIZON_POLES, dtype=np.float64) / lam
+        if near_horizon > 0:
+            horizons = np.append(horizons, float(near_horizon))
+        self.horizons = horizons
         companion = np.zeros((4, 4))
         companion[[0, 1, 2], [1, 2, 3]] = 1.0
         companion[3] = [-(lam**4), -4 * lam**3, -6 * lam**2, -4 * lam]

@@ -98,6 +98,11 @@ class SimConfig:
         on the zone's membership, :data:`ZONE_BISECTIONS` halvings), so a zone too small for
         its team at the safety distance keeps the agents inside, closer than that distance.
         Needs the zones (``Simulator(zones=...)``). Off by default.
+    safety_near_horizon
+        With the filter on and > 0 (s): one more, shorter look-ahead of the filter, which
+        keeps apart agents that swap sides faster than its standard look-ahead sees
+        (:class:`~swarm_cover_env.core.safety.PredictiveSeparation`'s ``near_horizon``);
+        0 (default): the standard look-ahead only.
     disturbance_observer
         When > 0, the time constant τ (s, >= the control period) of an acceleration-disturbance
         observer: each agent compares its measured velocity change over a period with what its
@@ -111,8 +116,9 @@ class SimConfig:
     ValueError
         On a non-positive step, a step with ``max(lam, lam_yaw) * dt > 1`` (beyond it the RK4
         integration of the closed loop is not reliably stable, see :data:`MAX_LAMBDA_DT`), a
-        period that is not a multiple of ``dt``, an unknown mode, or ``safety_in_zone`` without
-        a safety distance.
+        period that is not a multiple of ``dt``, an unknown mode, a negative
+        ``safety_near_horizon``, or ``safety_in_zone`` or ``safety_near_horizon`` without a
+        safety distance.
     TypeError
         If ``safety_in_zone`` is not a bool.
     """
@@ -126,6 +132,7 @@ class SimConfig:
     singular: Literal["flag", "raise"] = "flag"
     safety_distance: float = 0.0
     safety_in_zone: bool = False
+    safety_near_horizon: float = 0.0
     disturbance_observer: float = 0.0
 
     def __post_init__(self) -> None:
@@ -136,6 +143,11 @@ class SimConfig:
         if self.safety_in_zone and not self.safety_distance > 0:
             raise ValueError("SimConfig.safety_in_zone needs a safety_distance > 0 (the filter)")
         check_positive(self.safety_distance, "SimConfig.safety_distance", allow_zero=True)
+        check_positive(self.safety_near_horizon, "SimConfig.safety_near_horizon", allow_zero=True)
+        if self.safety_near_horizon > 0 and not self.safety_distance > 0:
+            raise ValueError(
+                "SimConfig.safety_near_horizon needs a safety_distance > 0 (the filter)"
+            )
         check_positive(self.disturbance_observer, "SimConfig.disturbance_observer", allow_zero=True)
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"SimConfig.dt must be finite and > 0, got {self.dt!r}")
@@ -431,7 +443,11 @@ class Simulator:
         self._any_retired = False
         self._env_index = np.repeat(np.arange(self.n_envs), self.n_agents)
         self._safety = (
-            PredictiveSeparation(self.config.safety_distance, self.config.lam)
+            PredictiveSeparation(
+                self.config.safety_distance,
+                self.config.lam,
+                near_horizon=self.config.safety_near_horizon,
+            )
             if self.config.safety_distance > 0
             else None
         )
