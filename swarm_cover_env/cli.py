@@ -258,14 +258,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from swarm_cover_env.core.sim import SimConfig
 
     seeds = args.seeds if args.seeds is not None else [args.seed]
-    if args.safety_in_zone and _safety_of(args) == 0:
-        raise CLIError(
-            "--safety-in-zone needs the flight-time filter: --separation D or --safety D"
-        )
-    if args.safety_near_horizon and _safety_of(args) == 0:
-        raise CLIError(
-            "--safety-near-horizon needs the flight-time filter: --separation D or --safety D"
-        )
+    for flag in ("safety_in_zone", "safety_near_horizon"):
+        if getattr(args, flag) and _safety_of(args) == 0:
+            raise CLIError(
+                f"--{flag.replace('_', '-')} needs the flight-time filter: --separation D or"
+                " --safety D"
+            )
     try:
         config = SimConfig(
             dt=args.dt,
