@@ -18,10 +18,12 @@ the mode.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from swarm_cover_env.config import ActionConfig
+from swarm_cover_env.core.kernels import actions_for_kernel, command_kernel
 
 __all__ = ["ActionMap"]
 
@@ -53,6 +55,18 @@ class ActionMap:
         if self.config.mode == "absolute":
             return np.asarray(self.workspace_scale, dtype=np.float64)[:, None, None]
         return self.config.max_offset
+
+    @cached_property
+    def swarm_scales(self) -> np.ndarray:
+        """``(B,)`` metres per unit of action of each swarm (:attr:`scale` per swarm)."""
+        return np.ascontiguousarray(
+            np.broadcast_to(np.asarray(self.scale, dtype=np.float64).reshape(-1), self.n_swarms)
+        )
+
+    @property
+    def n_swarms(self) -> int:
+        """B, the number of swarms."""
+        return len(self.workspace_scale)
 
     @property
     def uses_positions(self) -> bool:
@@ -91,5 +105,52 @@ class ActionMap:
         A desired position farther than the mode allows is approached along its direction
         component-wise (the clip).
         """
-        raw = (desired - self.base(positions, reference)) / self.scale
-        return np.clip(raw, -1.0, 1.0).astype(np.float32)
+        kernel = actions_for_kernel()
+        base = self.base(positions, reference)
+        if kernel is None or not _float64(desired, base):
+            # (other dtypes promote as numpy promotes them: the compiled pass is float64's)
+            raw = (desired - base) / self.scale
+            return np.clip(raw, -1.0, 1.0).astype(np.float32)
+        out = np.empty(desired.shape, dtype=np.float32)
+        kernel(desired, base, self.swarm_scales, out)
+        return out
+
+    def command(
+        self,
+        actions: np.ndarray,
+        controlled: np.ndarray,
+        positions: np.ndarray | None,
+        reference: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """A step's actions ``(B, N, n)`` to desired positions ``(B, N, 3)``.
+
+        Actions of agents not ``controlled`` ``(B, N)`` are zeroed (the first array returned);
+        those agents keep the ``(B, N, 3)`` reference, the others go to :meth:`desired`, with
+        the reference's components past n (the altitude of planar missions).
+        """
+        kernel = command_kernel()
+        n = actions.shape[-1]
+        planar = reference[..., :n]
+        base = self.base(positions, planar)
+        if kernel is None or not _float64(actions, base, reference):
+            # (other dtypes promote as numpy promotes them: the compiled pass is float64's)
+            masked = np.where(controlled[..., None], actions, 0.0)
+            desired = reference.copy()
+            commanded = base + masked * self.scale
+            desired[..., :n] = np.where(controlled[..., None], commanded, planar)
+            return masked, desired
+        masked, desired = np.empty(actions.shape), np.empty(reference.shape)
+        kernel(
+            actions,
+            np.asarray(controlled, dtype=bool),
+            base,
+            self.swarm_scales,
+            reference,
+            masked,
+            desired,
+        )
+        return masked, desired
+
+
+def _float64(*arrays: np.ndarray) -> bool:
+    return all(isinstance(a, np.ndarray) and a.dtype == np.float64 for a in arrays)

@@ -157,6 +157,7 @@ class SwarmBatch:
         self._mentors_key: tuple[Episode, int] | None = None
         self._roles_key: tuple[Any, ...] | None = None
         self._controlled_key: tuple[np.ndarray, np.ndarray] | None = None
+        self._reference_actions_key: tuple[Any, ...] | None = None
         self._zone_groups = zone_groups([s.zone for s in scenarios])
         self.frame = self._new_frame()
         credit = self.frame.coverage_credit if self.config.reward.coverage_credit > 0 else None
@@ -281,9 +282,23 @@ class SwarmBatch:
         return self.running().sim.measured_positions()[..., : self.dim]
 
     def reference_actions(self) -> np.ndarray:
-        """``(B, N, n)`` float32 actions reproducing the DNN reference (clipped to [-1, 1])."""
-        ref = self.reference()[..., : self.dim]
-        return self.action_map.actions(ref, self._positions_for_actions(), ref)
+        """``(B, N, n)`` float32 actions reproducing the DNN reference (clipped to [-1, 1]).
+
+        A copy of what is kept while the simulator's revision and time and the episode's roles
+        revision are unchanged (what the reference and the measured positions depend on).
+        """
+        episode = self.running()
+        sim = episode.sim
+        # the episode and simulator are held, so a new episode never matches an old key
+        key = (episode, sim, sim.revision, sim.t, episode.roles_revision)
+        held = self._reference_actions_key
+        if held is None or any(a is not b and a != b for a, b in zip(held, key, strict=True)):
+            ref = self.reference()[..., : self.dim]
+            self._reference_actions = self.action_map.actions(
+                ref, self._positions_for_actions(), ref
+            )
+            self._reference_actions_key = key
+        return self._reference_actions.copy()
 
     def _positions_for_actions(self) -> np.ndarray | None:
         # the measured positions are the base only of offset actions (ActionMap.base)
@@ -334,23 +349,22 @@ class SwarmBatch:
         reached. Rows of agents lost earlier are zeros.
         """
         episode = self.running()
-        ctrl = self.controlled
-        actions = np.where(ctrl[..., None], actions, 0.0)  # ignored, and costing no effort
+        # actions of agents not controlled are ignored, and cost no effort; an offset action
+        # is relative to where the agent believes it is (measured position)
+        actions, desired = self.action_map.command(
+            actions, self.controlled, self._positions_for_actions(), self.reference()
+        )
         self.last_actions = actions
-        reference = self.reference()
-        desired = reference.copy()
-        # an offset action is relative to where the agent believes it is (measured position)
-        planar = reference[..., : self.dim]
-        commanded = self.action_map.desired(actions, self._positions_for_actions(), planar)
-        desired[..., : self.dim] = np.where(ctrl[..., None], commanded, planar)
         episode.step(desired)
         self.step_count += 1
         crashed = episode.crashed()
         newly = crashed & self.alive
         self.frame = self._new_frame()
-        # The Lloyd search runs aside while the neighbour pass and the observation run here;
-        # the reward waits for it.
+        # The neighbour pass and the Lloyd search run aside while the infos' reference actions
+        # (the next step's reference with them), the sensing-field read and the observation
+        # run here: the observation waits for the first, the reward for the second.
         self.frame.start_coverage()
+        self.reference_actions()
         obs = self.observe()
         rewards = self.reward_model(self.frame, actions, self.controlled)
         if newly.any():

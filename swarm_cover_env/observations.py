@@ -34,6 +34,7 @@ from swarm_cover_env.core.control import chain_state
 from swarm_cover_env.core.dynamics import QuadParams
 from swarm_cover_env.core.kernels import (
     field_read_kernel,
+    lloyd_search_kernel,
     nearest_two_kernel,
     neighbours_kernel,
     observe_kernel,
@@ -260,6 +261,47 @@ class CoverageTracker:
         self.bound.fill(-np.inf)  # the numpy path's bounds no longer hold: it re-queries all
         return best, second, nearest
 
+    def search_aside(
+        self, positions: np.ndarray, alive: np.ndarray, *, need_second: bool
+    ) -> Pending[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """:meth:`nearest_two` and :meth:`cost_of` its result in one compiled call, aside.
+
+        Started on the helper thread (:func:`~swarm_cover_env.core.workers.run_aside`); the
+        result, ``(best_d2, second_d2, nearest, cost)``, is that of :meth:`nearest_two` and the
+        ``(B,)`` Lloyd cost (m², NaN for a swarm with no live agent), bit for bit. The call
+        holds the GIL only at its ends, so the helper does not wait on the calling thread's
+        Python; the tracker's own state is updated when the result is fetched, in the
+        fetching thread. ``positions`` and ``alive`` must not change before then. Only on the
+        numba backend; the returned arrays are this call's own.
+        """
+        kernel = lloyd_search_kernel()
+        targets = self.targets
+        m = len(targets.points)
+        best, second = np.empty(m), np.empty(m)
+        nearest = np.empty(m, dtype=np.int64)
+        cost = np.empty(len(targets.counts))
+        running = run_aside(
+            kernel,
+            *targets.tiles,
+            np.ascontiguousarray(positions, dtype=np.float64),
+            np.ascontiguousarray(alive),
+            need_second,
+            targets.starts,
+            targets.counts,
+            best,
+            second,
+            nearest,
+            cost,
+        )
+
+        def finish() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            running.result()
+            self.nearest = nearest
+            self.bound.fill(-np.inf)  # as nearest_two: the numpy path re-queries all
+            return best, second, nearest, cost
+
+        return Pending(finish)
+
     def cost(
         self,
         positions: np.ndarray,
@@ -395,13 +437,12 @@ class SensingField:
 
 
 class _Search(NamedTuple):
-    """One compiled Lloyd search of a frame, and the reads computed beside it on its thread."""
+    """One compiled Lloyd search of a frame (:meth:`CoverageTracker.search`)."""
 
     best: np.ndarray  # (M,) squared distance of each sample to its nearest agent (m²)
     second: np.ndarray  # (M,) to the second-nearest; inf unless the credit was planned
     nearest: np.ndarray  # (M,) flat index of the nearest agent, -1 where none
     cost: np.ndarray  # (B,) Lloyd cost, StepFrame.coverage_cost
-    inside: np.ndarray  # (B, N) zone membership, StepFrame.inside
 
 
 class StepFrame:
@@ -452,6 +493,7 @@ class StepFrame:
         self.positions = positions
         self._credit = bool(credit)
         self._lloyd_pending: Pending[_Search] | None = None
+        self._pairs_pending: Pending[tuple[np.ndarray, ...]] | None = None
         self._hint = hint
         self._plan_k, self._plan_distances = int(plan[0]), [float(d) for d in plan[1]]
         self.planar = np.ascontiguousarray(positions[..., :dim])
@@ -470,8 +512,6 @@ class StepFrame:
     @cached_property
     def inside(self) -> np.ndarray:
         """``(B, N)`` bool: inside the zone scaled by ``1 + margin`` (paper Section VII)."""
-        if self._lloyd_pending is not None or "_lloyd" in self.__dict__:
-            return self._lloyd.inside  # computed beside the search
         return self._inside()
 
     def _inside(self) -> np.ndarray:
@@ -485,33 +525,33 @@ class StepFrame:
         return out
 
     def start_coverage(self) -> None:
-        """Start the compiled Lloyd search on the helper thread (:mod:`~.core.workers`).
+        """Start the planned neighbour pass and the Lloyd search on the helper thread.
 
-        :attr:`coverage_cost`, :attr:`coverage_credit` and :attr:`inside` (computed beside the
-        search) wait for it. Does nothing on the
-        numpy backend, whose search shares the k-d tree with the rest of the step, or when the
+        Each is one compiled call on buffers allocated here (:mod:`~.core.workers`): the
+        helper takes the GIL only to start and end it. The neighbour reads
+        (:meth:`neighbours_k`, :meth:`close_counts`) wait for the first, :attr:`coverage_cost`
+        and :attr:`coverage_credit` for the second, queued behind it. Does nothing on the numpy
+        backend, whose search shares the k-d tree with the rest of the step, or when the
         search has already run or started.
         """
         started = "_lloyd" in self.__dict__ or self._lloyd_pending is not None
-        if nearest_two_kernel() is None or started:
+        if lloyd_search_kernel() is None or started:
             return
-        self._lloyd_pending = run_aside(self._lloyd_search)
-
-    def _lloyd_search(self) -> _Search:
-        best, second, nearest = self._coverage.nearest_two(
+        if neighbours_kernel(self.n_agents) is not None and "_planned_pairs" not in self.__dict__:
+            # first: the observation waits for it while the calling thread reads the sensing
+            # field
+            self._pairs_pending = self._pair_pass_aside(max(1, self._plan_k), self._plan_distances)
+        self._lloyd_pending = self._coverage.search_aside(
             self.planar, self.alive, need_second=self._credit
-        )
-        # the reward's other reads of the frame, on the same thread: the cost from the search's
-        # own result, and the zone membership
-        return _Search(
-            best, second, nearest, self._coverage.cost_of(best, self.alive), self._inside()
         )
 
     @cached_property
     def _lloyd(self) -> _Search:
-        """The compiled search and what is computed beside it (:class:`_Search`)."""
+        """The compiled search (:class:`_Search`), waited for if it was started aside."""
         pending, self._lloyd_pending = self._lloyd_pending, None
-        return pending.result() if pending is not None else self._lloyd_search()
+        if pending is None:
+            pending = self._coverage.search_aside(self.planar, self.alive, need_second=self._credit)
+        return _Search(*pending.result())
 
     @cached_property
     def coverage_cost(self) -> np.ndarray:
@@ -614,6 +654,12 @@ class StepFrame:
 
     def _pair_pass(self, k: int, distances: Sequence[float]) -> tuple[np.ndarray, ...]:
         """The compiled all-pairs pass: ``(dist (B, N, k), flat (B, N, k), close (D, B, N))``."""
+        return self._pair_pass_aside(k, distances, aside=False).result()
+
+    def _pair_pass_aside(
+        self, k: int, distances: Sequence[float], aside: bool = True
+    ) -> Pending[tuple[np.ndarray, ...]]:
+        """:meth:`_pair_pass` as one compiled call on the helper thread (or deferred)."""
         B, N = self.n_swarms, self.n_agents
         dist, who = np.empty((B * N, k)), np.empty((B * N, k), dtype=np.int64)
         limits = np.array(distances, dtype=np.float64).reshape(-1)
@@ -621,12 +667,21 @@ class StepFrame:
         hint = self._hint
         if hint is None or hint.shape[0] != B * N or not k:
             hint = _NO_HINT
+        args = (self.planar, np.ascontiguousarray(self.alive), k, limits, hint, dist, who, close)
         kernel = neighbours_kernel(N)
-        kernel(self.planar, np.ascontiguousarray(self.alive), k, limits, hint, dist, who, close)
-        return dist.reshape(B, N, k), who.reshape(B, N, k), close.reshape(-1, B, N)
+        running = run_aside(kernel, *args) if aside else Pending(lambda: kernel(*args))
+
+        def finish() -> tuple[np.ndarray, ...]:
+            running.result()
+            return dist.reshape(B, N, k), who.reshape(B, N, k), close.reshape(-1, B, N)
+
+        return Pending(finish)
 
     @cached_property
     def _planned_pairs(self) -> tuple[np.ndarray, ...]:
+        pending, self._pairs_pending = self._pairs_pending, None
+        if pending is not None:
+            return pending.result()
         return self._pair_pass(max(1, self._plan_k), self._plan_distances)
 
     @property
@@ -821,9 +876,10 @@ class Observer:
         scales = np.stack(
             [scale, 0.25 * lam * scale, 0.15 * lam**2 * scale, 0.2 * lam**3 * scale], axis=1
         ).reshape(B, 4)
-        who = frame.neighbours_k(k)[1] if k else np.zeros((B, N, 0), dtype=np.int64)
         positions = np.ascontiguousarray(state[..., :n])
+        # the field first: the neighbour pass may still be running aside
         count, moment = self.field.read(positions)
+        who = frame.neighbours_k(k)[1] if k else np.zeros((B, N, 0), dtype=np.int64)
         # the kernel leaves the reference block alone: it is filled below
         # float32 rows written by the kernel: each value is rounded once, as astype would,
         # and the clip to ±10 (exact in float32) commutes with that rounding

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from swarm_cover_env.config import RewardConfig
+from swarm_cover_env.core.kernels import local_rewards_kernel
 from swarm_cover_env.observations import StepFrame
 
 __all__ = ["RewardModel"]
@@ -48,27 +49,47 @@ class RewardModel:
         with no live agent keeps its last cost.
         """
         cfg = self.config
+        inside = frame.inside  # first: the search may still be running aside
         cost = frame.coverage_cost
         cost = np.where(np.isnan(cost), self.previous_cost, cost)
         norm = np.maximum(self.initial_cost, 1e-12)
         coverage = cfg.coverage * (self.previous_cost - cost) / norm
         self.previous_cost = cost
         close = frame.close_counts(cfg.safety_distance)
-        # ‖a‖² summed component by component, in np.sum's order (a reduction over a
-        # last axis of 2 or 3 costs more than the arithmetic)
-        effort = actions[..., 0] ** 2
-        for c in range(1, actions.shape[2]):
-            effort = effort + actions[..., c] ** 2
-        local = (
-            cfg.in_zone * frame.inside - cfg.collision * close - cfg.effort * effort
-        ) / self.max_steps
-        n_ctrl = controlled.sum(axis=1)
-        team_local = np.where(
-            n_ctrl > 0, np.sum(local * controlled, axis=1) / np.maximum(n_ctrl, 1), 0.0
-        )
-        reward = (
-            coverage[:, None] + (1 - cfg.local_mix) * team_local[:, None] + cfg.local_mix * local
-        )
+        kernel = local_rewards_kernel()
+        if kernel is not None:
+            reward = np.empty(controlled.shape)
+            kernel(
+                np.asarray(inside, dtype=bool),
+                np.asarray(close, dtype=np.float64),
+                np.asarray(actions, dtype=np.float64),
+                np.asarray(controlled, dtype=bool),
+                coverage,
+                float(cfg.in_zone),
+                float(cfg.collision),
+                float(cfg.effort),
+                float(self.max_steps),
+                float(cfg.local_mix),
+                reward,
+            )
+        else:
+            # ‖a‖² summed component by component, in np.sum's order (a reduction over a
+            # last axis of 2 or 3 costs more than the arithmetic)
+            effort = actions[..., 0] ** 2
+            for c in range(1, actions.shape[2]):
+                effort = effort + actions[..., c] ** 2
+            local = (
+                cfg.in_zone * inside - cfg.collision * close - cfg.effort * effort
+            ) / self.max_steps
+            n_ctrl = controlled.sum(axis=1)
+            team_local = np.where(
+                n_ctrl > 0, np.sum(local * controlled, axis=1) / np.maximum(n_ctrl, 1), 0.0
+            )
+            reward = (
+                coverage[:, None]
+                + (1 - cfg.local_mix) * team_local[:, None]
+                + cfg.local_mix * local
+            )
         if cfg.coverage_credit > 0:
             credit = frame.coverage_credit
             previous = credit if self.previous_credit is None else self.previous_credit

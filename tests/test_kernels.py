@@ -11,13 +11,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from swarm_cover_env.actions import ActionMap
 from swarm_cover_env.batch import SwarmCoverBatchEnv
-from swarm_cover_env.config import ObservationConfig, RewardConfig
+from swarm_cover_env.config import ActionConfig, ObservationConfig, RewardConfig
 from swarm_cover_env.core import kernels
 from swarm_cover_env.core.control import Gains, closed_loop_rates
 from swarm_cover_env.core.dynamics import QuadParams
 from swarm_cover_env.core.zones import Ball, Disc
 from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
+from swarm_cover_env.rewards import RewardModel
 
 pytestmark = pytest.mark.skipif(not kernels.numba_available(), reason="numba is not installed")
 
@@ -85,15 +87,16 @@ def _brute_two(points, swarm, agents, alive):
     return best[:, 0], best[:, 1], who
 
 
+SEARCH_SHAPES = {  # the swarms of the nearest-agent search properties
+    "seed": st.integers(0, 2**31 - 1),
+    "dim": st.sampled_from([2, 3]),
+    "n_swarms": st.integers(1, 4),
+    "need_second": st.booleans(),
+}
+
+
 @settings(max_examples=60)
-@given(
-    seed=st.integers(0, 2**31 - 1),
-    dim=st.sampled_from([2, 3]),
-    n_swarms=st.integers(1, 4),
-    n_agents=st.integers(1, 40),
-    lattice=st.booleans(),
-    need_second=st.booleans(),
-)
+@given(**SEARCH_SHAPES, n_agents=st.integers(1, 40), lattice=st.booleans())
 def test_nearest_two_equals_brute_force(seed, dim, n_swarms, n_agents, lattice, need_second):
     rng = np.random.default_rng(seed)
     if lattice:  # exact ties everywhere: agents and samples on one integer grid
@@ -117,6 +120,47 @@ def test_nearest_two_equals_brute_force(seed, dim, n_swarms, n_agents, lattice, 
     else:  # not searched
         assert np.all(second == np.inf)
     np.testing.assert_array_equal(who, want_who)  # lowest index among equal distances
+
+
+@settings(max_examples=40)
+@given(**SEARCH_SHAPES, n_agents=st.integers(1, 30), samples=st.integers(1, 700))
+def test_lloyd_search_kernel_equals_the_search_and_numpy_cost(
+    seed, dim, n_swarms, n_agents, samples, need_second
+):
+    """The fused search: nearest_two's distances, flat indices and cost_of's cost, bit for bit."""
+    rng = np.random.default_rng(seed)
+    agents = rng.normal(0, 10, (n_swarms, n_agents, dim))
+    per = [rng.uniform(-15, 15, (int(rng.integers(1, samples + 1)), dim)) for _ in range(n_swarms)]
+    alive = rng.random((n_swarms, n_agents)) > 0.3
+    alive[rng.integers(n_swarms)] = rng.random() < 0.5  # a swarm with no live agent, at times
+    targets = TargetSet(per)
+    with kernels.use_backend("numba"):
+        tracker = CoverageTracker(targets, n_agents)
+        best, second, nearest, cost = tracker.search_aside(
+            agents, alive, need_second=need_second
+        ).result()
+        want_best, want_second, want_nearest = CoverageTracker(targets, n_agents).nearest_two(
+            agents, alive, need_second=need_second
+        )
+    np.testing.assert_array_equal(best, want_best)
+    np.testing.assert_array_equal(second, want_second)
+    np.testing.assert_array_equal(nearest, want_nearest)
+    np.testing.assert_array_equal(tracker.nearest, want_nearest)
+    want_cost = CoverageTracker(targets, n_agents).cost_of(want_best, alive)
+    np.testing.assert_array_equal(cost, want_cost)  # NaN where no agent flies, as cost_of
+    assert np.isnan(cost[~alive.any(axis=1)]).all()
+
+
+@settings(max_examples=60)
+@given(values=st.lists(st.floats(0, 1e6), min_size=1, max_size=1200), cut=st.integers(0, 1200))
+def test_compiled_sum_is_numpys_reduceat_bit_for_bit(values, cut):
+    array = np.array(values)
+    cut = min(cut, len(array) - 1)
+    want = np.add.reduceat(array, [0, cut] if cut else [0])
+    got = [kernels._reduceat_sum(array, 0, cut or len(array))]
+    if cut:
+        got.append(kernels._reduceat_sum(array, cut, len(array) - cut))
+    assert got == list(want)
 
 
 SWARM_SHAPES = {  # the swarms of the neighbour-pass properties (see _swarms)
@@ -326,3 +370,82 @@ def test_ball_membership_kernel_equals_numpy_path(seed, dim, margin):
         got = zone.contains(points.reshape(40, 50, dim), margin=margin)
     assert want.any() and not want.all()
     np.testing.assert_array_equal(got, want)
+
+
+@settings(max_examples=40)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    mode=st.sampled_from(["offset", "residual", "absolute"]),
+    n_swarms=st.integers(1, 4),
+    n_agents=st.integers(1, 30),
+    dim=st.sampled_from([2, 3]),
+    float32=st.booleans(),
+)
+def test_action_map_kernels_equal_numpy(seed, mode, n_swarms, n_agents, dim, float32):
+    """A step's action map and its inverse, bit for bit on both backends."""
+    rng = np.random.default_rng(seed)
+    action_map = ActionMap(
+        ActionConfig(mode=mode, max_offset=float(rng.uniform(0.5, 12))),
+        rng.normal(0, 5, (n_swarms, dim)),
+        rng.uniform(1, 30, n_swarms),
+    )
+    actions = rng.uniform(-1, 1, (n_swarms, n_agents, dim)).astype(np.float32 if float32 else float)
+    controlled = rng.random((n_swarms, n_agents)) > 0.3
+    positions = rng.normal(0, 20, (n_swarms, n_agents, 3))[..., :dim]  # a strided view, as a step
+    reference = rng.normal(0, 20, (n_swarms, n_agents, 3))
+    wanted = rng.normal(0, 40, (n_swarms, n_agents, dim))  # far ones clip
+    wanted[0, 0, 0] = np.nan  # passes through the clip on both paths
+    results = {}
+    for name in ("numpy", "numba"):
+        with kernels.use_backend(name):
+            masked, desired = action_map.command(actions, controlled, positions, reference)
+            inverse = action_map.actions(wanted, positions, reference[..., :dim])
+            results[name] = (masked, desired, inverse)
+    for got, want in zip(results["numba"], results["numpy"], strict=True):
+        assert got.dtype == want.dtype and got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+
+
+class _Frame:
+    """What RewardModel reads of a StepFrame, fixed."""
+
+    def __init__(self, rng, n_swarms, n_agents, distance):
+        self.coverage_cost = rng.uniform(1, 50, n_swarms)
+        self.coverage_cost[rng.random(n_swarms) < 0.2] = np.nan  # a swarm with no live agent
+        self.inside = rng.random((n_swarms, n_agents)) > 0.5
+        self.coverage_credit = rng.uniform(0, 3, (n_swarms, n_agents))
+        self._close = rng.integers(0, 4, (n_swarms, n_agents)).astype(float)
+        self._distance = distance
+
+    def close_counts(self, distance):
+        assert distance == self._distance
+        return self._close
+
+
+@settings(max_examples=40)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n_swarms=st.integers(1, 4),
+    n_agents=st.integers(1, 300),
+    dim=st.sampled_from([2, 3]),
+    local_mix=st.sampled_from([0.0, 0.3, 1.0]),
+    credit=st.sampled_from([0.0, 5.0]),
+)
+def test_local_rewards_kernel_equals_numpy(seed, n_swarms, n_agents, dim, local_mix, credit):
+    """Rewards of two steps, bit for bit on both backends (team sums of up to 300 agents)."""
+    rng = np.random.default_rng(seed)
+    config = RewardConfig(local_mix=local_mix, coverage_credit=credit)
+    frames = [_Frame(rng, n_swarms, n_agents, config.safety_distance) for _ in range(2)]
+    actions = rng.uniform(-1, 1, (2, n_swarms, n_agents, dim))
+    controlled = rng.random((2, n_swarms, n_agents)) > 0.3
+    controlled[:, 0] = False  # a swarm without controlled agents: no team term
+    initial = rng.uniform(20, 60, n_swarms)
+    results = {}
+    for name in ("numpy", "numba"):
+        with kernels.use_backend(name):
+            model = RewardModel(config, max_steps=250)
+            model.reset(initial, frames[0].coverage_credit)
+            steps = zip(frames, actions, controlled, strict=True)
+            results[name] = [model(f, a, c) for f, a, c in steps]
+    for got, want in zip(results["numba"], results["numpy"], strict=True):
+        np.testing.assert_array_equal(got, want)

@@ -26,9 +26,13 @@ import numpy as np
 
 __all__ = [
     "BACKENDS",
+    "actions_for_kernel",
     "backend",
     "ball_contains_kernel",
     "closed_loop_kernel",
+    "command_kernel",
+    "lloyd_search_kernel",
+    "local_rewards_kernel",
     "nearest_two_kernel",
     "numba_available",
     "poisson_accept_kernel",
@@ -417,10 +421,132 @@ def _nearest_two(
             best_d2[m], second_d2[m], nearest[m] = d1[q], d2[q], who[q]
 
 
+def _reduceat_sum(values: np.ndarray, start: int, count: int) -> float:
+    # np.add.reduceat's sum of values[start : start + count], operation for operation: the
+    # first value plus numpy's pairwise sum of the rest (eight running sums in blocks of up
+    # to 128, halves above), so that the compiled cost equals the numpy one bit for bit
+    return values[start] + _pairwise_sum(values, start + 1, count - 1)
+
+
+def _pairwise_block(values: np.ndarray, start: int, count: int) -> float:
+    # numpy's pairwise sum of at most 128 values: in order below 8, else eight running sums
+    if count < 8:
+        total = 0.0
+        for i in range(count):
+            total += values[start + i]
+        return total
+    r0, r1, r2, r3 = values[start], values[start + 1], values[start + 2], values[start + 3]
+    r4, r5, r6, r7 = values[start + 4], values[start + 5], values[start + 6], values[start + 7]
+    stop = count - count % 8
+    for i in range(start + 8, start + stop, 8):
+        r0 += values[i]
+        r1 += values[i + 1]
+        r2 += values[i + 2]
+        r3 += values[i + 3]
+        r4 += values[i + 4]
+        r5 += values[i + 5]
+        r6 += values[i + 6]
+        r7 += values[i + 7]
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for i in range(start + stop, start + count):
+        total += values[i]
+    return total
+
+
+def _pairwise_sum(values: np.ndarray, start: int, count: int) -> float:
+    # numpy's pairwise sum: above 128 values, the sum of the two halves (the first rounded
+    # down to a multiple of 8), recursively. Walked with an explicit stack (numba's disk
+    # cache does not link recursive functions); the tree, hence every rounding, is numpy's.
+    if count <= 128:
+        return _pairwise_block(values, start, count)
+    frames = np.empty((128, 3), dtype=np.int64)  # start, count, children pushed (0/1)
+    sums = np.empty(128)
+    n_frames, n_sums = 1, 0
+    frames[0, 0], frames[0, 1], frames[0, 2] = start, count, 0
+    while n_frames:
+        first, size, expanded = (
+            frames[n_frames - 1, 0],
+            frames[n_frames - 1, 1],
+            frames[n_frames - 1, 2],
+        )
+        if size <= 128:
+            sums[n_sums] = _pairwise_block(values, first, size)
+            n_sums += 1
+            n_frames -= 1
+        elif expanded:
+            # the halves' sums are the last two (addition of two values is exact-commutative)
+            sums[n_sums - 2] = sums[n_sums - 2] + sums[n_sums - 1]
+            n_sums -= 1
+            n_frames -= 1
+        else:
+            half = size // 2
+            half -= half % 8
+            frames[n_frames - 1, 2] = 1
+            frames[n_frames, 0], frames[n_frames, 1], frames[n_frames, 2] = first, half, 0
+            frames[n_frames + 1, 0], frames[n_frames + 1, 1] = first + half, size - half
+            frames[n_frames + 1, 2] = 0
+            n_frames += 2
+    return sums[0]
+
+
+def _lloyd_search(
+    coords: np.ndarray,
+    tile_start: np.ndarray,
+    members: np.ndarray,
+    tile_lower: np.ndarray,
+    tile_upper: np.ndarray,
+    tile_swarm: np.ndarray,
+    agents: np.ndarray,
+    alive: np.ndarray,
+    need_second: bool,
+    swarm_start: np.ndarray,
+    swarm_count: np.ndarray,
+    best_d2: np.ndarray,
+    second_d2: np.ndarray,
+    nearest: np.ndarray,
+    cost: np.ndarray,
+) -> None:
+    # The search, then in the same call (one hand-off of the GIL for a caller on a helper
+    # thread) what CoverageTracker does with its result in numpy: flat agent indices, and the
+    # Lloyd cost of each swarm as cost_of computes it (inf distances count 0, reduceat's sum
+    # over the swarm's samples divided by their count, NaN for a swarm with no live agent).
+    _nearest_two_compiled(
+        coords,
+        tile_start,
+        members,
+        tile_lower,
+        tile_upper,
+        tile_swarm,
+        agents,
+        alive,
+        need_second,
+        best_d2,
+        second_d2,
+        nearest,
+    )
+    n_swarms, n_agents = alive.shape
+    finite = np.empty(len(best_d2))
+    for b in range(n_swarms):
+        first, count = swarm_start[b], swarm_count[b]
+        for m in range(first, first + count):
+            local = nearest[m]
+            nearest[m] = local + b * n_agents if local >= 0 else -1
+            value = best_d2[m]
+            finite[m] = value if np.isfinite(value) else 0.0
+        flying = False
+        for j in range(n_agents):
+            flying = flying or alive[b, j]
+        cost[b] = _reduceat_sum(finite, first, count) / count if flying else np.nan
+
+
 if _HAVE_NUMBA:
     _box_bounds = numba.njit(cache=True, inline="always")(_box_bounds)
     _nearest_pass_2d = numba.njit(cache=True, inline="always")(_nearest_pass_2d)
+    _pairwise_block = numba.njit(cache=True, inline="always")(_pairwise_block)
+    _pairwise_sum = numba.njit(cache=True)(_pairwise_sum)
+    _reduceat_sum = numba.njit(cache=True)(_reduceat_sum)
 _nearest_two_compiled = _jit(_nearest_two)
+_lloyd_search_compiled = _jit(_lloyd_search)
 
 
 def nearest_two_kernel() -> Any:
@@ -435,6 +561,135 @@ def nearest_two_kernel() -> Any:
     it is not searched and ``second_d2`` is inf).
     """
     return _nearest_two_compiled if _backend == "numba" else None
+
+
+def lloyd_search_kernel() -> Any:
+    """The compiled search with the Lloyd cost, or None on the numpy backend.
+
+    Signature: that of :func:`nearest_two_kernel` up to ``need_second``, then ``swarm_start,
+    swarm_count (B,) int64`` (each swarm's rows of the samples), ``best_d2, second_d2 (M,),
+    nearest (M,) int64, cost (B,)``. As the two-nearest search, except that ``nearest`` holds
+    flat agent indices ``b·N + j`` (-1 where none), and ``cost[b]`` is the Lloyd cost of swarm
+    b (m²): the mean over its samples of the squared distance to the nearest live agent, summed
+    as ``np.add.reduceat`` sums (bit for bit), NaN for a swarm with no live agent.
+    """
+    return _lloyd_search_compiled if _backend == "numba" else None
+
+
+# The step's array glue ---------------------------------------------------------------------
+# Broadcast selects and strided writes over (B, N, n) arrays cost numpy tens of microseconds a
+# step each at B x N ~ 10^3, more than the arithmetic; these passes do the same operations in
+# the same order (the tests hold them equal to their numpy twins bit for bit).
+def _command(
+    actions: np.ndarray,
+    controlled: np.ndarray,
+    base: np.ndarray,
+    scale: np.ndarray,
+    reference: np.ndarray,
+    masked: np.ndarray,
+    desired: np.ndarray,
+) -> None:
+    # SwarmBatch.step's action map: actions of agents not controlled are zeroed; a controlled
+    # agent is sent to base + a·scale, the others to the reference (whose altitude planar
+    # missions keep)
+    n_swarms, n_agents, dim = actions.shape
+    for b in range(n_swarms):
+        factor = scale[b]
+        for i in range(n_agents):
+            on = controlled[b, i]
+            for d in range(dim):
+                value = actions[b, i, d] if on else 0.0
+                masked[b, i, d] = value
+                desired[b, i, d] = base[b, i, d] + value * factor if on else reference[b, i, d]
+            for d in range(dim, 3):
+                desired[b, i, d] = reference[b, i, d]
+
+
+def _actions_for(desired: np.ndarray, base: np.ndarray, scale: np.ndarray, out: np.ndarray) -> None:
+    # ActionMap.actions: (desired − base) / scale clipped to [-1, 1] (NaN passes, as np.clip
+    # lets it), rounded once to float32 as astype rounds
+    n_swarms, n_agents, dim = desired.shape
+    for b in range(n_swarms):
+        factor = scale[b]
+        for i in range(n_agents):
+            for d in range(dim):
+                value = (desired[b, i, d] - base[b, i, d]) / factor
+                if value < -1.0:
+                    value = -1.0
+                elif value > 1.0:
+                    value = 1.0
+                out[b, i, d] = value
+
+
+def _local_rewards(
+    inside: np.ndarray,
+    close: np.ndarray,
+    actions: np.ndarray,
+    controlled: np.ndarray,
+    coverage: np.ndarray,
+    in_zone: float,
+    collision: float,
+    effort: float,
+    max_steps: float,
+    mix: float,
+    out: np.ndarray,
+) -> None:
+    # RewardModel's team and local terms: local_i = (in_zone·[inside] − collision·close −
+    # effort·‖a‖²) / T, the team's mean over controlled agents summed as np.sum sums a row
+    # (numpy's pairwise sum from 0), then coverage + (1 − mix)·team + mix·local_i
+    n_swarms, n_agents, dim = actions.shape
+    local = np.empty(n_agents)
+    masked = np.empty(n_agents)
+    for b in range(n_swarms):
+        count = 0
+        for i in range(n_agents):
+            square = actions[b, i, 0] * actions[b, i, 0]
+            for c in range(1, dim):
+                square = square + actions[b, i, c] * actions[b, i, c]
+            zone = 1.0 if inside[b, i] else 0.0
+            value = (in_zone * zone - collision * close[b, i] - effort * square) / max_steps
+            local[i] = value
+            masked[i] = value * (1.0 if controlled[b, i] else 0.0)
+            count += controlled[b, i]
+        team = (0.0 + _pairwise_sum(masked, 0, n_agents)) / max(count, 1) if count > 0 else 0.0
+        shared = coverage[b] + (1.0 - mix) * team
+        for i in range(n_agents):
+            out[b, i] = shared + mix * local[i]
+
+
+_command_compiled = _jit(_command)
+_actions_for_compiled = _jit(_actions_for)
+_local_rewards_compiled = _jit(_local_rewards)
+
+
+def command_kernel() -> Any:
+    """The compiled action map of a step, or None on the numpy backend.
+
+    Signature ``(actions (B, N, n), controlled (B, N) bool, base (B, N, n), scale (B,),
+    reference (B, N, 3), masked (B, N, n), desired (B, N, 3)) -> None``: ``masked`` the actions
+    with those of agents not controlled zeroed, ``desired`` ``base + masked · scale`` for
+    controlled agents and the reference for the others, its components past n the reference's.
+    """
+    return _command_compiled if _backend == "numba" else None
+
+
+def actions_for_kernel() -> Any:
+    """The compiled inverse action map, or None on the numpy backend.
+
+    Signature ``(desired (B, N, n), base (B, N, n), scale (B,), out (B, N, n) float32) ->
+    None``: ``(desired − base) / scale`` clipped to [-1, 1].
+    """
+    return _actions_for_compiled if _backend == "numba" else None
+
+
+def local_rewards_kernel() -> Any:
+    """The compiled team and local reward terms, or None on the numpy backend.
+
+    Signature ``(inside (B, N) bool, close (B, N), actions (B, N, n), controlled (B, N) bool,
+    coverage (B,), in_zone, collision, effort, max_steps, mix, out (B, N)) -> None`` (see
+    :class:`~swarm_cover_env.rewards.RewardModel`).
+    """
+    return _local_rewards_compiled if _backend == "numba" else None
 
 
 # Zone membership ----------------------------------------------------------------------------------

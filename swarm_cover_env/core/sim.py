@@ -802,6 +802,15 @@ class Simulator:
 
     # State views ---------------------------------------------------------------------
     @property
+    def revision(self) -> int:
+        """A counter bumped by every method that changes the simulation.
+
+        The state, time, overrides, broadcasts, blends or networks: what is derived from them
+        may be kept while the counter is unchanged.
+        """
+        return self._revision
+
+    @property
     def state(self) -> np.ndarray:
         """``(B, N, 14)`` read-only view of the state (it changes through the methods only)."""
         view = self._x.T.reshape(self.n_envs, self.n_agents, STATE_DIM)
