@@ -110,6 +110,12 @@ class TargetSet:
         """The samples' tiles for the compiled nearest-agent search (:func:`sample_tiles`)."""
         return sample_tiles(self.points, self.starts, self.counts)
 
+    @cached_property
+    def swarm_tiles(self) -> np.ndarray:
+        """``(B + 1,)`` int64: swarm b's tiles are ``swarm_tiles[b]`` to ``swarm_tiles[b + 1]``."""
+        tile_swarm = self.tiles[-1]  # sorted: the tiles come swarm after swarm
+        return np.searchsorted(tile_swarm, np.arange(len(self.counts) + 1)).astype(np.int64)
+
     def swarm_mean(self, values: np.ndarray) -> np.ndarray:
         """``(B,)`` mean of per-sample ``values (M,)`` over each swarm's samples."""
         return np.add.reduceat(values, self.starts) / self.counts
@@ -263,31 +269,33 @@ class CoverageTracker:
 
     def search_aside(
         self, positions: np.ndarray, alive: np.ndarray, *, need_second: bool
-    ) -> Pending[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-        """:meth:`nearest_two` and :meth:`cost_of` its result in one compiled call, aside.
+    ) -> SharedSearch:
+        """:meth:`nearest_two` and :meth:`cost_of` its result, compiled, started aside.
 
-        Started on the helper thread (:func:`~swarm_cover_env.core.workers.run_aside`); the
-        result, ``(best_d2, second_d2, nearest, cost)``, is that of :meth:`nearest_two` and the
-        ``(B,)`` Lloyd cost (m², NaN for a swarm with no live agent), bit for bit. The call
-        holds the GIL only at its ends, so the helper does not wait on the calling thread's
-        Python; the tracker's own state is updated when the result is fetched, in the
-        fetching thread. ``positions`` and ``alive`` must not change before then. Only on the
-        numba backend; the returned arrays are this call's own.
+        Started on the helper thread (:func:`~swarm_cover_env.core.workers.run_aside`) as one
+        compiled call, which holds the GIL only at its ends; the calling thread may join in
+        (:meth:`SharedSearch.help`). The result, ``(best_d2, second_d2, nearest, cost)``, is
+        that of :meth:`nearest_two` and the ``(B,)`` Lloyd cost (m², NaN for a swarm with no
+        live agent), bit for bit, whichever thread searched which swarm. The tracker's own
+        state is updated when the result is fetched, in the fetching thread. ``positions`` and
+        ``alive`` must not change before then. Only on the numba backend; the returned arrays
+        are this call's own.
         """
-        kernel = lloyd_search_kernel()
         targets = self.targets
         m = len(targets.points)
         best, second = np.empty(m), np.empty(m)
         nearest = np.empty(m, dtype=np.int64)
         cost = np.empty(len(targets.counts))
-        running = run_aside(
-            kernel,
+        args = (
             *targets.tiles,
             np.ascontiguousarray(positions, dtype=np.float64),
             np.ascontiguousarray(alive),
             need_second,
             targets.starts,
             targets.counts,
+            targets.swarm_tiles,
+            max(1, -(-len(targets.counts) // SEARCH_CHUNKS)),  # swarms per chunk
+            np.zeros(1, dtype=np.int64),  # chunks claimed
             best,
             second,
             nearest,
@@ -295,12 +303,11 @@ class CoverageTracker:
         )
 
         def finish() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-            running.result()
             self.nearest = nearest
             self.bound.fill(-np.inf)  # as nearest_two: the numpy path re-queries all
             return best, second, nearest, cost
 
-        return Pending(finish)
+        return SharedSearch(lloyd_search_kernel(), args, finish)
 
     def cost(
         self,
@@ -321,6 +328,42 @@ class CoverageTracker:
         """
         cost = self.targets.swarm_mean(np.where(np.isfinite(d2), d2, 0.0))
         return np.where(alive.any(axis=1), cost, np.nan)
+
+
+SEARCH_CHUNKS = 16  # pieces of a batch's Lloyd search that the two threads share
+
+
+class SharedSearch:
+    """A compiled search started on the helper thread, which the calling thread may join.
+
+    Parameters
+    ----------
+    kernel, args
+        A kernel whose concurrent calls on the same arguments share the work
+        (:func:`~swarm_cover_env.core.kernels.lloyd_search_kernel`), and its arguments.
+    finish
+        Called in the fetching thread once every call has returned; gives the result.
+    """
+
+    def __init__(
+        self, kernel: Any, args: tuple[Any, ...], finish: Callable[[], tuple[np.ndarray, ...]]
+    ) -> None:
+        self._kernel, self._args, self._finish = kernel, args, finish
+        self._running = run_aside(kernel, *args)
+        self._value: tuple[np.ndarray, ...] | None = None
+
+    def help(self) -> None:
+        """Search the chunks the helper has not claimed yet, in this thread (GIL released)."""
+        if self._value is None:
+            self._kernel(*self._args)
+
+    def result(self) -> tuple[np.ndarray, ...]:
+        """The result: waits for the helper's call, then :func:`finish` (once)."""
+        if self._value is None:
+            self._running.result()
+            self._value = self._finish()
+            self._args = ()
+        return self._value
 
 
 class SensingField:
@@ -492,7 +535,7 @@ class StepFrame:
     ) -> None:
         self.positions = positions
         self._credit = bool(credit)
-        self._lloyd_pending: Pending[_Search] | None = None
+        self._lloyd_pending: SharedSearch | None = None
         self._pairs_pending: Pending[tuple[np.ndarray, ...]] | None = None
         self._hint = hint
         self._plan_k, self._plan_distances = int(plan[0]), [float(d) for d in plan[1]]
@@ -547,10 +590,11 @@ class StepFrame:
 
     @cached_property
     def _lloyd(self) -> _Search:
-        """The compiled search (:class:`_Search`), waited for if it was started aside."""
+        """The compiled search (:class:`_Search`); if it was started aside, this thread joins."""
         pending, self._lloyd_pending = self._lloyd_pending, None
         if pending is None:
             pending = self._coverage.search_aside(self.planar, self.alive, need_second=self._credit)
+        pending.help()  # the chunks the helper has not reached, here, rather than waiting
         return _Search(*pending.result())
 
     @cached_property

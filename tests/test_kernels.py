@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from swarm_cover_env.config import ActionConfig, ObservationConfig, RewardConfig
 from swarm_cover_env.core import kernels
 from swarm_cover_env.core.control import Gains, closed_loop_rates
 from swarm_cover_env.core.dynamics import QuadParams
+from swarm_cover_env.core.workers import use_threads
 from swarm_cover_env.core.zones import Ball, Disc
 from swarm_cover_env.observations import CoverageTracker, StepFrame, TargetSet
 from swarm_cover_env.rewards import RewardModel
@@ -123,22 +125,32 @@ def test_nearest_two_equals_brute_force(seed, dim, n_swarms, n_agents, lattice, 
 
 
 @settings(max_examples=40)
-@given(**SEARCH_SHAPES, n_agents=st.integers(1, 30), samples=st.integers(1, 700))
+@given(
+    **SEARCH_SHAPES,
+    n_agents=st.integers(1, 30),
+    samples=st.integers(1, 700),
+    joined=st.booleans(),
+    threads=st.sampled_from([1, 2]),
+)
 def test_lloyd_search_kernel_equals_the_search_and_numpy_cost(
-    seed, dim, n_swarms, n_agents, samples, need_second
+    seed, dim, n_swarms, n_agents, samples, need_second, joined, threads
 ):
-    """The fused search: nearest_two's distances, flat indices and cost_of's cost, bit for bit."""
+    """The fused search: nearest_two's distances, flat indices and cost_of's cost, bit for bit.
+
+    Whether the calling thread joins the helper (and on one thread or two).
+    """
     rng = np.random.default_rng(seed)
     agents = rng.normal(0, 10, (n_swarms, n_agents, dim))
     per = [rng.uniform(-15, 15, (int(rng.integers(1, samples + 1)), dim)) for _ in range(n_swarms)]
     alive = rng.random((n_swarms, n_agents)) > 0.3
     alive[rng.integers(n_swarms)] = rng.random() < 0.5  # a swarm with no live agent, at times
     targets = TargetSet(per)
-    with kernels.use_backend("numba"):
+    with kernels.use_backend("numba"), use_threads(threads):
         tracker = CoverageTracker(targets, n_agents)
-        best, second, nearest, cost = tracker.search_aside(
-            agents, alive, need_second=need_second
-        ).result()
+        search = tracker.search_aside(agents, alive, need_second=need_second)
+        if joined:
+            search.help()
+        best, second, nearest, cost = search.result()
         want_best, want_second, want_nearest = CoverageTracker(targets, n_agents).nearest_two(
             agents, alive, need_second=need_second
         )
@@ -149,6 +161,37 @@ def test_lloyd_search_kernel_equals_the_search_and_numpy_cost(
     want_cost = CoverageTracker(targets, n_agents).cost_of(want_best, alive)
     np.testing.assert_array_equal(cost, want_cost)  # NaN where no agent flies, as cost_of
     assert np.isnan(cost[~alive.any(axis=1)]).all()
+
+
+def test_concurrent_calls_of_the_lloyd_search_share_its_chunks():
+    """Two threads on one call's arguments: each chunk once, the arrays as one call fills them."""
+    rng = np.random.default_rng(3)
+    n_swarms, n_agents = 40, 25
+    agents = rng.normal(0, 10, (n_swarms, n_agents, 2))
+    alive = rng.random((n_swarms, n_agents)) > 0.1
+    targets = TargetSet([rng.uniform(-15, 15, (400, 2)) for _ in range(n_swarms)])
+    m = len(targets.points)
+
+    def arguments(chunk):
+        outputs = (np.empty(m), np.empty(m), np.empty(m, dtype=np.int64), np.empty(n_swarms))
+        head = (*targets.tiles, agents, alive, False, targets.starts, targets.counts)
+        return (*head, targets.swarm_tiles, chunk, np.zeros(1, dtype=np.int64), *outputs)
+
+    with kernels.use_backend("numba"):
+        kernel = kernels.lloyd_search_kernel()
+        alone = arguments(n_swarms)  # one chunk: one call does everything
+        kernel(*alone)
+        shared = arguments(1)
+        workers = [threading.Thread(target=kernel, args=shared) for _ in range(2)]
+        for worker in workers:
+            worker.start()
+        kernel(*shared)  # a third caller on the same arguments
+        for worker in workers:
+            worker.join()
+    claimed = shared[13][0]
+    assert claimed == n_swarms + 3  # every chunk claimed once, then one failed claim per caller
+    for got, want in zip(shared[-4:], alone[-4:], strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 @settings(max_examples=60)

@@ -321,7 +321,7 @@ def _nearest_pass_2d(
             d1[q] = u if closer else old
 
 
-def _nearest_two(
+def _nearest_tiles(
     coords: np.ndarray,
     tile_start: np.ndarray,
     members: np.ndarray,
@@ -334,6 +334,8 @@ def _nearest_two(
     best_d2: np.ndarray,
     second_d2: np.ndarray,
     nearest: np.ndarray,
+    tile_first: int,
+    tile_stop: int,
 ) -> None:
     # Per tile, every live agent gets a lower and an upper bound on its distance to any sample
     # in the tile's box. No sample can have as nearest (second-nearest) an agent whose lower
@@ -349,13 +351,13 @@ def _nearest_two(
     barrier = np.zeros(n_agents)  # 0 for live agents, inf for lost ones
     candidates = np.empty(n_agents, dtype=np.int64)
     size = 0
-    for t in range(len(tile_swarm)):
+    for t in range(tile_first, tile_stop):
         size = max(size, tile_start[t + 1] - tile_start[t])
     d1 = np.empty(size)
     d2 = np.empty(size)
     who = np.empty(size, dtype=np.int64)
     current = -1
-    for t in range(len(tile_swarm)):
+    for t in range(tile_first, tile_stop):
         b = tile_swarm[t]
         if b != current:
             current = b
@@ -489,7 +491,7 @@ def _pairwise_sum(values: np.ndarray, start: int, count: int) -> float:
     return sums[0]
 
 
-def _lloyd_search(
+def _nearest_two(
     coords: np.ndarray,
     tile_start: np.ndarray,
     members: np.ndarray,
@@ -499,18 +501,11 @@ def _lloyd_search(
     agents: np.ndarray,
     alive: np.ndarray,
     need_second: bool,
-    swarm_start: np.ndarray,
-    swarm_count: np.ndarray,
     best_d2: np.ndarray,
     second_d2: np.ndarray,
     nearest: np.ndarray,
-    cost: np.ndarray,
 ) -> None:
-    # The search, then in the same call (one hand-off of the GIL for a caller on a helper
-    # thread) what CoverageTracker does with its result in numpy: flat agent indices, and the
-    # Lloyd cost of each swarm as cost_of computes it (inf distances count 0, reduceat's sum
-    # over the swarm's samples divided by their count, NaN for a swarm with no live agent).
-    _nearest_two_compiled(
+    _nearest_tiles_compiled(
         coords,
         tile_start,
         members,
@@ -523,20 +518,83 @@ def _lloyd_search(
         best_d2,
         second_d2,
         nearest,
+        0,
+        len(tile_swarm),
     )
+
+
+def _claim(counter: np.ndarray) -> int:  # pragma: no cover - compiled: the atomic below
+    value = counter[0]
+    counter[0] += 1
+    return value
+
+
+def _lloyd_search(
+    coords: np.ndarray,
+    tile_start: np.ndarray,
+    members: np.ndarray,
+    tile_lower: np.ndarray,
+    tile_upper: np.ndarray,
+    tile_swarm: np.ndarray,
+    agents: np.ndarray,
+    alive: np.ndarray,
+    need_second: bool,
+    swarm_start: np.ndarray,
+    swarm_count: np.ndarray,
+    swarm_tiles: np.ndarray,
+    chunk: int,
+    counter: np.ndarray,
+    best_d2: np.ndarray,
+    second_d2: np.ndarray,
+    nearest: np.ndarray,
+    cost: np.ndarray,
+) -> None:
+    # The search in chunks of ``chunk`` swarms, each claimed by an atomic increment of
+    # ``counter[0]``, so that two threads calling this on the same arguments share the work
+    # (each chunk is searched once, by whichever thread claims it, with the same result).
+    # Then, per swarm of the chunk, in the same call (one hand-off of the GIL for a caller
+    # on a helper thread), what CoverageTracker does with the result in numpy: flat agent
+    # indices, and the Lloyd cost as cost_of computes it (inf distances count 0, reduceat's
+    # sum over the swarm's samples divided by their count, NaN for a swarm with no live agent).
     n_swarms, n_agents = alive.shape
-    finite = np.empty(len(best_d2))
+    n_chunks = (n_swarms + chunk - 1) // chunk
+    widest = 0
     for b in range(n_swarms):
-        first, count = swarm_start[b], swarm_count[b]
-        for m in range(first, first + count):
-            local = nearest[m]
-            nearest[m] = local + b * n_agents if local >= 0 else -1
-            value = best_d2[m]
-            finite[m] = value if np.isfinite(value) else 0.0
-        flying = False
-        for j in range(n_agents):
-            flying = flying or alive[b, j]
-        cost[b] = _reduceat_sum(finite, first, count) / count if flying else np.nan
+        widest = max(widest, swarm_count[b])
+    finite = np.empty(widest)
+    while True:
+        claimed = _claim(counter)
+        if claimed >= n_chunks:
+            break
+        b0 = claimed * chunk
+        b1 = min(n_swarms, b0 + chunk)
+        _nearest_tiles_compiled(
+            coords,
+            tile_start,
+            members,
+            tile_lower,
+            tile_upper,
+            tile_swarm,
+            agents,
+            alive,
+            need_second,
+            best_d2,
+            second_d2,
+            nearest,
+            swarm_tiles[b0],
+            swarm_tiles[b1],
+        )
+        for b in range(b0, b1):
+            first, count = swarm_start[b], swarm_count[b]
+            for m in range(first, first + count):
+                local = nearest[m]
+                nearest[m] = local + b * n_agents if local >= 0 else -1
+                value = best_d2[m]
+                finite[m - first] = value if np.isfinite(value) else 0.0
+            flying = False
+            for j in range(n_agents):
+                flying = flying or alive[b, j]
+            cost[b] = _reduceat_sum(finite, 0, count) / count if flying else np.nan
 
 
 if _HAVE_NUMBA:
@@ -545,6 +603,30 @@ if _HAVE_NUMBA:
     _pairwise_block = numba.njit(cache=True, inline="always")(_pairwise_block)
     _pairwise_sum = numba.njit(cache=True)(_pairwise_sum)
     _reduceat_sum = numba.njit(cache=True)(_reduceat_sum)
+
+    from numba.core import cgutils, types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _fetch_add(typingctx: Any, array: Any) -> Any:
+        """``array[0] += 1`` atomically (sequentially consistent); the value before."""
+        if not (isinstance(array, types.Array) and array.dtype == types.int64):
+            return None
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            view = context.make_array(signature.args[0])(context, builder, args[0])
+            zero = context.get_constant(types.intp, 0)
+            pointer = cgutils.get_item_pointer(context, builder, signature.args[0], view, [zero])
+            one = context.get_constant(types.int64, 1)
+            return builder.atomic_rmw("add", pointer, one, "seq_cst")
+
+        return types.int64(array), codegen
+
+    def _claim_atomic(counter: np.ndarray) -> int:
+        return _fetch_add(counter)
+
+    _claim = numba.njit(cache=True, inline="always")(_claim_atomic)
+_nearest_tiles_compiled = _jit(_nearest_tiles)
 _nearest_two_compiled = _jit(_nearest_two)
 _lloyd_search_compiled = _jit(_lloyd_search)
 
@@ -564,14 +646,21 @@ def nearest_two_kernel() -> Any:
 
 
 def lloyd_search_kernel() -> Any:
-    """The compiled search with the Lloyd cost, or None on the numpy backend.
+    """The compiled search with the Lloyd cost, shareable between threads; None on numpy.
 
     Signature: that of :func:`nearest_two_kernel` up to ``need_second``, then ``swarm_start,
-    swarm_count (B,) int64`` (each swarm's rows of the samples), ``best_d2, second_d2 (M,),
-    nearest (M,) int64, cost (B,)``. As the two-nearest search, except that ``nearest`` holds
-    flat agent indices ``b·N + j`` (-1 where none), and ``cost[b]`` is the Lloyd cost of swarm
-    b (m²): the mean over its samples of the squared distance to the nearest live agent, summed
-    as ``np.add.reduceat`` sums (bit for bit), NaN for a swarm with no live agent.
+    swarm_count (B,) int64`` (each swarm's rows of the samples), ``swarm_tiles (B + 1,)
+    int64`` (each swarm's first tile, :attr:`~swarm_cover_env.observations.TargetSet.swarm_tiles`),
+    ``chunk`` (swarms per piece of work), ``counter (1,) int64`` (zero before the first call),
+    ``best_d2, second_d2 (M,), nearest (M,) int64, cost (B,)``. As the two-nearest search,
+    except that ``nearest`` holds flat agent indices ``b·N + j`` (-1 where none), and
+    ``cost[b]`` is the Lloyd cost of swarm b (m²): the mean over its samples of the squared
+    distance to the nearest live agent, summed as ``np.add.reduceat`` sums (bit for bit), NaN
+    for a swarm with no live agent.
+
+    Calls on the same arguments from several threads share the work: each claims chunks of
+    swarms by an atomic increment of the counter until none is left, so the arrays are filled
+    once every call has returned, with the values one call alone gives.
     """
     return _lloyd_search_compiled if _backend == "numba" else None
 
@@ -697,8 +786,9 @@ def _ball_contains(
     points: np.ndarray, center: np.ndarray, scale: float, limit: float, out: np.ndarray
 ) -> None:
     # TargetZone.contains for a disc or ball, operation for operation: the point mapped back
-    # by the margin's homothety, its offset from the centre, the squared norm summed in
-    # einsum's order, compared with the (tolerant) squared radius
+    # by the margin's homothety, its offset from the centre, the squared norm summed
+    # component by component (as _RoundZone's numpy test), compared with the (tolerant)
+    # squared radius
     n_points, dim = points.shape
     for m in range(n_points):
         total = 0.0

@@ -207,7 +207,13 @@ class _RoundZone(TargetZone):
 
     def _contains_unscaled(self, points: np.ndarray) -> np.ndarray:
         offset = points - self.center
-        return np.einsum("ij,ij->i", offset, offset) <= self.radius**2 * (1 + 1e-12)
+        # the squared norm component by component, in an order of our own (einsum's changes
+        # with the dimension and numpy's build: it sums three terms as (x² + z²) + y²), which
+        # the compiled membership test repeats exactly
+        squared = offset[:, 0] * offset[:, 0]
+        for d in range(1, offset.shape[1]):
+            squared = squared + offset[:, d] * offset[:, d]
+        return squared <= self.radius**2 * (1 + 1e-12)
 
     def _contains_scaled(self, flat: np.ndarray, scale: float) -> np.ndarray:
         # one compiled pass when numba is on, the same operations as the numpy path
