@@ -107,6 +107,7 @@ class ActionMap:
         """
         kernel = actions_for_kernel()
         base = self.base(positions, reference)
+        _check_shapes(desired=desired, base=base, swarms=self.n_swarms)
         if kernel is None or not _float64(desired, base):
             # (other dtypes promote as numpy promotes them: the compiled pass is float64's)
             raw = (desired - base) / self.scale
@@ -132,6 +133,11 @@ class ActionMap:
         n = actions.shape[-1]
         planar = reference[..., :n]
         base = self.base(positions, planar)
+        _check_shapes(actions=actions, base=base, reference=planar, swarms=self.n_swarms)
+        if np.shape(controlled) != actions.shape[:2]:
+            raise ValueError(
+                f"controlled must have shape {actions.shape[:2]}, got {np.shape(controlled)}"
+            )
         if kernel is None or not _float64(actions, base, reference):
             # (other dtypes promote as numpy promotes them: the compiled pass is float64's)
             masked = np.where(controlled[..., None], actions, 0.0)
@@ -150,6 +156,14 @@ class ActionMap:
             desired,
         )
         return masked, desired
+
+
+def _check_shapes(swarms: int, **arrays: np.ndarray) -> None:
+    # the compiled passes index without bounds checks: every array (B, N, n), B the map's
+    shapes = {name: np.shape(a) for name, a in arrays.items()}
+    first = next(iter(shapes.values()))
+    if len(first) != 3 or first[0] != swarms or any(v != first for v in shapes.values()):
+        raise ValueError(f"expected ({swarms}, N, n) arrays of one shape, got {shapes}")
 
 
 def _float64(*arrays: np.ndarray) -> bool:

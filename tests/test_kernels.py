@@ -492,3 +492,17 @@ def test_local_rewards_kernel_equals_numpy(seed, n_swarms, n_agents, dim, local_
             results[name] = [model(f, a, c) for f, a, c in steps]
     for got, want in zip(results["numba"], results["numpy"], strict=True):
         np.testing.assert_array_equal(got, want)
+
+
+def test_action_map_refuses_arrays_of_other_shapes_on_both_backends():
+    action_map = ActionMap(ActionConfig(), np.zeros((2, 2)), np.ones(2))
+    good = np.zeros((2, 5, 2))
+    reference = np.zeros((2, 5, 3))
+    for name in ("numpy", "numba"):
+        with kernels.use_backend(name):
+            with pytest.raises(ValueError, match="arrays of one shape"):
+                action_map.command(np.zeros((2, 4, 2)), np.ones((2, 4), bool), good, reference)
+            with pytest.raises(ValueError, match="controlled must have shape"):
+                action_map.command(good, np.ones((2, 4), bool), good, reference)
+            with pytest.raises(ValueError, match="arrays of one shape"):
+                action_map.actions(np.zeros((3, 5, 2)), good, good)
