@@ -11,6 +11,13 @@ model's held-out formation seeds. The DNN runs in the model's world. It then wri
 ``tests/test_shipped_models.py`` re-runs the first held-out episodes and checks them against
 ``cards.json``, episode by episode. Run: ``python benchmarks/model_cards.py`` (a few minutes
 on 2 cores), or ``--only NAME``.
+
+An episode depends on the CPU's arithmetic: the learned policy's float32 torch kernels are
+picked by CPU (:func:`arithmetic_fingerprint`), and on the 3D safety-filtered cards even the
+DNN's float64 episodes move in their fourth digit between an AVX2 and an AVX-512 machine.
+``--platform-episodes`` records, for this machine's arithmetic, the cards' rows on the test's
+seeds in ``agents/models/platform-episodes.json`` (the cards stay as they are); the test
+accepts a fresh episode that matches either the card's or its platform's.
 """
 
 from __future__ import annotations
@@ -101,18 +108,74 @@ def evaluate_model(
         )
     out: dict[str, Any] = {}
     for who, episodes in rows.items():
-        out[who] = {
-            "episodes": [
-                {"seed": int(r["seed"]), **{m: float(r[m]) for m in CARD_METRICS}} for r in episodes
-            ]
-        }
+        out[who] = {"episodes": [_episode(r) for r in episodes]}
         for metric in CARD_METRICS:
             mean, half, n = mean_interval(r[metric] for r in episodes)
             out[who][metric] = {"mean": mean, "half": half, "n": n}
     return out
 
 
+def _episode(row: dict[str, Any]) -> dict[str, Any]:
+    """A card's record of one episode: its seed and the card's metrics."""
+    return {"seed": int(row["seed"]), **{m: float(row[m]) for m in CARD_METRICS}}
+
+
 KIND_OF_SUFFIX = {".pt": "torchrl", ".zip": "sb3"}
+
+
+PLATFORM_EPISODES = MODELS / "platform-episodes.json"
+TEST_SEEDS = 2  # held-out episodes per model that tests/test_shipped_models.py re-runs
+
+
+def arithmetic_fingerprint() -> str:
+    """A digest of how this machine's torch computes a float32 MLP: its CPU arithmetic.
+
+    The learned policies are float32 torch MLPs, and torch picks its matrix and vectorized
+    kernels by CPU: two machines whose kernels sum in another order give actions that differ in
+    the last bits, and the episodes then drift apart (by up to a few per cent on the 3D cards).
+    This runs fixed layers of the actors' sizes, on fixed inputs, at the batch sizes a step
+    uses, and hashes the outputs bit for bit; equal digests mean equal policy arithmetic.
+    """
+    import hashlib
+
+    import torch
+
+    digest = hashlib.sha256(torch.__version__.encode())
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for width in (40, 57, 64, 128, 256):
+            layer = torch.randn(width, 64, generator=generator) / width**0.5
+            for rows in (1, 20, 95, 100, 400, 1280):
+                inputs = torch.randn(rows, width, generator=generator)
+                digest.update(torch.tanh(inputs @ layer).numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+def platform_episodes(entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """The cards' episodes on the test's seeds, as this machine's arithmetic flies them.
+
+    Returns ``{"torch", "cpu_capability", "models": {name: {"digest", "model", "dnn",
+    "dnn_default"}}}`` (each row a list of episodes, as in a card; ``digest`` the model file's),
+    what ``--platform-episodes`` stores under :func:`arithmetic_fingerprint` in
+    ``agents/models/platform-episodes.json``.
+    """
+    import torch
+
+    from agents.loading import load_policy
+
+    models = {}
+    for entry in entries:
+        print(f"evaluating {entry['name']} on this machine's arithmetic ...", file=sys.stderr)
+        fresh = evaluate_model(entry, entry["eval_seeds"][:TEST_SEEDS], main_only=True)
+        models[entry["name"]] = {
+            "digest": load_policy(model_name(entry)).model_digest,
+            **{who: fresh[who]["episodes"] for who in ("model", "dnn", "dnn_default")},
+        }
+    return {
+        "torch": torch.__version__,
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "models": models,
+    }
 
 
 def model_name(entry: dict[str, Any]) -> str:
@@ -277,8 +340,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--render", action="store_true", help="evaluate nothing; rewrite the cards from cards.json"
     )
+    parser.add_argument(
+        "--platform-episodes",
+        action="store_true",
+        help=(
+            "evaluate the models on the test's seeds only and store their episodes for this "
+            "machine's arithmetic (agents/models/platform-episodes.json); the cards stay"
+        ),
+    )
     ns = parser.parse_args(argv)
     entries = json.loads((MODELS / "models.json").read_text())
+    if ns.platform_episodes:
+        stored = json.loads(PLATFORM_EPISODES.read_text()) if PLATFORM_EPISODES.exists() else {}
+        stored[arithmetic_fingerprint()] = platform_episodes(entries)
+        write_atomic(PLATFORM_EPISODES, json.dumps(stored, indent=2) + "\n")
+        print(f"stored under {arithmetic_fingerprint()} in {PLATFORM_EPISODES}")
+        return 0
     cards_path = MODELS / "cards.json"
     cards = json.loads(cards_path.read_text()) if cards_path.exists() else {}
     names = [e["name"] for e in entries]

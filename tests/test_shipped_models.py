@@ -54,12 +54,61 @@ def test_shipped_model_loads_in_the_world_it_was_trained_in(entry):
     assert policy.env_config.observation.reference == (entry["scenario"] != "small")
 
 
-# The DNN's episodes are float64 numpy and reproduce to the last digits on any machine. The
-# learned policy's float32 MLP does not: torch picks its vectorized kernels by CPU (AVX2 here,
-# AVX-512 where the cards were made), and the last-bit differences of its actions move the
-# trajectory by up to 1e-5 relative (measured: min separation, W2) after 250 steps. A different
-# model, or a changed world, moves every figure by far more than 1e-4.
+# An episode depends on the CPU's arithmetic. The learned policy's float32 MLP most: torch picks
+# its matrix and vectorized kernels by CPU, and the last-bit differences of its actions move
+# the trajectory by up to 1e-5 relative after 250 steps on the 2D cards and by 1-10 % on the
+# 3D ones. The DNN's float64 episodes reproduce to the last digits on the 2D cards; on the 3D
+# safety-filtered ones they move by about 2e-4 (both measured on an AMD EPYC with AVX-512
+# against the machine the cards were made on). So a fresh episode must match, to the tolerance
+# below, either the card's own episode or the one recorded for this machine's arithmetic
+# (agents/models/platform-episodes.json, keyed by model_cards.arithmetic_fingerprint, written
+# by `python benchmarks/model_cards.py --platform-episodes`). A recorded platform was flown with
+# the shipped files (their digests) and its DNN rows stay within 1e-3 of the card's: a
+# different model, or a changed world, moves the figures by far more.
 TOLERANCE = {"model": 1e-4, "dnn": 1e-6, "dnn_default": 1e-6}
+PLATFORMS = json.loads((MODELS / "platform-episodes.json").read_text())
+PLATFORM_DNN_DRIFT = 1e-3
+
+
+def _references(entry, who):
+    """``[{seed: episode}]``: the card's episodes, then those of this machine's arithmetic."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from model_cards import arithmetic_fingerprint
+
+    refs = [{e["seed"]: e for e in CARDS[entry["name"]][who]["episodes"]}]
+    here = PLATFORMS.get(arithmetic_fingerprint(), {}).get("models", {}).get(entry["name"])
+    if here is not None:
+        refs.append({e["seed"]: e for e in here[who]})
+    return refs
+
+
+def test_platform_episodes_are_of_the_shipped_models_in_the_cards_world():
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from model_cards import CARD_METRICS, model_name
+
+    from agents.loading import load_policy
+
+    assert PLATFORMS, "agents/models/platform-episodes.json holds no platform"
+    digests = {e["name"]: load_policy(model_name(e)).model_digest for e in ENTRIES}
+    for fingerprint, platform in PLATFORMS.items():
+        assert set(platform["models"]) == set(digests), fingerprint
+        for name, rows in platform["models"].items():
+            assert rows["digest"] == digests[name], (fingerprint, name)
+            for who in ("dnn", "dnn_default"):
+                saved = {e["seed"]: e for e in CARDS[name][who]["episodes"]}
+                for episode in rows[who]:
+                    for metric in CARD_METRICS:
+                        then, now = saved[episode["seed"]][metric], episode[metric]
+                        assert math.isclose(now, then, rel_tol=PLATFORM_DNN_DRIFT, abs_tol=1e-9), (
+                            fingerprint,
+                            name,
+                            who,
+                            metric,
+                        )
 
 
 @pytest.mark.slow
@@ -68,21 +117,24 @@ def test_card_figures_match_a_fresh_evaluation(entry):
     import sys
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from model_cards import CARD_METRICS, evaluate_model
+    from model_cards import CARD_METRICS, TEST_SEEDS, evaluate_model
 
-    seeds = entry["eval_seeds"][:2]  # two held-out episodes per policy keep it to a minute
+    seeds = entry["eval_seeds"][:TEST_SEEDS]  # two held-out episodes a policy: about a minute
     fresh = evaluate_model(entry, seeds, main_only=True)
     card = CARDS[entry["name"]]
     assert {"model", "dnn", "dnn_default"} <= set(card)
     for who in ("model", "dnn", "dnn_default"):
-        saved = {e["seed"]: e for e in card[who]["episodes"]}
+        refs = _references(entry, who)
         for episode in fresh[who]["episodes"]:
-            for metric in CARD_METRICS:
-                then, now = saved[episode["seed"]][metric], episode[metric]
-                assert math.isclose(now, then, rel_tol=TOLERANCE[who], abs_tol=1e-9), (
-                    who,
-                    metric,
+            # the whole episode matches one reference, metric by metric
+            then = [ref[episode["seed"]] for ref in refs]
+            assert any(
+                all(
+                    math.isclose(episode[m], ref[m], rel_tol=TOLERANCE[who], abs_tol=1e-9)
+                    for m in CARD_METRICS
                 )
+                for ref in then
+            ), (who, episode, then)
         # and the card's summary is the summary of its episodes
         for metric in CARD_METRICS:
             values = [e[metric] for e in card[who]["episodes"]]
