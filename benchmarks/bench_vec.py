@@ -5,7 +5,8 @@ Usage: ``python benchmarks/bench_vec.py [--rounds 3] [--envs 64] [--json F]``
 benchmark-only dependency).
 
 Every case is stepped with random actions in the same run, interleaved round by round, and the
-median over rounds is reported:
+median over rounds is reported (the share of the simulator also round by round, each round's
+batched figure over its simulator figure):
 
 * ``batched``: :class:`~swarm_cover_env.batch.SwarmCoverBatchEnv` with B swarms (observations,
   rewards, coverage, infos as arrays);
@@ -122,13 +123,24 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 if value is not None:
                     figures[name].append(value)
         medians = {k: float(np.median(v)) for k, v in figures.items() if v}
-        results["cases"][scenario] = {"N": n_agents, "agent_steps_per_s": medians}
+        # each round's own share: the two cases ran seconds apart, so a change of the machine's
+        # speed between rounds, which the medians of each case mix, cancels in it
+        shares = np.array(figures["batched"]) / np.array(figures["simulator"])
+        results["cases"][scenario] = {
+            "N": n_agents,
+            "agent_steps_per_s": medians,
+            "share_of_simulator_per_round": shares.tolist(),
+        }
         print(f"{scenario} (N = {n_agents}):")
         for k, v in medians.items():
             print(f"  {k:20s} {v / 1e3:9.1f}k agent-steps/s")
         base = medians["batched"]
         print(f"  batched / sequential  {base / medians['sequential']:.1f}x")
         print(f"  batched / simulator   {base / medians['simulator']:.0%}")
+        print(
+            f"  batched / simulator, round by round: median {np.median(shares):.0%} "
+            f"({shares.min():.0%}-{shares.max():.0%})"
+        )
         for k in ("vmas/simple_spread", "vmas/dispersion"):
             if k in medians:
                 print(f"  batched / {k:14s} {base / medians[k]:.1f}x")
