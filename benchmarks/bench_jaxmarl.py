@@ -8,7 +8,8 @@ leaves torch alone)::
 
     python -m venv venv-jax && venv-jax/bin/pip install jaxmarl==0.2.0 "jax[cpu]"
 
-Cases, interleaved round by round, median over rounds:
+Cases, interleaved round by round, median over rounds (and the ratio round by round, each
+round's figure for ours over its JaxMARL figure):
 
 * ``ours``: :class:`~swarm_cover_env.batch.SwarmCoverBatchEnv`, B swarms of ``small``
   (N = 20) and ``paper-s1`` (N = 95) stepped with random actions: 14-state quadrotors under
@@ -118,11 +119,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             figures["ours"].append(ours(scenario, args.envs, r))
             figures["jaxmarl"].append(jaxmarl_case(args.jax_python, n_agents, args.envs, r))
         medians = {k: float(np.median(v)) for k, v in figures.items()}
-        results["cases"][scenario] = {"N": n_agents, "agent_steps_per_s": medians}
+        # each round's own ratio: the two cases ran seconds apart, so a change of the machine's
+        # speed between rounds, which the medians of each case mix, cancels in it
+        ratios = np.array(figures["ours"]) / np.array(figures["jaxmarl"])
+        results["cases"][scenario] = {
+            "N": n_agents,
+            "agent_steps_per_s": medians,
+            "ratio_per_round": ratios.tolist(),
+        }
         print(f"{scenario} (N = {n_agents}, B = {args.envs}):")
         for k, v in medians.items():
             print(f"  {k:10s} {v / 1e3:9.1f}k agent-steps/s")
         print(f"  ours / jaxmarl  {medians['ours'] / medians['jaxmarl']:.2f}x")
+        print(
+            f"  ours / jaxmarl, round by round: median {np.median(ratios):.2f}x "
+            f"({ratios.min():.2f}-{ratios.max():.2f}x)"
+        )
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
     return results
