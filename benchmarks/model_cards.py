@@ -23,6 +23,7 @@ accepts a fresh episode that matches either the card's or its platform's.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -127,6 +128,7 @@ PLATFORM_EPISODES = MODELS / "platform-episodes.json"
 TEST_SEEDS = 2  # held-out episodes per model that tests/test_shipped_models.py re-runs
 
 
+@functools.cache  # a property of the process: its torch and its CPU
 def arithmetic_fingerprint() -> str:
     """A digest of how this machine's torch computes a float32 MLP: its CPU arithmetic.
 
@@ -351,10 +353,14 @@ def main(argv: list[str] | None = None) -> int:
     ns = parser.parse_args(argv)
     entries = json.loads((MODELS / "models.json").read_text())
     if ns.platform_episodes:
+        if ns.only is not None or ns.render:
+            # a platform's record covers every model (the test checks it), from fresh flights
+            parser.error("--platform-episodes evaluates every model: drop --only and --render")
         stored = json.loads(PLATFORM_EPISODES.read_text()) if PLATFORM_EPISODES.exists() else {}
-        stored[arithmetic_fingerprint()] = platform_episodes(entries)
+        fingerprint = arithmetic_fingerprint()
+        stored[fingerprint] = platform_episodes(entries)
         write_atomic(PLATFORM_EPISODES, json.dumps(stored, indent=2) + "\n")
-        print(f"stored under {arithmetic_fingerprint()} in {PLATFORM_EPISODES}")
+        print(f"stored under {fingerprint} in {PLATFORM_EPISODES}")
         return 0
     cards_path = MODELS / "cards.json"
     cards = json.loads(cards_path.read_text()) if cards_path.exists() else {}
