@@ -79,6 +79,102 @@ def test_closed_loop_kernel_raises_on_singular_agents_like_numpy():
             closed_loop_rates(x, np.zeros((3, 10)), Gains.from_poles(), QuadParams(), out=x * 0)
 
 
+ANGLES = st.floats(-2 * kernels.TRIG_REDUCTION_LIMIT, 2 * kernels.TRIG_REDUCTION_LIMIT)
+
+
+def _ulps(got: np.ndarray, want: np.ndarray) -> np.ndarray:
+    # error in units of the last place of the larger of the two (so a zero crossing is fair)
+    return np.abs(got - want) / np.spacing(np.maximum(np.abs(got), np.abs(want)))
+
+
+@settings(max_examples=80)
+@given(angles=st.lists(ANGLES, min_size=1, max_size=300))
+def test_sincos_is_within_two_ulp_of_libm(angles):
+    # each within 1 ulp of the correctly rounded value, so at most 2 apart
+    a = np.array(angles)
+    sine, cosine = kernels.sincos(a)
+    assert sine.shape == cosine.shape == a.shape
+    assert _ulps(sine, np.sin(a)).max() <= 2.0
+    assert _ulps(cosine, np.cos(a)).max() <= 2.0
+
+
+def test_sincos_covers_the_quadrants_and_the_edges():
+    rng = np.random.default_rng(17)
+    quarter = np.arange(-400, 401) * (np.pi / 2)
+    a = np.concatenate(
+        [
+            rng.uniform(-np.pi, np.pi, 20_000),
+            rng.normal(0, 1e-3, 2_000),
+            quarter,
+            quarter + 1e-9,
+            np.nextafter(quarter, np.inf),
+            [0.0, -0.0, np.pi / 4, -np.pi / 4, 5e-324, kernels.TRIG_REDUCTION_LIMIT],
+        ]
+    )
+    sine, cosine = kernels.sincos(a)
+    assert _ulps(sine, np.sin(a)).max() <= 1.0
+    assert _ulps(cosine, np.cos(a)).max() <= 1.0
+    # beyond the reduction's range, and the non-finite, are libm's own values
+    far = np.array([2048.5, 1.5e5, -3.2e7, 1e300])
+    np.testing.assert_array_equal(kernels.sincos(far)[0], np.sin(far))
+    np.testing.assert_array_equal(kernels.sincos(far)[1], np.cos(far))
+    with np.errstate(invalid="ignore"):
+        odd = kernels.sincos(np.array([np.inf, -np.inf, np.nan]))
+    assert np.isnan(odd[0]).all() and np.isnan(odd[1]).all()
+
+
+@settings(max_examples=60)
+@given(
+    angles=st.lists(
+        st.one_of(ANGLES, st.floats(allow_nan=True, allow_infinity=True)), min_size=1, max_size=64
+    ),
+    rows=st.integers(1, 3),
+)
+def test_sincos_kernel_equals_numpy_bit_for_bit(angles, rows):
+    a = np.tile(np.array(angles), (rows, 1))
+    with np.errstate(invalid="ignore"):
+        want = kernels.sincos(a)
+    sines, cosines = np.empty_like(a), np.empty_like(a)
+    kernels.sincos_kernel()(a, sines, cosines)
+    np.testing.assert_array_equal(sines, want[0])
+    np.testing.assert_array_equal(cosines, want[1])
+
+
+def test_rk4_stage_kernels_equal_numpy_bit_for_bit():
+    rng = np.random.default_rng(23)
+    x, k1, k2, k3, k4 = (rng.normal(0, 10, (14, 333)) for _ in range(5))
+    stage, finish = kernels.rk4_stage_kernel()
+    out = np.empty_like(x)
+    stage(x, k1, 0.025, out)
+    np.testing.assert_array_equal(out, k1 * 0.025 + x)
+    fused = x.copy()
+    finish(fused, k1, k2, k3, k4, 0.05)
+    want = x + (k1 + 2.0 * (k2 + k3) + k4) * (0.05 / 6.0)
+    np.testing.assert_array_equal(fused, want)
+    with kernels.use_backend("numpy"):
+        assert kernels.rk4_stage_kernel() is None and kernels.sincos_kernel() is None
+
+
+def test_simulator_trajectories_equal_on_both_backends_bit_for_bit():
+    from swarm_cover_env import build_network
+    from swarm_cover_env.core.formations import polygon_formation
+    from swarm_cover_env.core.sim import SimConfig, Simulator
+
+    rng = np.random.default_rng(5)
+    nets = []
+    for _ in range(3):
+        start = polygon_formation(30, 16, 30.0, rng, min_separation=0.0, edge_margin=0.5)
+        nets.append(build_network(start, Disc([8.0, 5.0], 12.0).grid_samples(1.0)))
+    states = {}
+    for name in ("numpy", "numba"):
+        with kernels.use_backend(name):
+            sim = Simulator(nets, SimConfig(dt=0.02))
+            for _ in range(150):
+                sim.step()
+            states[name] = sim.state.copy()
+    np.testing.assert_array_equal(states["numba"], states["numpy"])
+
+
 def _brute_two(points, swarm, agents, alive):
     d = ((points[:, None, :] - agents[swarm]) ** 2).sum(-1)
     d = np.where(alive[swarm], d, np.inf)

@@ -32,7 +32,7 @@ from swarm_cover_env.core.dynamics import (
     YAW_RATE,
     QuadParams,
 )
-from swarm_cover_env.core.kernels import closed_loop_kernel
+from swarm_cover_env.core.kernels import closed_loop_kernel, sincos
 
 __all__ = [
     "Gains",
@@ -119,9 +119,9 @@ class _Terms:
 
     def __init__(self, state: np.ndarray, params: QuadParams) -> None:
         phi, theta, psi = state[..., ROLL], state[..., PITCH], state[..., YAW]
-        self.sphi, self.cphi = np.sin(phi), np.cos(phi)
-        self.stheta, self.ctheta = np.sin(theta), np.cos(theta)
-        self.spsi, self.cpsi = np.sin(psi), np.cos(psi)
+        self.sphi, self.cphi = sincos(phi)
+        self.stheta, self.ctheta = sincos(theta)
+        self.spsi, self.cpsi = sincos(psi)
         self.phi_dot = state[..., ROLL_RATE]
         self.theta_dot = state[..., PITCH_RATE]
         self.psi_dot = state[..., YAW_RATE]
@@ -217,7 +217,7 @@ def closed_loop_rates(
     kernel = closed_loop_kernel() if out is not None and x.ndim == 2 else None
     if kernel is not None:
         return _closed_loop_compiled(kernel, x, desired, gains, params, singular, eps, out, inputs)
-    sin, cos = np.sin(x[6:9]), np.cos(x[6:9])
+    sin, cos = sincos(x[6:9])
     sphi, stheta, spsi = sin[0], sin[1], sin[2]
     cphi, ctheta, cpsi = cos[0], cos[1], cos[2]
     phid, thetad, psid = x[9], x[10], x[11]

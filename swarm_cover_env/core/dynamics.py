@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_cover_env.core.kernels import sincos
+
 __all__ = [
     "EULER",
     "EULER_RATE",
@@ -119,9 +121,9 @@ def derivative(
     if out is None:
         out = np.empty(np.broadcast_shapes(state.shape, u.shape[:-1] + (STATE_DIM,)))
     phi, theta, psi = state[..., ROLL], state[..., PITCH], state[..., YAW]
-    sphi, cphi = np.sin(phi), np.cos(phi)
-    stheta, ctheta = np.sin(theta), np.cos(theta)
-    spsi, cpsi = np.sin(psi), np.cos(psi)
+    sphi, cphi = sincos(phi)
+    stheta, ctheta = sincos(theta)
+    spsi, cpsi = sincos(psi)
     thrust = state[..., THRUST] * params.thrust_scale
     stc = stheta * cphi
     out[..., 0] = state[..., 3]

@@ -36,7 +36,10 @@ __all__ = [
     "nearest_two_kernel",
     "numba_available",
     "poisson_accept_kernel",
+    "rk4_stage_kernel",
     "sample_tiles",
+    "sincos",
+    "sincos_kernel",
     "use_backend",
 ]
 
@@ -98,6 +101,124 @@ def _jit(func: Any) -> Any:
     return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
 
 
+# Sine and cosine --------------------------------------------------------------------------------
+# fdlibm's reduction by pi/2 (Cody-Waite: pi/2 in three parts of 33 bits, so k * part is exact
+# for |k| < 2**20, then the rest of pi/2 for angles close to a multiple of it) and its kernel
+# polynomials on [-pi/4, pi/4], both < 1 ulp. Written without a library call, the loop over
+# agents vectorizes (about ten times libm's scalar sin and cos on AVX-512), and the result is
+# the same on every x86-64 CPU (no FMA contraction without fastmath). Beyond
+# TRIG_REDUCTION_LIMIT the reduction loses bits; those angles go to libm.
+_PIO2_1 = 1.57079632673412561417e00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_3 = 2.02226624871116645580e-21
+_PIO2_3T = 8.47842766036889956997e-32  # pi/2 - (the three parts): keeps r exact near k pi/2
+_INV_PIO2 = 6.36619772367581382433e-01
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+# rad; up to here the polynomial path stayed within 1 ulp of the correctly rounded value in
+# every sample (from about 4e3 rad, without the reduction's tail, it reaches 2 ulp)
+TRIG_REDUCTION_LIMIT = 2048.0
+
+
+def _reduced_sincos(angle: Any) -> tuple[Any, Any, Any]:
+    # sine and cosine of the angle reduced to [-pi/4, pi/4], and its quadrant (float): plain
+    # arithmetic, so the same code serves a scalar in numba and an array in numpy
+    quadrant = np.floor(angle * _INV_PIO2 + 0.5)
+    r = (((angle - quadrant * _PIO2_1) - quadrant * _PIO2_2) - quadrant * _PIO2_3) - (
+        quadrant * _PIO2_3T
+    )
+    z = r * r
+    sin_tail = _S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))
+    sine = r + (z * r) * (_S1 + z * sin_tail)
+    cos_tail = z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    half = 0.5 * z
+    w = 1.0 - half
+    cosine = w + (((1.0 - w) - half) + z * cos_tail)
+    return sine, cosine, quadrant
+
+
+_reduced_sincos_numpy = _reduced_sincos
+
+
+def _sincos(angle: float) -> tuple[float, float]:
+    sine, cosine, quadrant = _reduced_sincos(angle)
+    q = np.int64(quadrant) & 3
+    if q & 1:
+        sine, cosine = cosine, -sine
+    if q & 2:
+        sine, cosine = -sine, -cosine
+    return sine, cosine
+
+
+def sincos(angles: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Sine and cosine of ``angles`` (rad, any shape), elementwise, in numpy.
+
+    The same operations as the compiled kernels' trigonometry (fdlibm's reduction by pi/2 and
+    its polynomials, libm beyond :data:`TRIG_REDUCTION_LIMIT` and for inf and nan), so both
+    backends give the same bits: within 1 ulp of the correctly rounded values (sampled), so
+    within 2 of ``np.sin`` and ``np.cos``. Every attitude angle of the 14-state model
+    (docs/model.md) goes through it: the dynamics, the tracking law, the observation.
+
+    Returns
+    -------
+    sines, cosines
+        Float64 arrays of the shape of ``angles``.
+    """
+    a = np.asarray(angles, dtype=np.float64)
+    in_range = np.abs(a) <= TRIG_REDUCTION_LIMIT
+    sine, cosine, quadrant = _reduced_sincos_numpy(np.where(in_range, a, 0.0))
+    q = quadrant.astype(np.int64) & 3
+    odd = (q & 1).astype(bool)
+    sine, cosine = np.where(odd, cosine, sine), np.where(odd, -sine, cosine)
+    flip = (q & 2).astype(bool)
+    sine, cosine = np.where(flip, -sine, sine), np.where(flip, -cosine, cosine)
+    if not in_range.all():
+        sine = np.where(in_range, sine, np.sin(a))
+        cosine = np.where(in_range, cosine, np.cos(a))
+    return sine, cosine
+
+
+def _sincos_exact(angle: float) -> tuple[float, float]:
+    # one angle, libm beyond the reduction's range (for a scalar loop that cannot vectorize)
+    if abs(angle) <= TRIG_REDUCTION_LIMIT:
+        return _sincos(angle)
+    return np.sin(angle), np.cos(angle)
+
+
+def _sincos_rows(angles: np.ndarray, sines: np.ndarray, cosines: np.ndarray) -> None:
+    # angles (m, K) -> sines, cosines (m, K); one vectorizable pass, then libm for the rare
+    # angle beyond the reduction's range (and for inf and nan, which libm maps to nan)
+    m, n = angles.shape
+    for j in range(m):
+        for i in range(n):
+            sines[j, i], cosines[j, i] = _sincos(angles[j, i])
+    for j in range(m):
+        for i in range(n):
+            a = angles[j, i]
+            if not abs(a) <= TRIG_REDUCTION_LIMIT:
+                sines[j, i], cosines[j, i] = np.sin(a), np.cos(a)
+
+
+if _HAVE_NUMBA:
+    _reduced_sincos = numba.njit(cache=True, inline="always")(_reduced_sincos)
+    _sincos = numba.njit(cache=True, inline="always")(_sincos)
+    _sincos_exact = numba.njit(cache=True, inline="always")(_sincos_exact)
+    _sincos_rows = numba.njit(cache=True, nogil=True, error_model="numpy")(_sincos_rows)
+
+
+def sincos_kernel() -> Any:
+    """The compiled sine and cosine of ``angles (m, K)`` into ``sines, cosines (m, K)``.
+
+    fdlibm's argument reduction and polynomials (< 1 ulp from the correctly rounded value up
+    to :data:`TRIG_REDUCTION_LIMIT` rad, libm beyond), in a loop that vectorizes; the closed
+    loop and the observation kernel use it for the attitude angles. None on the numpy
+    backend (:func:`sincos` computes the same values in numpy).
+    """
+    return _sincos_rows if _backend == "numba" else None
+
+
 # Closed-loop rates ------------------------------------------------------------------------------
 def _closed_loop_rates(
     x: np.ndarray,
@@ -119,10 +240,11 @@ def _closed_loop_rates(
     # Mirrors control.closed_loop_rates term by term (same grouping of every product and sum)
     # so that both give the same rates to rounding; see that function for the derivation.
     n = x.shape[1]
+    sines, cosines = np.empty((3, n)), np.empty((3, n))
+    _sincos_rows(x[6:9], sines, cosines)
     for i in range(n):
-        phi, theta, psi = x[6, i], x[7, i], x[8, i]
-        sphi, stheta, spsi = np.sin(phi), np.sin(theta), np.sin(psi)
-        cphi, ctheta, cpsi = np.cos(phi), np.cos(theta), np.cos(psi)
+        sphi, stheta, spsi = sines[0, i], sines[1, i], sines[2, i]
+        cphi, ctheta, cpsi = cosines[0, i], cosines[1, i], cosines[2, i]
         phid, thetad, psid = x[9, i], x[10, i], x[11, i]
         p = x[12, i] * scale if scale != 1.0 else x[12, i]
         pd = x[13, i] * scale if scale != 1.0 else x[13, i]
@@ -208,6 +330,43 @@ def closed_loop_kernel() -> Any:
     :func:`swarm_cover_env.core.control.closed_loop_rates`.
     """
     return _closed_loop_compiled if _backend == "numba" else None
+
+
+# Runge-Kutta stages -------------------------------------------------------------------------------
+def _rk4_stage(x: np.ndarray, rates: np.ndarray, h: float, out: np.ndarray) -> None:
+    # out = rates * h + x in one pass: the simulator's np.multiply then += (same two roundings)
+    m, n = x.shape
+    for j in range(m):
+        for i in range(n):
+            out[j, i] = rates[j, i] * h + x[j, i]
+
+
+def _rk4_finish(
+    x: np.ndarray, k1: np.ndarray, k2: np.ndarray, k3: np.ndarray, k4: np.ndarray, dt: float
+) -> None:
+    # x += (k1 + 2 (k2 + k3) + k4) dt / 6, grouped as the numpy twin groups it
+    m, n = x.shape
+    w = dt / 6.0
+    for j in range(m):
+        for i in range(n):
+            x[j, i] += ((k1[j, i] + (k2[j, i] + k3[j, i]) * 2.0) + k4[j, i]) * w
+
+
+_rk4_stage_compiled = _jit(_rk4_stage)
+_rk4_finish_compiled = _jit(_rk4_finish)
+
+
+def rk4_stage_kernel() -> Any:
+    """The compiled RK4 stage point ``out = x + h k`` and update ``x += dt/6 (k1+2k2+2k3+k4)``.
+
+    Returns ``(stage, finish)`` with signatures ``stage(x (m, K), rates (m, K), h, out (m, K))``
+    and ``finish(x, k1, k2, k3, k4, dt)`` (in place on ``x``), or None on the numpy backend.
+    Each is one pass over the state instead of two and six numpy calls, with the same
+    roundings as the simulator's numpy code (which stays the reference).
+    """
+    if _backend != "numba":
+        return None
+    return _rk4_stage_compiled, _rk4_finish_compiled
 
 
 # Nearest agents of each sample -------------------------------------------------------------------
@@ -984,8 +1143,9 @@ def _observe(
         )
         for i in range(n_agents):
             x = state[b, i]
-            sphi, stheta, spsi = np.sin(x[6]), np.sin(x[7]), np.sin(x[8])
-            cphi, ctheta, cpsi = np.cos(x[6]), np.cos(x[7]), np.cos(x[8])
+            sphi, cphi = _sincos_exact(x[6])
+            stheta, ctheta = _sincos_exact(x[7])
+            spsi, cpsi = _sincos_exact(x[8])
             p = x[12] * thrust_scale
             pd = x[13] * thrust_scale
             bx, by, bz = stheta * cphi, -sphi, ctheta * cphi

@@ -42,6 +42,7 @@ from swarm_cover_env.core.dynamics import (
     QuadParams,
     hover_state,
 )
+from swarm_cover_env.core.kernels import rk4_stage_kernel
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.safety import PredictiveSeparation
 from swarm_cover_env.core.transport import TransportNetwork
@@ -67,6 +68,15 @@ ReferenceMode = Literal["exact", "hold"]
 MAX_LAMBDA_DT = 1.0
 ZONE_BISECTIONS = 8  # halvings of a push held at the zone's edge: within 0.4 % of its length
 SAFETY_PERIOD = 0.1  # s between safety-filter updates at RK stages ("exact" reference mode)
+
+
+def _stage_point(fused: Any, x: np.ndarray, rates: np.ndarray, h: float, out: np.ndarray) -> None:
+    """``out = x + h · rates``, the point of the next RK4 stage (compiled when ``fused``)."""
+    if fused is not None:
+        fused[0](x, rates, h, out)
+        return
+    np.multiply(rates, h, out=out)
+    out += x
 
 
 @dataclass(frozen=True)
@@ -1043,21 +1053,19 @@ class Simulator:
 
     def _rk4(self, dt: float, held: np.ndarray | None) -> None:
         x, (k1, k2, k3, k4), stage, t = self._x, self._k, self._stage, self.t
+        fused = rk4_stage_kernel()
         self._stage_index = 0
         self._rates(x, t, held, k1)
         self._hold_retired(k1)
-        np.multiply(k1, 0.5 * dt, out=stage)
-        stage += x
+        _stage_point(fused, x, k1, 0.5 * dt, stage)
         self._stage_index = 1
         self._rates(stage, t + 0.5 * dt, held, k2)
         self._hold_retired(k2)
-        np.multiply(k2, 0.5 * dt, out=stage)
-        stage += x
+        _stage_point(fused, x, k2, 0.5 * dt, stage)
         self._stage_index = 2
         self._rates(stage, t + 0.5 * dt, held, k3)
         self._hold_retired(k3)
-        np.multiply(k3, dt, out=stage)
-        stage += x
+        _stage_point(fused, x, k3, dt, stage)
         self._stage_index = 3
         self._rates(stage, t + dt, held, k4)
         self._hold_retired(k4)
@@ -1065,6 +1073,9 @@ class Simulator:
             # the velocity change the thrust model accounts for, with RK4's own weights
             a1, a2, a3, a4 = self._model_accel
             self._model_dv += (dt / 6.0) * (a1 + 2.0 * (a2 + a3) + a4)
+        if fused is not None:
+            fused[1](x, k1, k2, k3, k4, dt)
+            return
         k2 += k3
         k2 *= 2.0
         k1 += k2
