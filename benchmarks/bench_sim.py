@@ -164,13 +164,23 @@ def main() -> None:
                 figures[key].append(crazyflow_rate(args.crazyflow_python, *case))
         side = {k: float(np.median(v)) for k, v in figures.items()}
         out["crazyflow_side_by_side"] = side
+        # each round's ours over its Crazyflow: a change of the machine's speed between rounds
+        # biases the ratio of the medians, not these
+        paired = {
+            cf: [o / c for o, c in zip(figures[key], figures[cf], strict=True)]
+            for key in ours_cases
+            for cf in CRAZYFLOW_CASES
+            if cf.startswith(key + " ")
+        }
+        out["crazyflow_round_by_round"] = paired
         print("side by side with Crazyflow 0.4 (medians of interleaved repeats):")
         for key in ours_cases:
             print(f"  ours {key:18s} {side[key]:>12,.0f} agent-RK4-steps/s")
             for cf in (c for c in CRAZYFLOW_CASES if c.startswith(key + " ")):
                 print(
                     f"  crazyflow {cf:13s} {side[cf]:>12,.0f} drone-Euler-steps/s"
-                    f"  (ours / crazyflow {side[key] / side[cf]:.2f}x)"
+                    f"  (ours / crazyflow {side[key] / side[cf]:.2f}x; round by round median "
+                    f"{np.median(paired[cf]):.2f}x, {min(paired[cf]):.2f}-{max(paired[cf]):.2f}x)"
                 )
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["peak_rss_mib"] = rss

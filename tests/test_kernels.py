@@ -155,16 +155,17 @@ def test_rk4_stage_kernels_equal_numpy_bit_for_bit():
         assert kernels.rk4_stage_kernel() is None and kernels.sincos_kernel() is None
 
 
-def test_simulator_trajectories_equal_on_both_backends_bit_for_bit():
-    from swarm_cover_env import build_network
-    from swarm_cover_env.core.formations import polygon_formation
+@pytest.mark.parametrize("scenario", ["small-faulty", "irregular-3d-u"])
+def test_simulator_trajectories_equal_on_both_backends_bit_for_bit(scenario):
+    # the closed loop, its trigonometry, the RK4 stages and the DNN's mixing, 2D and 3D,
+    # with uncooperative agents as clamped sources
+    from swarm_cover_env import build_network, make_scenario
     from swarm_cover_env.core.sim import SimConfig, Simulator
 
-    rng = np.random.default_rng(5)
     nets = []
-    for _ in range(3):
-        start = polygon_formation(30, 16, 30.0, rng, min_separation=0.0, edge_margin=0.5)
-        nets.append(build_network(start, Disc([8.0, 5.0], 12.0).grid_samples(1.0)))
+    for seed in range(3):
+        sc = make_scenario(scenario, seed=seed)
+        nets.append(build_network(sc.positions, sc.targets, uncooperative=sc.uncooperative))
     states = {}
     for name in ("numpy", "numba"):
         with kernels.use_backend(name):

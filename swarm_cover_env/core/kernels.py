@@ -33,6 +33,7 @@ __all__ = [
     "command_kernel",
     "lloyd_search_kernel",
     "local_rewards_kernel",
+    "mix_links_kernel",
     "nearest_two_kernel",
     "numba_available",
     "poisson_accept_kernel",
@@ -330,6 +331,38 @@ def closed_loop_kernel() -> Any:
     :func:`swarm_cover_env.core.control.closed_loop_rates`.
     """
     return _closed_loop_compiled if _backend == "numba" else None
+
+
+# The DNN transport's mixing -----------------------------------------------------------------------
+def _mix_links(
+    extended: np.ndarray, mentors: np.ndarray, weights: np.ndarray, out: np.ndarray
+) -> None:
+    # out[d, i] = sum_k weights[k, i] * extended[d, mentors[k, i]], the products and the sum
+    # in the order of SwarmReference's gather, multiply and add
+    dim = extended.shape[0]
+    slots, n = mentors.shape
+    for d in range(dim):
+        for i in range(n):
+            acc = extended[d, mentors[0, i]] * weights[0, i] + (
+                extended[d, mentors[1, i]] * weights[1, i]
+            )
+            for k in range(2, slots):
+                acc += extended[d, mentors[k, i]] * weights[k, i]
+            out[d, i] = acc
+
+
+_mix_links_compiled = _jit(_mix_links)
+
+
+def mix_links_kernel() -> Any:
+    """The compiled mixing of the DNN transport: the reference ``r_{i,d} = Σ_j w_ij r_j`` (eq. (2)).
+
+    Signature ``(extended (n, M), mentors (n+1, K) int64, weights (n+1, K), out (>= n, K))``:
+    ``out[d, i] = sum_k weights[k, i] * extended[d, mentors[k, i]]``, the same products and
+    sums in the same order as :class:`~swarm_cover_env.core.sim.SwarmReference`'s numpy
+    gather; None on the numpy backend.
+    """
+    return _mix_links_compiled if _backend == "numba" else None
 
 
 # Runge-Kutta stages -------------------------------------------------------------------------------

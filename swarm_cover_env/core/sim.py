@@ -42,7 +42,7 @@ from swarm_cover_env.core.dynamics import (
     QuadParams,
     hover_state,
 )
-from swarm_cover_env.core.kernels import rk4_stage_kernel
+from swarm_cover_env.core.kernels import mix_links_kernel, rk4_stage_kernel
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.core.safety import PredictiveSeparation
 from swarm_cover_env.core.transport import TransportNetwork
@@ -318,6 +318,13 @@ class SwarmReference:
         """
         out = np.empty((3, self._weights.shape[1])) if out is None else out
         w = self.weights(t)  # (n+1, K)
+        mix = mix_links_kernel() if received is None else None
+        if mix is not None:
+            self._extended[:, : w.shape[1]] = positions[: self.dim]
+            mix(self._extended, self.mentors, w, out)
+            if self.dim == 2:
+                out[2].fill(self.altitude)
+            return out
         if received is None:
             gathered = self.links(positions)
         else:
