@@ -22,7 +22,6 @@ from typing import Any, Literal
 import numpy as np
 
 from swarm_cover_env.core.dynamics import (
-    PITCH,
     PITCH_RATE,
     ROLL,
     ROLL_RATE,
@@ -118,10 +117,10 @@ class _Terms:
     """Trigonometry and chain terms shared by the controller and :func:`chain_state`."""
 
     def __init__(self, state: np.ndarray, params: QuadParams) -> None:
-        phi, theta, psi = state[..., ROLL], state[..., PITCH], state[..., YAW]
-        self.sphi, self.cphi = sincos(phi)
-        self.stheta, self.ctheta = sincos(theta)
-        self.spsi, self.cpsi = sincos(psi)
+        # one call for the three angles (ROLL, PITCH, YAW are consecutive components)
+        sines, cosines = sincos(state[..., ROLL : YAW + 1])
+        self.sphi, self.stheta, self.spsi = sines[..., 0], sines[..., 1], sines[..., 2]
+        self.cphi, self.ctheta, self.cpsi = cosines[..., 0], cosines[..., 1], cosines[..., 2]
         self.phi_dot = state[..., ROLL_RATE]
         self.theta_dot = state[..., PITCH_RATE]
         self.psi_dot = state[..., YAW_RATE]

@@ -120,10 +120,10 @@ def derivative(
     """
     if out is None:
         out = np.empty(np.broadcast_shapes(state.shape, u.shape[:-1] + (STATE_DIM,)))
-    phi, theta, psi = state[..., ROLL], state[..., PITCH], state[..., YAW]
-    sphi, cphi = sincos(phi)
-    stheta, ctheta = sincos(theta)
-    spsi, cpsi = sincos(psi)
+    # one call for the three angles (ROLL, PITCH, YAW are consecutive components)
+    sines, cosines = sincos(state[..., ROLL : YAW + 1])
+    sphi, stheta, spsi = sines[..., 0], sines[..., 1], sines[..., 2]
+    cphi, ctheta, cpsi = cosines[..., 0], cosines[..., 1], cosines[..., 2]
     thrust = state[..., THRUST] * params.thrust_scale
     stc = stheta * cphi
     out[..., 0] = state[..., 3]

@@ -123,28 +123,36 @@ _C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.1359
 TRIG_REDUCTION_LIMIT = 2048.0
 
 
-def _reduced_sincos(angle: Any) -> tuple[Any, Any, Any]:
-    # sine and cosine of the angle reduced to [-pi/4, pi/4], and its quadrant (float): plain
-    # arithmetic, so the same code serves a scalar in numba and an array in numpy
-    quadrant = np.floor(angle * _INV_PIO2 + 0.5)
-    r = (((angle - quadrant * _PIO2_1) - quadrant * _PIO2_2) - quadrant * _PIO2_3) - (
+def _quadrant(angle: Any) -> Any:
+    # the nearest multiple k of pi/2 (float); plain arithmetic, so the same code serves a
+    # scalar in numba and an array in numpy
+    return np.floor(angle * _INV_PIO2 + 0.5)
+
+
+def _reduced(angle: Any, quadrant: Any) -> Any:
+    # angle - k pi/2, in [-pi/4, pi/4]
+    return (((angle - quadrant * _PIO2_1) - quadrant * _PIO2_2) - quadrant * _PIO2_3) - (
         quadrant * _PIO2_3T
     )
+
+
+def _polynomials(r: Any) -> tuple[Any, Any]:
+    # sine and cosine of r in [-pi/4, pi/4]
     z = r * r
     sin_tail = _S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))
     sine = r + (z * r) * (_S1 + z * sin_tail)
     cos_tail = z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
     half = 0.5 * z
     w = 1.0 - half
-    cosine = w + (((1.0 - w) - half) + z * cos_tail)
-    return sine, cosine, quadrant
+    return sine, w + (((1.0 - w) - half) + z * cos_tail)
 
 
-_reduced_sincos_numpy = _reduced_sincos
+_quadrant_numpy, _reduced_numpy, _polynomials_numpy = _quadrant, _reduced, _polynomials
 
 
 def _sincos(angle: float) -> tuple[float, float]:
-    sine, cosine, quadrant = _reduced_sincos(angle)
+    quadrant = _quadrant(angle)
+    sine, cosine = _polynomials(_reduced(angle, quadrant))
     q = np.int64(quadrant) & 3
     if q & 1:
         sine, cosine = cosine, -sine
@@ -169,13 +177,20 @@ def sincos(angles: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
     """
     a = np.asarray(angles, dtype=np.float64)
     in_range = np.abs(a) <= TRIG_REDUCTION_LIMIT
-    sine, cosine, quadrant = _reduced_sincos_numpy(np.where(in_range, a, 0.0))
-    q = quadrant.astype(np.int64) & 3
-    odd = (q & 1).astype(bool)
-    sine, cosine = np.where(odd, cosine, sine), np.where(odd, -sine, cosine)
-    flip = (q & 2).astype(bool)
-    sine, cosine = np.where(flip, -sine, sine), np.where(flip, -cosine, cosine)
-    if not in_range.all():
+    every = bool(in_range.all())
+    x = a if every else np.where(in_range, a, 0.0)
+    quadrant = _quadrant_numpy(x)
+    if not quadrant.any():
+        # every angle within pi/4 (the usual attitude): k = 0 reduces each to itself exactly
+        sine, cosine = _polynomials_numpy(x)
+    else:
+        sine, cosine = _polynomials_numpy(_reduced_numpy(x, quadrant))
+        q = quadrant.astype(np.int64) & 3
+        odd = (q & 1).astype(bool)
+        sine, cosine = np.where(odd, cosine, sine), np.where(odd, -sine, cosine)
+        flip = (q & 2).astype(bool)
+        sine, cosine = np.where(flip, -sine, sine), np.where(flip, -cosine, cosine)
+    if not every:
         sine = np.where(in_range, sine, np.sin(a))
         cosine = np.where(in_range, cosine, np.cos(a))
     return sine, cosine
@@ -203,7 +218,9 @@ def _sincos_rows(angles: np.ndarray, sines: np.ndarray, cosines: np.ndarray) -> 
 
 
 if _HAVE_NUMBA:
-    _reduced_sincos = numba.njit(cache=True, inline="always")(_reduced_sincos)
+    _quadrant = numba.njit(cache=True, inline="always")(_quadrant)
+    _reduced = numba.njit(cache=True, inline="always")(_reduced)
+    _polynomials = numba.njit(cache=True, inline="always")(_polynomials)
     _sincos = numba.njit(cache=True, inline="always")(_sincos)
     _sincos_exact = numba.njit(cache=True, inline="always")(_sincos_exact)
     _sincos_rows = numba.njit(cache=True, nogil=True, error_model="numpy")(_sincos_rows)
