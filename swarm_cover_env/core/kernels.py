@@ -147,7 +147,24 @@ def _polynomials(r: Any) -> tuple[Any, Any]:
     return sine, w + (((1.0 - w) - half) + z * cos_tail)
 
 
-_quadrant_numpy, _reduced_numpy, _polynomials_numpy = _quadrant, _reduced, _polynomials
+_quadrant_numpy, _reduced_numpy = _quadrant, _reduced
+# the two Horner chains side by side, highest coefficient first: sine S6..S1, cosine C6..C1
+_HORNER = np.array([[_S6, _S5, _S4, _S3, _S2, _S1], [_C6, _C5, _C4, _C3, _C2, _C1]])
+
+
+def _polynomials_numpy(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # _polynomials on an array, both chains in one (2, ...) array: each step is the scalar
+    # code's ``coefficient + z * p``, so the bits are the same, in half the numpy calls
+    z = r * r
+    column = (slice(None), 0, *([None] * z.ndim))  # coefficient k of both chains, (2, 1, ...)
+    p = np.broadcast_to(_HORNER[column], (2, *z.shape))
+    for k in range(1, 5):
+        p = _HORNER[(slice(None), k, *column[2:])] + z * p
+    sine = r + (z * r) * (_S1 + z * p[0])
+    half = 0.5 * z
+    w = 1.0 - half
+    cos_tail = z * (_C1 + z * p[1])
+    return sine, w + (((1.0 - w) - half) + z * cos_tail)
 
 
 def _sincos(angle: float) -> tuple[float, float]:
