@@ -299,9 +299,12 @@ class SwarmReference:
 
         Link ``k·B·N + i`` carries mentor slot k of agent i (the layout of :attr:`mentors`).
         """
-        extended = self._extended
-        extended[:, : self._weights.shape[1]] = positions[: self.dim]
-        return np.take(extended, self._mentors_flat, axis=1)
+        return np.take(self._with_positions(positions), self._mentors_flat, axis=1)
+
+    def _with_positions(self, positions: np.ndarray) -> np.ndarray:
+        """``(n, B·N + sources)`` the agents' positions, then the sources' own targets."""
+        self._extended[:, : self._weights.shape[1]] = positions[: self.dim]
+        return self._extended
 
     def __call__(
         self,
@@ -320,23 +323,20 @@ class SwarmReference:
         w = self.weights(t)  # (n+1, K)
         mix = mix_links_kernel() if received is None else None
         if mix is not None:
-            self._extended[:, : w.shape[1]] = positions[: self.dim]
-            mix(self._extended, self.mentors, w, out)
-            if self.dim == 2:
-                out[2].fill(self.altitude)
-            return out
-        if received is None:
-            gathered = self.links(positions)
+            mix(self._with_positions(positions), self.mentors, w, out)
         else:
-            gathered = received.copy()
-            virtual = self.virtual_links
-            gathered[:, virtual] = np.take(self._extended, self._mentors_flat[virtual], axis=1)
-        gathered = gathered.reshape(self.dim, self.dim + 1, -1)
-        gathered *= w
-        mixed = out[: self.dim]
-        np.add(gathered[:, 0], gathered[:, 1], out=mixed)
-        for k in range(2, self.dim + 1):
-            mixed += gathered[:, k]
+            if received is None:
+                gathered = self.links(positions)
+            else:
+                gathered = received.copy()
+                virtual = self.virtual_links
+                gathered[:, virtual] = np.take(self._extended, self._mentors_flat[virtual], axis=1)
+            gathered = gathered.reshape(self.dim, self.dim + 1, -1)
+            gathered *= w
+            mixed = out[: self.dim]
+            np.add(gathered[:, 0], gathered[:, 1], out=mixed)
+            for k in range(2, self.dim + 1):
+                mixed += gathered[:, k]
         if self.dim == 2:
             out[2].fill(self.altitude)
         return out
