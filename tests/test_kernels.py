@@ -445,6 +445,30 @@ def test_episodes_equal_on_both_backends(fields):
         np.testing.assert_allclose(row1[3], row0[3], rtol=TOLERANCE, atol=0)
 
 
+def test_observations_with_fewer_mates_than_neighbour_slots_equal_on_both_backends():
+    """A swarm down to 3 live agents fills its 4 neighbour slots with zeros on both paths."""
+    results = {}
+    for name in ("numpy", "numba"):
+        with kernels.use_backend(name):
+            env = SwarmCoverBatchEnv(2, scenario="small")
+            env.reset(seed=3)
+            for _ in range(3):
+                env.step(np.zeros(env.action_space.shape))
+            batch = env.batch
+            alive = np.ones_like(batch.alive)
+            alive[0, 3:] = False
+            batch.alive = alive
+            batch.frame = batch._new_frame()
+            results[name] = batch.observe()
+    np.testing.assert_array_equal(results["numba"], results["numpy"])
+    obs = results["numba"]
+    assert not obs[0, 3:].any() and obs[1].any()
+    k, n = env.config.observation.k_neighbors, 2
+    start = 4 * n + (n + 1) * n + 1
+    block = obs[0, :3, start : start + 2 * k * n].reshape(3, k, 2 * n)
+    assert block[:, :2].any() and not block[:, 2:].any()  # 2 mates each, then empty slots
+
+
 def test_backend_switch_restores_and_refuses_unknown_names():
     before = kernels.backend()
     with kernels.use_backend("numpy"):

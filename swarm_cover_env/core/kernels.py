@@ -213,13 +213,6 @@ def sincos(angles: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
     return sine, cosine
 
 
-def _sincos_exact(angle: float) -> tuple[float, float]:
-    # one angle, libm beyond the reduction's range (for a scalar loop that cannot vectorize)
-    if abs(angle) <= TRIG_REDUCTION_LIMIT:
-        return _sincos(angle)
-    return np.sin(angle), np.cos(angle)
-
-
 def _sincos_rows(angles: np.ndarray, sines: np.ndarray, cosines: np.ndarray) -> None:
     # angles (m, K) -> sines, cosines (m, K); one vectorizable pass, then libm for the rare
     # angle beyond the reduction's range (and for inf and nan, which libm maps to nan)
@@ -239,7 +232,6 @@ if _HAVE_NUMBA:
     _reduced = numba.njit(cache=True, inline="always")(_reduced)
     _polynomials = numba.njit(cache=True, inline="always")(_polynomials)
     _sincos = numba.njit(cache=True, inline="always")(_sincos)
-    _sincos_exact = numba.njit(cache=True, inline="always")(_sincos_exact)
     _sincos_rows = numba.njit(cache=True, nogil=True, error_model="numpy")(_sincos_rows)
 
 
@@ -1201,6 +1193,12 @@ def _observe(
     n_mentors = mentors.shape[2]
     k = neighbours.shape[2]
     chain = np.empty((n_agents, 4, 3))
+    # the attitude angles copied to a contiguous buffer, so that the trig pass vectorizes
+    # (state is a strided view)
+    angles = np.empty((3, n_agents))
+    sines, cosines = np.empty((3, n_agents)), np.empty((3, n_agents))
+    # a row is formed in float64 locals that no store to ``out`` can alias, then written once
+    vals = np.empty(out.shape[2])
     for b in range(n_swarms):
         scale, vel_scale, acc_scale, jerk_scale = (
             scales[b, 0],
@@ -1208,11 +1206,14 @@ def _observe(
             scales[b, 2],
             scales[b, 3],
         )
+        for c in range(3):
+            for i in range(n_agents):
+                angles[c, i] = state[b, i, 6 + c]
+        _sincos_rows(angles, sines, cosines)
         for i in range(n_agents):
             x = state[b, i]
-            sphi, cphi = _sincos_exact(x[6])
-            stheta, ctheta = _sincos_exact(x[7])
-            spsi, cpsi = _sincos_exact(x[8])
+            sphi, stheta, spsi = sines[0, i], sines[1, i], sines[2, i]
+            cphi, ctheta, cpsi = cosines[0, i], cosines[1, i], cosines[2, i]
             p = x[12] * thrust_scale
             pd = x[13] * thrust_scale
             bx, by, bz = stheta * cphi, -sphi, ctheta * cphi
@@ -1237,46 +1238,50 @@ def _observe(
                 row[:] = 0.0
                 continue
             for c in range(dim):
-                row[c] = (chain[i, 0, c] - center[b, c]) / scale
-                row[c + dim] = chain[i, 1, c] / vel_scale
-                row[c + 2 * dim] = chain[i, 2, c] / acc_scale
-                row[c + 3 * dim] = chain[i, 3, c] / jerk_scale
+                vals[c] = (chain[i, 0, c] - center[b, c]) / scale
+                vals[c + dim] = chain[i, 1, c] / vel_scale
+                vals[c + 2 * dim] = chain[i, 2, c] / acc_scale
+                vals[c + 3 * dim] = chain[i, 3, c] / jerk_scale
             f = 4 * dim
             has = mentors[b, i, 0] >= 0
             for q in range(n_mentors):
                 j = mentors[b, i, q]
                 j = j if j >= 0 else i
                 for c in range(dim):
-                    row[f] = (chain[j, 0, c] - chain[i, 0, c]) / scale if has else 0.0
+                    vals[f] = (chain[j, 0, c] - chain[i, 0, c]) / scale if has else 0.0
                     f += 1
-            row[f] = 1.0 if has else 0.0
+            vals[f] = 1.0 if has else 0.0
             f += 1
             for q in range(k):
                 flat = neighbours[b, i, q]
-                found = 1.0 if flat >= 0 else 0.0
-                # a missing neighbour reads agent 0 of swarm 0 times zero, as the numpy path
-                mate_b, mate_j = (b, flat - b * n_agents) if flat >= 0 else (0, 0)
-                for c in range(dim):
-                    rel = (state[mate_b, mate_j, c] - chain[i, 0, c]) / scale
-                    row[f + c] = rel * found
-                    rel = (state[mate_b, mate_j, 3 + c] - chain[i, 1, c]) / vel_scale
-                    row[f + dim + c] = rel * found
+                if flat >= 0:  # a mate of this swarm, whose chain holds its state's values
+                    mate = flat - b * n_agents
+                    for c in range(dim):
+                        vals[f + c] = (chain[mate, 0, c] - chain[i, 0, c]) / scale
+                        vals[f + dim + c] = (chain[mate, 1, c] - chain[i, 1, c]) / vel_scale
+                else:  # none: agent 0 of swarm 0 times zero, as the numpy path
+                    for c in range(dim):
+                        rel = (state[0, 0, c] - chain[i, 0, c]) / scale
+                        vals[f + c] = rel * 0.0
+                        rel = (state[0, 0, 3 + c] - chain[i, 1, c]) / vel_scale
+                        vals[f + dim + c] = rel * 0.0
                 f += 2 * dim
             sensed = count[b, i] > 1e-9
             weight = max(count[b, i], 1e-9)
             for c in range(dim):
                 centroid = moment[b, i, c] / weight if sensed else chain[i, 0, c]
-                row[f] = (centroid - chain[i, 0, c]) / radius
+                vals[f] = (centroid - chain[i, 0, c]) / radius
                 f += 1
-            row[f] = count[b, i] / max_count[b]
-            row[f + 1] = tau
-            row[f + 2] = beta[b]
+            vals[f] = count[b, i] / max_count[b]
+            vals[f + 1] = tau
+            vals[f + 2] = beta[b]
             f += 3
             for q in range(n_roles):
-                row[f + q] = 1.0 if roles[b, i] == q else 0.0
+                vals[f + q] = 1.0 if roles[b, i] == q else 0.0
             f += n_roles
+            # clipped on the way out (the clip commutes with the rounding to float32)
             for c in range(f):
-                value = row[c]
+                value = vals[c]
                 row[c] = bound if value > bound else (-bound if value < -bound else value)
 
 
