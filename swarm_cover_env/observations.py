@@ -451,7 +451,7 @@ class SensingField:
         if kernel is not None:
             count, moment = np.empty(positions.shape[:2]), np.empty(positions.shape)
             kernel(
-                np.ascontiguousarray(positions, dtype=np.float64),
+                np.asarray(positions, dtype=np.float64),  # the kernel reads views in place
                 self.origin,
                 self.shape,
                 self.strides,
@@ -804,6 +804,11 @@ class Observer:
         """Prepare for an episode of B swarms: ``(B, n)`` zone centres, ``(B,)`` scales L."""
         self.center = zone_centers[:, None, :]
         self.scale = workspace_scales[:, None, None]
+        # per swarm L and the velocity, acceleration and jerk scales, for the compiled builder
+        lam, scale = self.lam, workspace_scales
+        self._scales = np.stack(
+            [scale, 0.25 * lam * scale, 0.15 * lam**2 * scale, 0.2 * lam**3 * scale], axis=1
+        )
         self.field = SensingField(targets, self.config.sensing_radius)
         if self.config.reference:
             # One tree over every swarm's samples, swarms on levels of an extra coordinate (as
@@ -916,11 +921,7 @@ class Observer:
         """:meth:`observe` on the compiled builder (same features, same values)."""
         cfg, n, k = self.config, self.dim, self.config.k_neighbors
         B, N = roles.shape
-        lam, scale = self.lam, self.scale
-        scales = np.stack(
-            [scale, 0.25 * lam * scale, 0.15 * lam**2 * scale, 0.2 * lam**3 * scale], axis=1
-        ).reshape(B, 4)
-        positions = np.ascontiguousarray(state[..., :n])
+        positions = state[..., :n]
         # the field first: the neighbour pass may still be running aside
         count, moment = self.field.read(positions)
         who = frame.neighbours_k(k)[1] if k else np.zeros((B, N, 0), dtype=np.int64)
@@ -942,7 +943,7 @@ class Observer:
             np.ascontiguousarray(roles, dtype=np.int64),
             np.ascontiguousarray(frame.alive),
             np.ascontiguousarray(self.center[:, 0, :]),
-            scales,
+            self._scales,
             float(cfg.sensing_radius),
             self.field.max_count,
             min(1.0, t / self.mission_time),

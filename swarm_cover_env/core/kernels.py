@@ -1312,29 +1312,40 @@ def _field_read(
     count: np.ndarray,
     moment: np.ndarray,
 ) -> None:
-    # Mirrors SensingField.read (multilinear interpolation), corner by corner in its order.
+    # Mirrors SensingField.read (multilinear interpolation), corner by corner in its order,
+    # each axis in scalars (planar missions skip z); ``positions`` may be a strided view.
     n_swarms, n_agents, dim = positions.shape
-    cell = np.empty(dim, dtype=np.int64)
-    frac = np.empty(dim)
+    n_corners = corners.shape[0]
     for b in range(n_swarms):
+        ox, oy, oz = origin[b, 0], origin[b, 1], origin[b, dim - 1]
+        tx, ty, tz = shape[b, 0] - 1, shape[b, 1] - 1, shape[b, dim - 1] - 1
+        sx, sy, sz = strides[b, 0], strides[b, 1], strides[b, dim - 1]
+        base = offset[b]
         for i in range(n_agents):
-            for d in range(dim):
-                u = (positions[b, i, d] - origin[b, d]) / spacing
-                top = shape[b, d] - 1
-                u = min(max(u, 0.0), float(top))
-                c = min(np.floor(u), float(top - 1))
-                cell[d] = int(c)
-                frac[d] = u - c
+            u = min(max((positions[b, i, 0] - ox) / spacing, 0.0), float(tx))
+            c = min(np.floor(u), float(tx - 1))
+            cx, fx = int(c), u - c
+            u = min(max((positions[b, i, 1] - oy) / spacing, 0.0), float(ty))
+            c = min(np.floor(u), float(ty - 1))
+            cy, fy = int(c), u - c
+            cz, fz = 0, 0.0
+            if dim == 3:
+                u = min(max((positions[b, i, 2] - oz) / spacing, 0.0), float(tz))
+                c = min(np.floor(u), float(tz - 1))
+                cz, fz = int(c), u - c
             # sums in locals (the output arrays may alias nothing, but the compiler cannot
             # know): the same additions in the same order as the numpy path
             total, mx, my, mz = 0.0, 0.0, 0.0, 0.0
-            for q in range(corners.shape[0]):
-                weight = frac[0] if corners[q, 0] else 1.0 - frac[0]
-                node = (cell[0] + corners[q, 0]) * strides[b, 0]
-                for d in range(1, dim):
-                    weight *= frac[d] if corners[q, d] else 1.0 - frac[d]
-                    node += (cell[d] + corners[q, d]) * strides[b, d]
-                node += offset[b]
+            for q in range(n_corners):
+                kx, ky = corners[q, 0], corners[q, 1]
+                weight = fx if kx else 1.0 - fx
+                weight *= fy if ky else 1.0 - fy
+                node = (cx + kx) * sx + (cy + ky) * sy
+                if dim == 3:
+                    kz = corners[q, 2]
+                    weight *= fz if kz else 1.0 - fz
+                    node += (cz + kz) * sz
+                node += base
                 total += weight * node_count[node]
                 mx += weight * node_moment[node, 0]
                 my += weight * node_moment[node, 1]
