@@ -71,6 +71,28 @@ def test_closed_loop_kernel_equals_numpy(params):
         assert sat0 is None and sat1 is None
 
 
+def test_closed_loop_kernel_outputs_overlapping_inputs_give_the_distinct_arrays_values():
+    """The kernel is compiled for outputs apart from its inputs; overlapping ones are copied."""
+    rng = np.random.default_rng(8)
+    x = _random_states(rng, 300)
+    desired = rng.normal(0, 20, (3, 300))
+    gains, params = Gains.from_poles(1.7, 2.3), QuadParams(max_thrust_snap=50.0)
+    with kernels.use_backend("numba"):
+        want = np.empty((14, 300))
+        closed_loop_rates(x, desired, gains, params, singular="flag", out=want)
+        joined = np.empty((17, 300))  # the rates and the desired positions in one buffer
+        joined[14:] = desired
+        closed_loop_rates(x, joined[14:], gains, params, singular="flag", out=joined[:14])
+        # each agent's rates written over the next agent's state, before it is read
+        shifted = np.empty((14, 301))
+        shifted[:, :300] = x
+        closed_loop_rates(
+            shifted[:, :300], desired, gains, params, singular="flag", out=shifted[:, 1:]
+        )
+    np.testing.assert_array_equal(joined[:14], want)
+    np.testing.assert_array_equal(shifted[:, 1:], want)
+
+
 def test_closed_loop_kernel_raises_on_singular_agents_like_numpy():
     x = _random_states(np.random.default_rng(0), 10)
     x[12, 4] = 0.0

@@ -325,9 +325,15 @@ def _closed_loop_compiled(
             np.inf if params.max_angular_accel is None else params.max_angular_accel,
         ]
     )
+    states, targets = np.asarray(x, dtype=np.float64), np.asarray(desired, dtype=np.float64)
+    # the kernel is compiled on the premise that its outputs overlap none of its inputs
+    if np.may_share_memory(out, states):
+        states = states.copy()
+    if np.may_share_memory(out, targets):
+        targets = targets.copy()
     kernel(
-        np.asarray(x, dtype=np.float64),
-        np.asarray(desired, dtype=np.float64),
+        states,
+        targets,
         gains.k1,
         gains.k2,
         gains.k3,

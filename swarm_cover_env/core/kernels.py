@@ -102,6 +102,25 @@ def _jit(func: Any) -> Any:
     return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
 
 
+def _jit_noalias(func: Any) -> Any:
+    # As _jit, and the array arguments marked noalias for LLVM (numba's compiler has the flag
+    # but no jit option for it; the hook below is its per-dispatcher flags customization).
+    # LLVM then vectorizes loops that read many input rows and write many output rows, which
+    # it otherwise gives up on for want of run-time overlap checks. The caller must pass
+    # outputs that share no memory with the inputs. Without the hook (another numba), the
+    # kernel compiles as _jit's: the same values, slower.
+    dispatcher = _jit(func)
+    compiler = getattr(dispatcher, "_compiler", None)
+    if compiler is not None and callable(getattr(compiler, "_customize_flags", None)):
+
+        def customize(flags: Any) -> Any:
+            flags.noalias = True
+            return flags
+
+        compiler._customize_flags = customize
+    return dispatcher
+
+
 # Sine and cosine --------------------------------------------------------------------------------
 # fdlibm's reduction by pi/2 (Cody-Waite: pi/2 in three parts of 33 bits, so k * part is exact
 # for |k| < 2**20, then the rest of pi/2 for angles close to a multiple of it) and its kernel
@@ -345,7 +364,8 @@ def _closed_loop_rates(
         out[13, i] = u1
 
 
-_closed_loop_compiled = _jit(_closed_loop_rates)
+# its loop over agents vectorizes only with the arrays known apart (3x at 6,400 agents)
+_closed_loop_compiled = _jit_noalias(_closed_loop_rates)
 
 
 def closed_loop_kernel() -> Any:
@@ -354,7 +374,9 @@ def closed_loop_kernel() -> Any:
     Signature ``(x (14, K), desired (3, K), k1..k6, g, thrust_scale, eps, limits (2,),
     out (14, K), bad (K,) bool, saturated (K,) bool) -> None``; ``limits`` holds the bounds on
     ``|u1|`` and on ``|u2|, |u3|, |u4|`` (inf for none). Used by
-    :func:`swarm_cover_env.core.control.closed_loop_rates`.
+    :func:`swarm_cover_env.core.control.closed_loop_rates`. Compiled on the premise that
+    ``out``, ``bad`` and ``saturated`` share no memory with ``x``, ``desired`` and ``limits``
+    (LLVM's noalias): a caller must copy an input that overlaps an output.
     """
     return _closed_loop_compiled if _backend == "numba" else None
 
