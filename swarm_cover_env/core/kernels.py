@@ -561,6 +561,36 @@ def _nearest_pass_2d(
             d1[q] = u if closer else old
 
 
+def _nearest_pass(
+    px: np.ndarray,
+    py: np.ndarray,
+    pz: np.ndarray,
+    ax: np.ndarray,
+    ay: np.ndarray,
+    az: np.ndarray,
+    candidates: np.ndarray,
+    k: int,
+    count: int,
+    d1: np.ndarray,
+    d2: np.ndarray,
+    who: np.ndarray,
+) -> None:
+    # The nearest and second-nearest over the tile's samples, candidate after candidate in
+    # index order (strict <: the lower index keeps a tie).
+    for r in range(k):
+        j = candidates[r]
+        qx, qy, qz = ax[j], ay[j], az[j]
+        for q in range(count):
+            dx, dy, dz = px[q] - qx, py[q] - qy, pz[q] - qz
+            s = dx * dx + dy * dy + dz * dz
+            old = d1[q]
+            closer = s < old
+            above = s if s > old else old
+            d2[q] = above if above < d2[q] else d2[q]
+            who[q] = j if closer else who[q]
+            d1[q] = s if closer else old
+
+
 def _nearest_tiles(
     coords: np.ndarray,
     tile_start: np.ndarray,
@@ -644,18 +674,7 @@ def _nearest_tiles(
         if dim == 2 and not need_second:
             _nearest_pass_2d(px, py, ax, ay, candidates, k, count, d1, who)
         else:
-            for r in range(k):
-                j = candidates[r]
-                qx, qy, qz = ax[j], ay[j], az[j]
-                for q in range(count):
-                    dx, dy, dz = px[q] - qx, py[q] - qy, pz[q] - qz
-                    s = dx * dx + dy * dy + dz * dz
-                    old = d1[q]
-                    closer = s < old
-                    above = s if s > old else old
-                    d2[q] = above if above < d2[q] else d2[q]
-                    who[q] = j if closer else who[q]
-                    d1[q] = s if closer else old
+            _nearest_pass(px, py, pz, ax, ay, az, candidates, k, count, d1, d2, who)
             if not need_second:
                 d2[:count] = np.inf  # not searched
         for q in range(count):
@@ -839,7 +858,10 @@ def _lloyd_search(
 
 if _HAVE_NUMBA:
     _box_bounds = numba.njit(cache=True, inline="always")(_box_bounds)
-    _nearest_pass_2d = numba.njit(cache=True, inline="always")(_nearest_pass_2d)
+    # separate functions whose array arguments never overlap (the samples, the agents and
+    # the tile's own buffers), compiled as such so that their loops over samples vectorize
+    _nearest_pass_2d = _jit_noalias(_nearest_pass_2d)
+    _nearest_pass = _jit_noalias(_nearest_pass)
     _pairwise_block = numba.njit(cache=True, inline="always")(_pairwise_block)
     _pairwise_sum = numba.njit(cache=True)(_pairwise_sum)
     _reduceat_sum = numba.njit(cache=True)(_reduceat_sum)
