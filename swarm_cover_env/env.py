@@ -456,12 +456,14 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
             raise ValueError("step() called on a finished episode: call reset()")
         parsed = self._parse_actions(actions)
         obs, rewards, newly, truncate = self._batch.step(parsed[None])
-        obs, rewards, newly = obs[0], rewards[0], newly[0]
-        terminations = {a: bool(newly[self.agent_index[a]]) for a in self.agents}
+        # per agent through lists (Python bools and floats, row views): no numpy call each
+        index = [self.agent_index[a] for a in self.agents]
+        crashed, reward_list, rows = newly[0].tolist(), rewards[0].tolist(), list(obs[0])
+        terminations = {a: crashed[i] for a, i in zip(self.agents, index, strict=True)}
         truncations = {a: truncate and not terminations[a] for a in self.agents}
         infos = self._infos()
-        rewards_out = {a: float(rewards[self.agent_index[a]]) for a in self.agents}
-        obs_out = {a: obs[self.agent_index[a]] for a in self.agents}
+        rewards_out = {a: reward_list[i] for a, i in zip(self.agents, index, strict=True)}
+        obs_out = {a: rows[i] for a, i in zip(self.agents, index, strict=True)}
         infos_out = {a: infos[a] for a in self.agents}
         self.agents = [a for a in self.agents if not (terminations[a] or truncations[a])]
         if self.render_mode == "human":
@@ -501,18 +503,33 @@ class SwarmCoverEnv(ParallelEnv, EzPickle):
         detected = batch.detected()[0]
         sim = batch.running().sim
         age, saturated = sim.broadcast_age()[0], sim.saturated_steps[0]
+        ctrl = np.asarray(ctrl, dtype=bool)
+        # iterating the arrays hands out numpy scalars and rows (np.int64, np.bool_, views),
+        # without a numpy call per agent and field
+        columns = zip(
+            self.possible_agents,
+            np.asarray(roles, dtype=np.int64),
+            ctrl,
+            ~ctrl,
+            ref,
+            fault_code,
+            detected,
+            age,
+            np.asarray(saturated, dtype=np.int64),
+            strict=True,
+        )
         return {
             name: {
-                "role": np.int64(roles[i]),
-                "controlled": np.bool_(ctrl[i]),
-                "action_overridden": np.bool_(not ctrl[i]),
-                "reference_action": ref[i],
-                "fault": fault_code[i],
-                "detected": detected[i],
-                "broadcast_age": age[i],
-                "saturated_steps": np.int64(saturated[i]),
+                "role": role,
+                "controlled": on,
+                "action_overridden": off,
+                "reference_action": action,
+                "fault": fault,
+                "detected": flag,
+                "broadcast_age": age_i,
+                "saturated_steps": steps,
             }
-            for i, name in enumerate(self.possible_agents)
+            for name, role, on, off, action, fault, flag, age_i, steps in columns
         }
 
     # Rendering ---------------------------------------------------------------------------
