@@ -93,6 +93,16 @@ def test_closed_loop_kernel_outputs_overlapping_inputs_give_the_distinct_arrays_
     np.testing.assert_array_equal(shifted[:, 1:], want)
 
 
+@pytest.mark.skipif(not kernels.numba_available(), reason="numba is not installed")
+def test_the_vectorized_kernels_are_compiled_with_noalias_on_this_numba():
+    """numba's flags hook is there, so these loops vectorize (a missing hook only slows them)."""
+    from numba.core.compiler import Flags
+
+    for kernel in (kernels._closed_loop_compiled, kernels._nearest_pass, kernels._nearest_pass_2d):
+        assert kernel._compiler._customize_flags(Flags()).noalias
+    assert not kernels._observe_compiled._compiler._customize_flags(Flags()).noalias
+
+
 def test_closed_loop_kernel_raises_on_singular_agents_like_numpy():
     x = _random_states(np.random.default_rng(0), 10)
     x[12, 4] = 0.0
