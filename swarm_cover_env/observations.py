@@ -804,7 +804,8 @@ class Observer:
         """Prepare for an episode of B swarms: ``(B, n)`` zone centres, ``(B,)`` scales L."""
         self.center = zone_centers[:, None, :]
         self.scale = workspace_scales[:, None, None]
-        # per swarm L and the velocity, acceleration and jerk scales, for the compiled builder
+        # per swarm L and the velocity, acceleration and jerk scales (the peak speed of a move
+        # of size L and its derivatives, docs/model.md), (B, 4); every feature reads them here
         lam, scale = self.lam, workspace_scales
         self._scales = np.stack(
             [scale, 0.25 * lam * scale, 0.15 * lam**2 * scale, 0.2 * lam**3 * scale], axis=1
@@ -862,20 +863,14 @@ class Observer:
         """
         cfg, n, k = self.config, self.dim, self.config.k_neighbors
         B, N = roles.shape
-        lam, scale = self.lam, self.scale
         kernel = observe_kernel()
         if kernel is not None:
             return self._observe_compiled(
                 kernel, frame, state, params, mentors, roles, t, beta, reference
             )
         r, v, a, j = (x[..., :n] for x in chain_state(state, params))
-        vel_scale = 0.25 * lam * scale  # peak speed of a move of size L (docs/model.md)
-        parts = [
-            (r - self.center) / scale,
-            v / vel_scale,
-            a / (0.15 * lam**2 * scale),
-            j / (0.2 * lam**3 * scale),
-        ]
+        scale, vel_scale, acc_scale, jerk_scale = self._scales.T[:, :, None, None]
+        parts = [(r - self.center) / scale, v / vel_scale, a / acc_scale, j / jerk_scale]
         has = mentors[..., 0] >= 0
         safe = np.where(mentors >= 0, mentors, np.arange(N)[None, :, None])
         gathered = r[np.arange(B)[:, None, None], safe]  # (B, N, n+1, n)
@@ -994,7 +989,7 @@ class Observer:
         """``(B, state_size)`` float32: every agent's normalized position, velocity, role; τ, β."""
         n = self.dim
         B = roles.shape[0]
-        vel_scale = 0.25 * self.lam * self.scale
+        vel_scale = self._scales[:, 1, None, None]
         feats = np.concatenate(
             [
                 (positions[..., :n] - self.center) / self.scale,
