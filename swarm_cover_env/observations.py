@@ -33,15 +33,18 @@ from swarm_cover_env.config import ObservationConfig
 from swarm_cover_env.core.control import chain_state
 from swarm_cover_env.core.dynamics import QuadParams
 from swarm_cover_env.core.kernels import (
+    await_count,
+    coverage_aside_kernel,
     field_read_kernel,
     lloyd_search_kernel,
     nearest_two_kernel,
     neighbours_kernel,
+    neighbours_shared_kernel,
     observe_kernel,
     sample_tiles,
 )
 from swarm_cover_env.core.roles import Role
-from swarm_cover_env.core.workers import Pending, run_aside
+from swarm_cover_env.core.workers import Pending, run_aside, threads
 from swarm_cover_env.core.zones import TargetZone, zone_groups
 
 __all__ = [
@@ -281,6 +284,18 @@ class CoverageTracker:
         ``alive`` must not change before then. Only on the numba backend; the returned arrays
         are this call's own.
         """
+        args, finish = self.search_arguments(positions, alive, need_second=need_second)
+        chunks = -(-len(self.targets.counts) // args[-7])
+        return SharedSearch(lloyd_search_kernel(), args, finish, chunks=chunks, finished=args[-1])
+
+    def search_arguments(
+        self, positions: np.ndarray, alive: np.ndarray, *, need_second: bool
+    ) -> tuple[tuple[Any, ...], Callable[[], tuple[np.ndarray, ...]]]:
+        """The Lloyd search's kernel arguments on fresh buffers, and what reads its result.
+
+        The arguments of :func:`~swarm_cover_env.core.kernels.lloyd_search_kernel` for
+        :meth:`search_aside` or a call that runs it with other work.
+        """
         targets = self.targets
         m = len(targets.points)
         best, second = np.empty(m), np.empty(m)
@@ -300,6 +315,7 @@ class CoverageTracker:
             second,
             nearest,
             cost,
+            np.zeros(1, dtype=np.int64),  # chunks done
         )
 
         def finish() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -307,7 +323,7 @@ class CoverageTracker:
             self.bound.fill(-np.inf)  # as nearest_two: the numpy path re-queries all
             return best, second, nearest, cost
 
-        return SharedSearch(lloyd_search_kernel(), args, finish)
+        return args, finish
 
     def cost(
         self,
@@ -331,36 +347,61 @@ class CoverageTracker:
 
 
 SEARCH_CHUNKS = 16  # pieces of a batch's Lloyd search that the two threads share
+# atomic reads in the wait for the helper's last chunk (a few milliseconds) before the result
+# waits for the helper's call to return instead
+SPINS = 2_000_000
 
 
 class SharedSearch:
-    """A compiled search started on the helper thread, which the calling thread may join.
+    """Compiled work in chunks, started on the helper thread, which the calling thread may join.
 
     Parameters
     ----------
     kernel, args
-        A kernel whose concurrent calls on the same arguments share the work
-        (:func:`~swarm_cover_env.core.kernels.lloyd_search_kernel`), and its arguments.
+        A kernel whose concurrent calls on the same arguments share the work, chunk by chunk
+        (:func:`~swarm_cover_env.core.kernels.lloyd_search_kernel`,
+        :func:`~swarm_cover_env.core.kernels.neighbours_shared_kernel`), and its arguments.
     finish
-        Called in the fetching thread once every call has returned; gives the result.
+        Called in the fetching thread once the work is done; gives the result.
+    chunks, finished
+        The number of chunks, and the ``(1,)`` int64 count of chunks done among ``args``.
+    running
+        The helper's call if it is already started (by a call that runs several such kernels
+        one after the other, :func:`~swarm_cover_env.core.kernels.coverage_aside_kernel`);
+        by default ``kernel(*args)`` is started here.
     """
 
     def __init__(
-        self, kernel: Any, args: tuple[Any, ...], finish: Callable[[], tuple[np.ndarray, ...]]
+        self,
+        kernel: Any,
+        args: tuple[Any, ...],
+        finish: Callable[[], tuple[np.ndarray, ...]],
+        *,
+        chunks: int,
+        finished: np.ndarray,
+        running: Pending[Any] | None = None,
     ) -> None:
         self._kernel, self._args, self._finish = kernel, args, finish
-        self._running = run_aside(kernel, *args)
+        self._chunks, self._finished = chunks, finished
+        self._running = run_aside(kernel, *args) if running is None else running
+        self._spins = SPINS if threads() > 1 else 0  # with one thread, nobody else is at it
         self._value: tuple[np.ndarray, ...] | None = None
 
     def help(self) -> None:
-        """Search the chunks the helper has not claimed yet, in this thread (GIL released)."""
+        """Do the chunks the helper has not claimed yet, in this thread (GIL released)."""
         if self._value is None:
             self._kernel(*self._args)
 
     def result(self) -> tuple[np.ndarray, ...]:
-        """The result: waits for the helper's call, then :func:`finish` (once)."""
+        """The result, once every chunk is done, then :func:`finish` (once).
+
+        Every chunk done is enough (a short wait without the GIL, for the helper's last
+        chunk); the helper's call is waited for, and its exception raised here, only if that
+        wait runs out.
+        """
         if self._value is None:
-            self._running.result()
+            if not await_count(self._finished, self._chunks, self._spins):
+                self._running.result()
             self._value = self._finish()
             self._args = ()
         return self._value
@@ -536,7 +577,7 @@ class StepFrame:
         self.positions = positions
         self._credit = bool(credit)
         self._lloyd_pending: SharedSearch | None = None
-        self._pairs_pending: Pending[tuple[np.ndarray, ...]] | None = None
+        self._pairs_pending: SharedSearch | None = None
         self._hint = hint
         self._plan_k, self._plan_distances = int(plan[0]), [float(d) for d in plan[1]]
         self.planar = np.ascontiguousarray(positions[..., :dim])
@@ -570,22 +611,48 @@ class StepFrame:
     def start_coverage(self) -> None:
         """Start the planned neighbour pass and the Lloyd search on the helper thread.
 
-        Each is one compiled call on buffers allocated here (:mod:`~.core.workers`): the
-        helper takes the GIL only to start and end it. The neighbour reads
-        (:meth:`neighbours_k`, :meth:`close_counts`) wait for the first, :attr:`coverage_cost`
-        and :attr:`coverage_credit` for the second, queued behind it. Does nothing on the numpy
-        backend, whose search shares the k-d tree with the rest of the step, or when the
-        search has already run or started.
+        Both in one compiled call on buffers allocated here (:mod:`~.core.workers`,
+        :func:`~swarm_cover_env.core.kernels.coverage_aside_kernel`), so that the helper takes
+        the GIL only to start and end it. The neighbour reads (:meth:`neighbours_k`,
+        :meth:`close_counts`) join the first part, :attr:`coverage_cost` and
+        :attr:`coverage_credit` the second: each does the chunks the helper has not reached
+        and waits for the one it is on. The Lloyd search alone when the pass has run or has
+        no compiled kernel. Does nothing on the numpy backend, whose search shares the k-d
+        tree with the rest of the step, or when the search has already run or started.
         """
         started = "_lloyd" in self.__dict__ or self._lloyd_pending is not None
         if lloyd_search_kernel() is None or started:
             return
-        if neighbours_kernel(self.n_agents) is not None and "_planned_pairs" not in self.__dict__:
-            # first: the observation waits for it while the calling thread reads the sensing
-            # field
-            self._pairs_pending = self._pair_pass_aside(max(1, self._plan_k), self._plan_distances)
-        self._lloyd_pending = self._coverage.search_aside(
+        with_pass = (
+            neighbours_kernel(self.n_agents) is not None and "_planned_pairs" not in self.__dict__
+        )
+        if not with_pass:
+            self._lloyd_pending = self._coverage.search_aside(
+                self.planar, self.alive, need_second=self._credit
+            )
+            return
+        pass_args, pass_finish = self._pair_arguments(max(1, self._plan_k), self._plan_distances)
+        pass_chunk = max(1, -(-self.n_swarms // SEARCH_CHUNKS))
+        pass_args = (*pass_args, pass_chunk, np.zeros(1, dtype=np.int64), np.zeros(1, np.int64))
+        search_args, search_finish = self._coverage.search_arguments(
             self.planar, self.alive, need_second=self._credit
+        )
+        running = run_aside(coverage_aside_kernel(), *pass_args, *search_args)
+        self._pairs_pending = SharedSearch(
+            neighbours_shared_kernel(self.n_agents),
+            pass_args,
+            pass_finish,
+            chunks=-(-self.n_swarms // pass_chunk),
+            finished=pass_args[-1],
+            running=running,
+        )
+        self._lloyd_pending = SharedSearch(
+            lloyd_search_kernel(),
+            search_args,
+            search_finish,
+            chunks=-(-self.n_swarms // search_args[-7]),
+            finished=search_args[-1],
+            running=running,
         )
 
     @cached_property
@@ -698,12 +765,14 @@ class StepFrame:
 
     def _pair_pass(self, k: int, distances: Sequence[float]) -> tuple[np.ndarray, ...]:
         """The compiled all-pairs pass: ``(dist (B, N, k), flat (B, N, k), close (D, B, N))``."""
-        return self._pair_pass_aside(k, distances, aside=False).result()
+        args, finish = self._pair_arguments(k, distances)
+        neighbours_kernel(self.n_agents)(*args)
+        return finish()
 
-    def _pair_pass_aside(
-        self, k: int, distances: Sequence[float], aside: bool = True
-    ) -> Pending[tuple[np.ndarray, ...]]:
-        """:meth:`_pair_pass` as one compiled call on the helper thread (or deferred)."""
+    def _pair_arguments(
+        self, k: int, distances: Sequence[float]
+    ) -> tuple[tuple[Any, ...], Callable[[], tuple[np.ndarray, ...]]]:
+        """The pass's arguments on fresh output buffers, and what reads its result."""
         B, N = self.n_swarms, self.n_agents
         dist, who = np.empty((B * N, k)), np.empty((B * N, k), dtype=np.int64)
         limits = np.array(distances, dtype=np.float64).reshape(-1)
@@ -712,19 +781,17 @@ class StepFrame:
         if hint is None or hint.shape[0] != B * N or not k:
             hint = _NO_HINT
         args = (self.planar, np.ascontiguousarray(self.alive), k, limits, hint, dist, who, close)
-        kernel = neighbours_kernel(N)
-        running = run_aside(kernel, *args) if aside else Pending(lambda: kernel(*args))
 
         def finish() -> tuple[np.ndarray, ...]:
-            running.result()
             return dist.reshape(B, N, k), who.reshape(B, N, k), close.reshape(-1, B, N)
 
-        return Pending(finish)
+        return args, finish
 
     @cached_property
     def _planned_pairs(self) -> tuple[np.ndarray, ...]:
         pending, self._pairs_pending = self._pairs_pending, None
         if pending is not None:
+            pending.help()  # the chunks the helper has not reached, here, rather than waiting
             return pending.result()
         return self._pair_pass(max(1, self._plan_k), self._plan_distances)
 

@@ -304,7 +304,8 @@ def test_concurrent_calls_of_the_lloyd_search_share_its_chunks():
     def arguments(chunk):
         outputs = (np.empty(m), np.empty(m), np.empty(m, dtype=np.int64), np.empty(n_swarms))
         head = (*targets.tiles, agents, alive, False, targets.starts, targets.counts)
-        return (*head, targets.swarm_tiles, chunk, np.zeros(1, dtype=np.int64), *outputs)
+        done = np.zeros(1, dtype=np.int64)
+        return (*head, targets.swarm_tiles, chunk, np.zeros(1, dtype=np.int64), *outputs, done)
 
     with kernels.use_backend("numba"):
         kernel = kernels.lloyd_search_kernel()
@@ -319,7 +320,8 @@ def test_concurrent_calls_of_the_lloyd_search_share_its_chunks():
             worker.join()
     claimed = shared[13][0]
     assert claimed == n_swarms + 3  # every chunk claimed once, then one failed claim per caller
-    for got, want in zip(shared[-4:], alone[-4:], strict=True):
+    assert shared[-1][0] == n_swarms  # every chunk counted done once
+    for got, want in zip(shared[-5:-1], alone[-5:-1], strict=True):
         np.testing.assert_array_equal(got, want)
 
 
@@ -436,6 +438,111 @@ def test_batch_frames_pass_their_neighbours_on_as_the_next_hint():
     assert frame.planned_neighbours is not None
     env.step(np.zeros(env.action_space.shape))
     np.testing.assert_array_equal(env.batch.frame._hint, frame.planned_neighbours)
+
+
+def test_concurrent_calls_of_the_shared_neighbour_pass_share_its_chunks():
+    """Three callers on one call's arguments: each chunk once, the values of the plain pass."""
+    rng = np.random.default_rng(5)
+    n_swarms, n_agents, k = 24, 30, 4
+    pos, alive, _ = _swarms(rng, 3, n_swarms, n_agents, lattice=True)  # many ties
+    limits = np.array([1.0, 2.0])
+
+    def arguments():
+        total = n_swarms * n_agents
+        outputs = (np.empty((total, k)), np.empty((total, k), dtype=np.int64))
+        return (pos, alive, k, limits, np.full((0, 0), -1), *outputs, np.empty((2, total)))
+
+    with kernels.use_backend("numba"):
+        alone = arguments()
+        kernels.neighbours_kernel(n_agents)(*alone)
+        shared = (*arguments(), 1, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
+        kernel = kernels.neighbours_shared_kernel(n_agents)
+        workers = [threading.Thread(target=kernel, args=shared) for _ in range(2)]
+        for worker in workers:
+            worker.start()
+        kernel(*shared)
+        for worker in workers:
+            worker.join()
+        assert kernels.await_count(shared[-1], n_swarms, spins=1)
+    assert shared[-2][0] == n_swarms + 3  # every chunk claimed once, one failed claim each
+    assert shared[-1][0] == n_swarms  # and counted done once
+    for got, want in zip(shared[5:8], alone[5:8], strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("joined", [False, True])
+def test_coverage_started_aside_equals_the_pass_and_search_run_here(threads, joined):
+    """start_coverage's one call for both: the neighbours, close counts and cost of a frame
+    that computes them in this thread, bit for bit, whether this thread joins or not."""
+    env = SwarmCoverBatchEnv(6, scenario="small", reward=RewardConfig(coverage_credit=1.0))
+    env.reset(seed=4)
+    env.step(np.random.default_rng(0).uniform(-1, 1, env.action_space.shape))
+    frame = env.batch.frame
+    k, distances = frame._plan_k, frame._plan_distances
+
+    def fresh():
+        return StepFrame(
+            frame.positions,
+            frame.alive,
+            frame.dim,
+            frame._zones,
+            frame._margin,
+            frame._targets,
+            CoverageTracker(frame._targets, frame.n_agents),
+            plan=(k, distances),
+            hint=frame._hint,
+            credit=True,
+        )
+
+    with kernels.use_backend("numba"), use_threads(threads):
+        here = fresh()
+        want = (
+            here.neighbours_k(k),
+            [here.close_counts(d) for d in distances],
+            here.coverage_cost,
+            here.coverage_credit,
+        )
+        aside = fresh()
+        aside.start_coverage()
+        assert aside._pairs_pending is not None and aside._lloyd_pending is not None
+        if joined:
+            aside._pairs_pending.help()
+            aside._lloyd_pending.help()
+        got = (
+            aside.neighbours_k(k),
+            [aside.close_counts(d) for d in distances],
+            aside.coverage_cost,
+            aside.coverage_credit,
+        )
+    for a, b in zip(got[0], want[0], strict=True):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(got[1], want[1], strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(got[2], want[2])
+    np.testing.assert_array_equal(got[3], want[3])
+
+
+def test_shared_work_falls_back_to_the_helpers_call_when_the_wait_runs_out(monkeypatch):
+    """Chunks not all done within the spin: the result waits for the helper's call (and
+    raises its exception here)."""
+    import swarm_cover_env.observations as observations
+
+    def failing(*args):
+        raise RuntimeError("helper failed")
+
+    monkeypatch.setattr(observations, "await_count", lambda counter, target, spins: False)
+    done = np.zeros(1, dtype=np.int64)
+    with use_threads(2):
+        search = observations.SharedSearch(
+            lambda *args: None, (done,), lambda: ("finished",), chunks=1, finished=done
+        )
+        assert search.result() == ("finished",)
+        broken = observations.SharedSearch(
+            failing, (done,), lambda: ("finished",), chunks=1, finished=done
+        )
+        with pytest.raises(RuntimeError, match="helper failed"):
+            broken.result()
 
 
 def test_neighbours_above_the_brute_force_size_use_the_tree():

@@ -807,10 +807,12 @@ def _lloyd_search(
     second_d2: np.ndarray,
     nearest: np.ndarray,
     cost: np.ndarray,
+    finished: np.ndarray,
 ) -> None:
     # The search in chunks of ``chunk`` swarms, each claimed by an atomic increment of
     # ``counter[0]``, so that two threads calling this on the same arguments share the work
-    # (each chunk is searched once, by whichever thread claims it, with the same result).
+    # (each chunk is searched once, by whichever thread claims it, with the same result);
+    # ``finished[0]`` counts the chunks done, atomically, after their results are written.
     # Then, per swarm of the chunk, in the same call (one hand-off of the GIL for a caller
     # on a helper thread), what CoverageTracker does with the result in numpy: flat agent
     # indices, and the Lloyd cost as cost_of computes it (inf distances count 0, reduceat's
@@ -854,6 +856,7 @@ def _lloyd_search(
             for j in range(n_agents):
                 flying = flying or alive[b, j]
             cost[b] = _reduceat_sum(finite, 0, count) / count if flying else np.nan
+        _claim(finished)
 
 
 if _HAVE_NUMBA:
@@ -884,8 +887,30 @@ if _HAVE_NUMBA:
 
         return types.int64(array), codegen
 
+    @intrinsic
+    def _fetch_add_by(typingctx: Any, array: Any, value: Any) -> Any:
+        """``array[0] += value`` atomically (sequentially consistent); the value before."""
+        if not (isinstance(array, types.Array) and array.dtype == types.int64):
+            return None
+        if not isinstance(value, types.Integer):
+            return None
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            view = context.make_array(signature.args[0])(context, builder, args[0])
+            zero = context.get_constant(types.intp, 0)
+            pointer = cgutils.get_item_pointer(context, builder, signature.args[0], view, [zero])
+            amount = context.cast(builder, args[1], signature.args[1], types.int64)
+            return builder.atomic_rmw("add", pointer, amount, "seq_cst")
+
+        return types.int64(array, value), codegen
+
     def _claim_atomic(counter: np.ndarray) -> int:
         return _fetch_add(counter)
+
+    def _fetch_add_value_atomic(counter: np.ndarray, value: int) -> int:
+        return _fetch_add_by(counter, value)
+
+    _fetch_add_value = numba.njit(cache=True, inline="always")(_fetch_add_value_atomic)
 
     _claim = numba.njit(cache=True, inline="always")(_claim_atomic)
 _nearest_tiles_compiled = _jit(_nearest_tiles)
@@ -914,7 +939,8 @@ def lloyd_search_kernel() -> Any:
     swarm_count (B,) int64`` (each swarm's rows of the samples), ``swarm_tiles (B + 1,)
     int64`` (each swarm's first tile, :attr:`~swarm_cover_env.observations.TargetSet.swarm_tiles`),
     ``chunk`` (swarms per piece of work), ``counter (1,) int64`` (zero before the first call),
-    ``best_d2, second_d2 (M,), nearest (M,) int64, cost (B,)``. As the two-nearest search,
+    ``best_d2, second_d2 (M,), nearest (M,) int64, cost (B,), finished (1,) int64`` (zero
+    before the first call; counts the chunks done). As the two-nearest search,
     except that ``nearest`` holds flat agent indices ``b·N + j`` (-1 where none), and
     ``cost[b]`` is the Lloyd cost of swarm b (m²): the mean over its samples of the squared
     distance to the nearest live agent, summed as ``np.add.reduceat`` sums (bit for bit), NaN
@@ -922,9 +948,54 @@ def lloyd_search_kernel() -> Any:
 
     Calls on the same arguments from several threads share the work: each claims chunks of
     swarms by an atomic increment of the counter until none is left, so the arrays are filled
-    once every call has returned, with the values one call alone gives.
+    once every call has returned, with the values one call alone gives. They are also filled
+    once ``finished[0]`` reaches the number of chunks, ``ceil(B / chunk)``, which each call
+    increments atomically after a chunk's results are written (:func:`await_count` waits
+    for it without the GIL).
     """
     return _lloyd_search_compiled if _backend == "numba" else None
+
+
+PASS_ARGUMENTS = 11  # the shared neighbour pass's arguments, first in _coverage_aside's
+
+
+def _coverage_aside(*arguments: Any) -> None:
+    # The neighbour pass, then the Lloyd search, in one call: a helper thread running it
+    # needs the GIL only at its two ends, not between the two
+    _neighbours_shared_compiled(*arguments[:PASS_ARGUMENTS])
+    _lloyd_search_compiled(*arguments[PASS_ARGUMENTS:])
+
+
+def _await_count(counter: np.ndarray, target: int, spins: int) -> bool:
+    # read atomically (an add of 0), so that what was written before each increment is seen
+    for _ in range(spins):
+        if _fetch_add_value(counter, 0) >= target:
+            return True
+    return _fetch_add_value(counter, 0) >= target
+
+
+def coverage_aside_kernel() -> Any:
+    """The neighbour pass and the Lloyd search in one compiled call, or None on numpy.
+
+    Signature: :func:`neighbours_shared_kernel`'s arguments, then
+    :func:`lloyd_search_kernel`'s. For a helper thread, which then holds the GIL only to
+    start and to end the call; the calling thread joins each part with the part's own kernel
+    on the same arguments.
+    """
+    return _coverage_aside_compiled if _backend == "numba" else None
+
+
+def await_count(counter: np.ndarray, target: int, spins: int = 2_000_000) -> bool:
+    """Wait, without the GIL, until ``counter[0] >= target``; False if it is not after ``spins``.
+
+    For the ``finished`` counters of the shared kernels (:func:`lloyd_search_kernel`,
+    :func:`neighbours_shared_kernel`): a busy wait of at most ``spins`` atomic reads (about
+    ten milliseconds by default), for work that is about to end; the caller falls back to a
+    blocking wait when it returns False. On the numpy backend, a plain read.
+    """
+    if _backend != "numba":
+        return bool(counter[0] >= target)
+    return bool(_await_count_compiled(counter, target, spins))
 
 
 # The step's array glue ---------------------------------------------------------------------
@@ -1078,7 +1149,7 @@ def ball_contains_kernel() -> Any:
 BRUTE_FORCE_AGENTS = 512  # up to this N, all pairs in one compiled pass beat a k-d tree query
 
 
-def _neighbours(
+def _neighbours_swarms(
     agents: np.ndarray,
     alive: np.ndarray,
     k: int,
@@ -1087,6 +1158,8 @@ def _neighbours(
     dist: np.ndarray,
     who: np.ndarray,
     close: np.ndarray,
+    swarm_first: int,
+    swarm_stop: int,
 ) -> None:
     # Per live agent, the squared distances to its whole swarm in one branch-free loop (it
     # vectorizes; lost agents and itself at inf), then the close counts (integer sums, which
@@ -1098,8 +1171,9 @@ def _neighbours(
     # agents lie within that bound (a count that vectorizes), the hinted ones are the k
     # nearest, already sorted by distance and index; otherwise every agent at or under the
     # bound is visited in index order. Either way the result does not depend on the hint.
-    # Planar missions use a zero third coordinate (adding 0.0 is exact).
-    n_swarms, n_agents, dim = agents.shape
+    # Planar missions use a zero third coordinate (adding 0.0 is exact). Swarms
+    # swarm_first to swarm_stop - 1 only.
+    _, n_agents, dim = agents.shape
     limits = close_distances * close_distances
     n_limits = len(limits)
     n_hint = hint.shape[1]
@@ -1108,7 +1182,7 @@ def _neighbours(
     squared = np.empty(n_agents)
     best = np.empty(max(k, 1))
     best_who = np.empty(max(k, 1), dtype=np.int64)
-    for b in range(n_swarms):
+    for b in range(swarm_first, swarm_stop):
         base = b * n_agents
         for i in range(n_agents):
             ax[i], ay[i] = agents[b, i, 0], agents[b, i, 1]
@@ -1188,7 +1262,39 @@ def _neighbours(
                 who[row, slot] = base + best_who[slot] if best[slot] < np.inf else -1
 
 
+_neighbours_swarms = _jit(_neighbours_swarms)
+
+
+def _neighbours(*arguments: Any) -> None:
+    # neighbours_kernel's arguments (agents, alive, k, close_distances, hint, dist, who, close)
+    _neighbours_swarms(*arguments, 0, len(arguments[1]))
+
+
+def _neighbours_shared(*arguments: Any) -> None:
+    # neighbours_kernel's arguments, then chunk, counter and finished: the pass in chunks of
+    # ``chunk`` swarms, claimed and counted as in _lloyd_search. A thread that needs the
+    # result joins the one running it instead of waiting, and each swarm is passed once,
+    # with the same values.
+    n_swarms, chunk, counter, finished = (
+        len(arguments[1]),
+        arguments[8],
+        arguments[9],
+        arguments[10],
+    )
+    n_chunks = (n_swarms + chunk - 1) // chunk
+    while True:
+        claimed = _claim(counter)
+        if claimed >= n_chunks:
+            break
+        b0 = claimed * chunk
+        _neighbours_swarms(*arguments[:8], b0, min(n_swarms, b0 + chunk))
+        _claim(finished)
+
+
 _neighbours_compiled = _jit(_neighbours)
+_neighbours_shared_compiled = _jit(_neighbours_shared)
+_coverage_aside_compiled = _jit(_coverage_aside)
+_await_count_compiled = _jit(_await_count)
 
 
 def neighbours_kernel(n_agents: int) -> Any:
@@ -1206,6 +1312,20 @@ def neighbours_kernel(n_agents: int) -> Any:
     if _backend != "numba" or n_agents > BRUTE_FORCE_AGENTS:
         return None
     return _neighbours_compiled
+
+
+def neighbours_shared_kernel(n_agents: int) -> Any:
+    """The neighbour pass of :func:`neighbours_kernel`, shareable between threads, or None.
+
+    None where :func:`neighbours_kernel` is. Signature: that kernel's, then ``chunk`` (swarms
+    per piece of work), ``counter (1,) int64`` and ``finished (1,) int64`` (both zero before
+    the first call). Calls on the same arguments from several threads share the work, as
+    :func:`lloyd_search_kernel`'s do: the arrays are filled once every call has returned, or
+    once ``finished[0]`` reaches ``ceil(B / chunk)``, with the values of one call alone.
+    """
+    if neighbours_kernel(n_agents) is None:
+        return None
+    return _neighbours_shared_compiled
 
 
 # Observations -----------------------------------------------------------------------------------

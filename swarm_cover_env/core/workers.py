@@ -2,13 +2,13 @@
 
 The compiled kernels release the GIL (numba's ``nogil``), so a kernel handed to another thread
 runs on another core while the calling thread carries on with Python and numpy. The batched
-env hands aside, each as one compiled call, the neighbour pass (which the observation waits
-for) and then the Lloyd coverage search (which the reward waits for, joining it for the
-chunks the helper has not reached: :class:`~swarm_cover_env.observations.SharedSearch`); the
-calling thread meanwhile computes the infos' reference actions, reads the sensing field and
-builds the observations. Results do not depend on the thread count: the work handed aside is
-a pure function of its inputs, and its caller waits for it before anything reads what it
-writes.
+env hands aside, in one compiled call, the neighbour pass (which the observation needs) and
+then the Lloyd coverage search (which the reward needs); the calling thread meanwhile
+computes the infos' reference actions and reads the sensing field, then joins each part for
+the chunks the helper has not reached
+(:class:`~swarm_cover_env.observations.SharedSearch`) and builds the observations. Results do
+not depend on the thread count: the work handed aside is a pure function of its inputs, and
+its caller waits for it before anything reads what it writes.
 
 The count is chosen once per process from the environment variable ``SWARM_COVER_THREADS``
 (a positive integer; by default 2, or 1 on a one-core machine); :func:`use_threads` changes it
