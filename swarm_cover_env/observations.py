@@ -285,7 +285,7 @@ class CoverageTracker:
         are this call's own.
         """
         args, finish = self.search_arguments(positions, alive, need_second=need_second)
-        chunks = -(-len(self.targets.counts) // args[-7])
+        chunks = work_chunks(len(self.targets.counts))[1]
         return SharedSearch(lloyd_search_kernel(), args, finish, chunks=chunks, finished=args[-1])
 
     def search_arguments(
@@ -309,7 +309,7 @@ class CoverageTracker:
             targets.starts,
             targets.counts,
             targets.swarm_tiles,
-            max(1, -(-len(targets.counts) // SEARCH_CHUNKS)),  # swarms per chunk
+            work_chunks(len(targets.counts))[0],  # swarms per chunk
             np.zeros(1, dtype=np.int64),  # chunks claimed
             best,
             second,
@@ -346,7 +346,15 @@ class CoverageTracker:
         return np.where(alive.any(axis=1), cost, np.nan)
 
 
-SEARCH_CHUNKS = 16  # pieces of a batch's Lloyd search that the two threads share
+SEARCH_CHUNKS = 16  # pieces of a batch's Lloyd search (and neighbour pass) the threads share
+
+
+def work_chunks(n_swarms: int) -> tuple[int, int]:
+    """``(swarms per chunk, chunks)`` of the shared work on ``n_swarms`` swarms."""
+    chunk = max(1, -(-n_swarms // SEARCH_CHUNKS))
+    return chunk, -(-n_swarms // chunk)
+
+
 # atomic reads in the wait for the helper's last chunk (a few milliseconds) before the result
 # waits for the helper's call to return instead
 SPINS = 2_000_000
@@ -632,8 +640,8 @@ class StepFrame:
             )
             return
         pass_args, pass_finish = self._pair_arguments(max(1, self._plan_k), self._plan_distances)
-        pass_chunk = max(1, -(-self.n_swarms // SEARCH_CHUNKS))
-        pass_args = (*pass_args, pass_chunk, np.zeros(1, dtype=np.int64), np.zeros(1, np.int64))
+        chunk, chunks = work_chunks(self.n_swarms)
+        pass_args = (*pass_args, chunk, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
         search_args, search_finish = self._coverage.search_arguments(
             self.planar, self.alive, need_second=self._credit
         )
@@ -642,7 +650,7 @@ class StepFrame:
             neighbours_shared_kernel(self.n_agents),
             pass_args,
             pass_finish,
-            chunks=-(-self.n_swarms // pass_chunk),
+            chunks=chunks,
             finished=pass_args[-1],
             running=running,
         )
@@ -650,7 +658,7 @@ class StepFrame:
             lloyd_search_kernel(),
             search_args,
             search_finish,
-            chunks=-(-self.n_swarms // search_args[-7]),
+            chunks=chunks,
             finished=search_args[-1],
             running=running,
         )
