@@ -545,6 +545,43 @@ def test_shared_work_falls_back_to_the_helpers_call_when_the_wait_runs_out(monke
             broken.result()
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_dense_swarm_neighbours_of_the_compiled_pass_equal_the_tree(dim):
+    """A swarm of 1,500 agents on a lattice (many ties), below the brute-force size: the
+    compiled pass, hinted by a moved copy's neighbours or not, gives the k-d tree's."""
+    rng = np.random.default_rng(11)
+    n_agents = 1500
+    pos, alive, targets = _swarms(rng, dim, 2, n_agents, lattice=False)
+    pos[..., :dim] = rng.integers(-12, 13, (2, n_agents, dim)) * 0.5
+
+    def frame(at, hint=None):
+        return StepFrame(
+            at,
+            alive,
+            dim,
+            [],
+            0.1,
+            targets,
+            CoverageTracker(targets, n_agents),
+            plan=(4, (1.0,)),
+            hint=hint,
+        )
+
+    assert n_agents <= kernels.BRUTE_FORCE_AGENTS
+    with kernels.use_backend("numpy"):
+        tree = frame(pos)
+        want = tree.neighbours_k(4), tree.close_counts(1.0)
+    with kernels.use_backend("numba"):
+        moved = frame(pos + rng.normal(0, 0.3, pos.shape))
+        moved.neighbours_k(4)
+        for hint in (None, moved.planned_neighbours):
+            got = frame(pos, hint)
+            (dist, who), close = got.neighbours_k(4), got.close_counts(1.0)
+            np.testing.assert_array_equal(who, want[0][1])
+            np.testing.assert_allclose(dist, want[0][0], rtol=TOLERANCE, atol=0)
+            np.testing.assert_array_equal(close, want[1])
+
+
 def test_neighbours_above_the_brute_force_size_use_the_tree():
     assert kernels.neighbours_kernel(kernels.BRUTE_FORCE_AGENTS + 1) is None
     with kernels.use_backend("numba"):

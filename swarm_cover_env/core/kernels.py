@@ -1146,7 +1146,10 @@ def ball_contains_kernel() -> Any:
 
 
 # Neighbours of each agent -----------------------------------------------------------------------
-BRUTE_FORCE_AGENTS = 512  # up to this N, all pairs in one compiled pass beat a k-d tree query
+# Up to this N, all pairs in one compiled pass beat the k-d tree path: with the last step's
+# neighbours as the hint, 2-3x at 1,024-2,048 agents and even at 3,072 (B x N ~ 6,000, 2D and
+# 3D); without one, as on a reset's frame, up to about 1,500
+BRUTE_FORCE_AGENTS = 2048
 
 
 def _neighbours_swarms(
