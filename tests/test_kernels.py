@@ -357,6 +357,21 @@ def _swarms(rng, dim, n_swarms, n_agents, lattice):
     return pos, alive, TargetSet([rng.uniform(-5, 5, (20, dim))] * n_swarms)
 
 
+def _planned_frame(at, alive, dim, targets, k, hint=None):
+    """A frame of ``at (B, N, 3)`` planning k neighbours and the close count at 1 m."""
+    return StepFrame(
+        at,
+        alive,
+        dim,
+        [],
+        0.1,
+        targets,
+        CoverageTracker(targets, alive.shape[1]),
+        plan=(k, (1.0,)),
+        hint=hint,
+    )
+
+
 @settings(max_examples=40)
 @given(**SWARM_SHAPES, k=st.integers(0, 6))
 def test_neighbours_kernel_equals_numpy_path(seed, dim, n_swarms, n_agents, k, lattice):
@@ -398,17 +413,7 @@ def test_neighbour_hint_changes_speed_not_results(seed, dim, n_swarms, n_agents,
     total = n_swarms * n_agents
 
     def frame(at, hint=None):
-        return StepFrame(
-            at,
-            alive,
-            dim,
-            [],
-            0.1,
-            targets,
-            CoverageTracker(targets, n_agents),
-            plan=(k, (1.0,)),
-            hint=hint,
-        )
+        return _planned_frame(at, alive, dim, targets, k, hint)
 
     with kernels.use_backend("numba"):
         plain = frame(pos)
@@ -555,17 +560,7 @@ def test_dense_swarm_neighbours_of_the_compiled_pass_equal_the_tree(dim):
     pos[..., :dim] = rng.integers(-12, 13, (2, n_agents, dim)) * 0.5
 
     def frame(at, hint=None):
-        return StepFrame(
-            at,
-            alive,
-            dim,
-            [],
-            0.1,
-            targets,
-            CoverageTracker(targets, n_agents),
-            plan=(4, (1.0,)),
-            hint=hint,
-        )
+        return _planned_frame(at, alive, dim, targets, 4, hint)
 
     assert n_agents <= kernels.BRUTE_FORCE_AGENTS
     with kernels.use_backend("numpy"):
