@@ -551,18 +551,17 @@ def test_shared_work_falls_back_to_the_helpers_call_when_the_wait_runs_out(monke
 
 
 @pytest.mark.parametrize("dim", [2, 3])
-def test_dense_swarm_neighbours_of_the_compiled_pass_equal_the_tree(dim):
-    """A swarm of 1,500 agents on a lattice (many ties), below the brute-force size: the
+@pytest.mark.parametrize("n_agents", [1500, 2500])
+def test_dense_swarm_neighbours_of_the_compiled_pass_equal_the_tree(dim, n_agents):
+    """Swarms of 1,500 (all pairs) and 2,500 agents (grid) on a lattice (many ties): the
     compiled pass, hinted by a moved copy's neighbours or not, gives the k-d tree's."""
     rng = np.random.default_rng(11)
-    n_agents = 1500
     pos, alive, targets = _swarms(rng, dim, 2, n_agents, lattice=False)
     pos[..., :dim] = rng.integers(-12, 13, (2, n_agents, dim)) * 0.5
 
     def frame(at, hint=None):
         return _planned_frame(at, alive, dim, targets, 4, hint)
 
-    assert n_agents <= kernels.BRUTE_FORCE_AGENTS
     with kernels.use_backend("numpy"):
         tree = frame(pos)
         want = tree.neighbours_k(4), tree.close_counts(1.0)
@@ -577,12 +576,40 @@ def test_dense_swarm_neighbours_of_the_compiled_pass_equal_the_tree(dim):
             np.testing.assert_array_equal(close, want[1])
 
 
-def test_neighbours_above_the_brute_force_size_use_the_tree():
-    assert kernels.neighbours_kernel(kernels.BRUTE_FORCE_AGENTS + 1) is None
+def test_the_compiled_neighbour_pass_serves_every_swarm_size():
     with kernels.use_backend("numba"):
-        assert kernels.neighbours_kernel(kernels.BRUTE_FORCE_AGENTS) is not None
+        assert kernels.neighbours_kernel(kernels.BRUTE_FORCE_AGENTS + 1) is not None
+        assert kernels.neighbours_kernel(10) is not None
     with kernels.use_backend("numpy"):
         assert kernels.neighbours_kernel(10) is None
+
+
+@settings(max_examples=60)
+@given(**SWARM_SHAPES, k=st.integers(0, 6), limits=st.sampled_from([(), (1.0,), (0.5, 2.0)]))
+def test_grid_neighbour_pass_equals_the_all_pairs_pass(
+    seed, dim, n_swarms, n_agents, lattice, k, limits
+):
+    """The grid pass of large swarms, run here on small ones: the all-pairs pass's neighbours,
+    distances and close counts bit for bit (ties on a lattice, lost agents, a flat z)."""
+    rng = np.random.default_rng(seed)
+    pos, alive, _ = _swarms(rng, dim, n_swarms, n_agents, lattice)
+    total = n_swarms * n_agents
+    distances = np.array(limits, dtype=np.float64).reshape(-1)
+
+    def outputs():
+        return (
+            np.empty((total, k)),
+            np.empty((total, k), dtype=np.int64),
+            np.empty((len(distances), total)),
+        )
+
+    want, got = outputs(), outputs()
+    kernels._neighbours_compiled(pos, alive, k, distances, np.full((0, 0), -1), *want)
+    kept, kept_who = np.empty(max(k, 1)), np.empty(max(k, 1), dtype=np.int64)
+    for b in range(n_swarms):
+        kernels._grid_neighbours_swarm(pos, alive, b, k, distances, *got, kept, kept_who)
+    for a, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a, w)
 
 
 @pytest.mark.parametrize(

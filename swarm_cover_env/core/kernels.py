@@ -1146,13 +1146,221 @@ def ball_contains_kernel() -> Any:
 
 
 # Neighbours of each agent -----------------------------------------------------------------------
-# Up to this N, all pairs in one compiled pass beat the k-d tree path: with the last step's
-# neighbours as the hint, 2-3x at 1,024-2,048 agents and even at 3,072 (B x N ~ 6,000, 2D and
-# 3D); without one, as on a reset's frame, up to about 1,500
-BRUTE_FORCE_AGENTS = 2048
+# Up to this N, all pairs of a swarm in one vectorized pass; above it, a grid of cells. With
+# the last step's neighbours as the hint the pass is 2-3x faster than without them and beats
+# the grid up to about 1,000 agents in 2D and 1,500 in 3D (B x N ~ 6,000).
+BRUTE_FORCE_AGENTS = 1536
+GRID_OCCUPANCY = 2.0  # live agents per cell of the grid pass, on average
 
 
-def _neighbours_swarms(
+def _keep_nearest(best: np.ndarray, best_who: np.ndarray, k: int, value: float, mate: int) -> None:
+    # (value, mate) into the k kept, sorted by squared distance and then index, if it belongs
+    if value < best[k - 1] or (value == best[k - 1] and mate < best_who[k - 1]):
+        slot = k - 1
+        while slot > 0 and (
+            best[slot - 1] > value or (best[slot - 1] == value and best_who[slot - 1] > mate)
+        ):
+            best[slot] = best[slot - 1]
+            best_who[slot] = best_who[slot - 1]
+            slot -= 1
+        best[slot] = value
+        best_who[slot] = mate
+
+
+def _start_row(
+    close: np.ndarray, dist: np.ndarray, who: np.ndarray, row: int, k: int, lost: bool
+) -> None:
+    # no close mate counted yet; a lost agent's row is final: no neighbours
+    for d in range(close.shape[0]):
+        close[d, row] = 0.0
+    if lost:
+        for slot in range(k):
+            dist[row, slot] = np.inf
+            who[row, slot] = -1
+
+
+if _HAVE_NUMBA:
+    _keep_nearest = numba.njit(cache=True, inline="always")(_keep_nearest)
+    _start_row = numba.njit(cache=True, inline="always")(_start_row)
+
+
+def _grid_neighbours_swarm(
+    agents: np.ndarray,
+    alive: np.ndarray,
+    b: int,
+    k: int,
+    close_distances: np.ndarray,
+    dist: np.ndarray,
+    who: np.ndarray,
+    close: np.ndarray,
+    best: np.ndarray,
+    best_who: np.ndarray,
+) -> None:
+    # One swarm's k nearest live mates and close counts by a uniform grid of cells holding
+    # about GRID_OCCUPANCY live agents each: each agent visits the rings of cells around its
+    # own, nearest first, and stops once no unvisited agent can be nearer than its k-th, or
+    # tie with it (every agent of a cell outside ring r is farther than r cell sides minus a
+    # margin for the rounding of the cell index), and once every cell that may hold an agent
+    # within the largest close distance is visited; a cell whose box (widened by that margin)
+    # is farther than both the current k-th and the largest close distance is skipped.
+    # Distances are formed as the all-pairs pass forms them and kept by (squared distance,
+    # index), so both give the same values. Degenerate spreads (a line, one point) only make
+    # cells hold more agents, never a wrong result.
+    _, n_agents, dim = agents.shape
+    base = b * n_agents
+    n_limits = close_distances.shape[0]
+    n_live = 0
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for i in range(n_agents):
+        if alive[b, i]:
+            n_live += 1
+            for c in range(dim):
+                v = agents[b, i, c]
+                lo[c] = min(lo[c], v)
+                hi[c] = max(hi[c], v)
+    for i in range(n_agents):
+        _start_row(close, dist, who, base + i, k, not alive[b, i])
+    if n_live == 0:
+        return
+    # the cell side for GRID_OCCUPANCY agents a cell over the axes the swarm spans (a planar
+    # swarm given with z = 0 spans two)
+    volume, spanned, widest_extent = 1.0, 0, 0.0
+    for c in range(dim):
+        extent = hi[c] - lo[c]
+        widest_extent = max(widest_extent, extent)
+    for c in range(dim):
+        extent = hi[c] - lo[c]
+        if extent > 1e-9 * max(widest_extent, 1.0):
+            volume *= extent
+            spanned += 1
+    side = 1.0
+    if spanned:
+        side = max((volume * GRID_OCCUPANCY / n_live) ** (1.0 / spanned), 1e-9)
+    shape = np.ones(3, dtype=np.int64)
+    while True:  # at most about 4 cells per live agent, whatever the spread's shape
+        n_cells = 1
+        for c in range(dim):
+            shape[c] = int((hi[c] - lo[c]) / side) + 1
+            n_cells *= shape[c]
+        if n_cells <= 4 * n_live + 8:
+            break
+        side *= 1.5
+    cell_of = np.empty(n_agents, dtype=np.int64)
+    coords = np.zeros((n_agents, 3), dtype=np.int64)
+    starts = np.zeros(n_cells + 1, dtype=np.int64)
+    for i in range(n_agents):
+        if not alive[b, i]:
+            cell_of[i] = -1
+            continue
+        key = 0
+        for c in range(dim):
+            q = int((agents[b, i, c] - lo[c]) / side)
+            q = min(max(q, 0), shape[c] - 1)
+            coords[i, c] = q
+        key = (coords[i, 0] * shape[1] + coords[i, 1]) * shape[2] + coords[i, 2]
+        cell_of[i] = key
+        starts[key + 1] += 1
+    for cell in range(n_cells):
+        starts[cell + 1] += starts[cell]
+    members = np.empty(n_live, dtype=np.int64)
+    fill = starts[:-1].copy()
+    for i in range(n_agents):  # in index order: each cell's members sorted by index
+        if cell_of[i] >= 0:
+            members[fill[cell_of[i]]] = i
+            fill[cell_of[i]] += 1
+    # the members' coordinates in cell order, contiguous (planar: z = 0)
+    px, py, pz = np.empty(n_live), np.empty(n_live), np.zeros(n_live)
+    for m in range(n_live):
+        px[m] = agents[b, members[m], 0]
+        py[m] = agents[b, members[m], 1]
+        if dim == 3:
+            pz[m] = agents[b, members[m], 2]
+    counts = np.zeros(max(n_limits, 1))
+    limits = close_distances * close_distances
+    reach = 0.0
+    for d in range(n_limits):
+        reach = max(reach, close_distances[d])
+    # rings every close count needs: an agent in a cell R + 1 cells away along an axis is
+    # more than R sides away along it (up to the rounding of the cell index), and R sides
+    # exceed the reach by a margin
+    close_rings = 0
+    if n_limits:
+        close_rings = int(reach / side) + 1
+        if close_rings * side - reach < 1e-6 * side:
+            close_rings += 1
+    widest = max(shape[0], max(shape[1], shape[2]))
+    reach2 = reach * reach if n_limits else -1.0
+    margin = 1e-9 * side
+    for i in range(n_agents):
+        if not alive[b, i]:
+            continue
+        row = base + i
+        xi = agents[b, i, 0]
+        yi = agents[b, i, 1]
+        zi = agents[b, i, 2] if dim == 3 else 0.0
+        for slot in range(k):
+            best[slot] = np.inf
+            best_who[slot] = -1
+        for d in range(n_limits):
+            counts[d] = 0.0
+        cx, cy, cz = coords[i, 0], coords[i, 1], coords[i, 2]
+        r = 0
+        while True:
+            # the cells at Chebyshev distance r from (cx, cy, cz), within the grid
+            for gx in range(max(cx - r, 0), min(cx + r, shape[0] - 1) + 1):
+                for gy in range(max(cy - r, 0), min(cy + r, shape[1] - 1) + 1):
+                    on_shell_xy = abs(gx - cx) == r or abs(gy - cy) == r
+                    for gz in range(max(cz - r, 0), min(cz + r, shape[2] - 1) + 1):
+                        if not (on_shell_xy or abs(gz - cz) == r):
+                            continue
+                        cell = (gx * shape[1] + gy) * shape[2] + gz
+                        if starts[cell] == starts[cell + 1]:
+                            continue
+                        # the cell's box, widened by the margin, against what is still wanted
+                        gap2 = 0.0
+                        for c in range(dim):
+                            g = gx if c == 0 else (gy if c == 1 else gz)
+                            at = xi if c == 0 else (yi if c == 1 else zi)
+                            below = lo[c] + g * side - margin - at
+                            above = at - (lo[c] + (g + 1) * side + margin)
+                            gap = max(below, max(above, 0.0))
+                            gap2 += gap * gap
+                        far = gap2 * (1.0 - 1e-9)
+                        if (not k or far > best[k - 1]) and far > reach2:
+                            continue
+                        for m in range(starts[cell], starts[cell + 1]):
+                            j = members[m]
+                            if j == i:
+                                continue
+                            dx = px[m] - xi
+                            dy = py[m] - yi
+                            dz = pz[m] - zi
+                            value = dx * dx + dy * dy + dz * dz + 0.0
+                            for d in range(n_limits):
+                                counts[d] += value <= limits[d]
+                            if k:
+                                _keep_nearest(best, best_who, k, value, j)
+            if r >= widest:
+                break  # every cell visited
+            # unvisited agents lie in cells at distance > r: farther than r sides (less the
+            # margin), in every coordinate of at least one axis
+            cover = r * side - margin  # margin: the rounding of the cell index
+            done_knn = (not k) or (cover > 0.0 and best[k - 1] < cover * cover)
+            if done_knn and r >= close_rings:
+                break
+            r += 1
+        for d in range(n_limits):
+            close[d, row] = counts[d]
+        for slot in range(k):
+            dist[row, slot] = np.sqrt(best[slot])
+            who[row, slot] = base + best_who[slot] if best[slot] < np.inf else -1
+
+
+_grid_neighbours_swarm = _jit(_grid_neighbours_swarm)
+
+
+def _all_pairs_swarms(
     agents: np.ndarray,
     alive: np.ndarray,
     k: int,
@@ -1225,6 +1433,8 @@ def _neighbours_swarms(
                     seen = seen or best_who[slot] == j
                 if seen:
                     continue  # a repeated mate would bound the k-th distance too low
+                # (_keep_nearest's insertion, written out: calling it here made this pass
+                # 1.7x slower at N = 95, its loops compiled worse)
                 value = squared[j]
                 if value < best[k - 1] or (value == best[k - 1] and j < best_who[k - 1]):
                     slot = k - 1
@@ -1265,6 +1475,23 @@ def _neighbours_swarms(
                 who[row, slot] = base + best_who[slot] if best[slot] < np.inf else -1
 
 
+_all_pairs_swarms = _jit(_all_pairs_swarms)
+
+
+def _neighbours_swarms(*arguments: Any) -> None:
+    # _all_pairs_swarms's arguments; swarms above BRUTE_FORCE_AGENTS by the grid pass
+    agents, alive, k, close_distances, _, dist, who, close, first, stop = arguments
+    if agents.shape[1] <= BRUTE_FORCE_AGENTS:
+        _all_pairs_swarms(*arguments)
+        return
+    kept = np.empty(max(k, 1))
+    kept_who = np.empty(max(k, 1), dtype=np.int64)
+    for b in range(first, stop):
+        _grid_neighbours_swarm(
+            agents, alive, b, k, close_distances, dist, who, close, kept, kept_who
+        )
+
+
 _neighbours_swarms = _jit(_neighbours_swarms)
 
 
@@ -1301,18 +1528,20 @@ _await_count_compiled = _jit(_await_count)
 
 
 def neighbours_kernel(n_agents: int) -> Any:
-    """The compiled all-pairs neighbour pass for swarms of ``n_agents``, or None.
+    """The compiled neighbour pass for swarms of ``n_agents``, or None on the numpy backend.
 
-    None on the numpy backend and above :data:`BRUTE_FORCE_AGENTS` agents (a k-d tree is faster
-    there). Signature ``(agents (B, N, n), alive (B, N), k, close_distances (D,), hint (B·N, h)
-    int64, dist (B·N, k), who (B·N, k) int64, close (D, B·N)) -> None``: each live agent's k
-    nearest other live agents of its swarm, by squared distance and then index (distances in m,
-    inf where fewer exist; flat indices ``b·N + j``, -1 there), and for each distance the number
+    The numpy backend uses a k-d tree. Swarms of up to :data:`BRUTE_FORCE_AGENTS` agents are
+    passed all pairs at once, larger ones on a grid of cells; both give the same values.
+    Signature ``(agents (B, N, n), alive (B, N), k, close_distances (D,), hint (B·N, h) int64,
+    dist (B·N, k), who (B·N, k) int64, close (D, B·N)) -> None``: each live agent's k nearest
+    other live agents of its swarm, by squared distance and then index (distances in m, inf
+    where fewer exist; flat indices ``b·N + j``, -1 there), and for each distance the number
     of them within it (inclusive). Rows of lost agents are inf, -1 and 0. ``hint`` holds flat
     indices of likely neighbours (the last step's ``who``; -1 or other swarms' are ignored, and
-    ``h`` may be 0): it makes the pass faster, never different.
+    ``h`` may be 0): it makes the all-pairs pass faster, never different (the grid pass does
+    not read it).
     """
-    if _backend != "numba" or n_agents > BRUTE_FORCE_AGENTS:
+    if _backend != "numba":
         return None
     return _neighbours_compiled
 
