@@ -52,6 +52,7 @@ from baselines.model_files import check_model_file, model_digest, split_model_na
 from swarm_cover_env.config import seed_list
 from swarm_cover_env.core.faults import AWARENESS, FAULT_MODES
 from swarm_cover_env.core.registry import available_scenarios
+from swarm_cover_env.core.workers import set_threads
 from swarm_cover_env.results import INPUTS, ResultsFile, write_atomic
 
 __all__ = [
@@ -811,6 +812,8 @@ def _start_worker(parent: int, slots: Any) -> None:
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     if len(cores) > 1:
         os.sched_setaffinity(0, {cores[slot % len(cores)]})
+        # one core: a helper thread would only take turns with this one (and its waits spin)
+        set_threads(1)
 
     def watch() -> None:
         while os.getppid() == parent:
