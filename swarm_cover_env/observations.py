@@ -286,7 +286,7 @@ class CoverageTracker:
         """
         args, finish = self.search_arguments(positions, alive, need_second=need_second)
         chunks = work_chunks(len(self.targets.counts))[1]
-        return SharedSearch(lloyd_search_kernel(), args, finish, chunks=chunks, finished=args[-1])
+        return SharedSearch(lloyd_search_kernel(), args, finish, chunks=chunks)
 
     def search_arguments(
         self, positions: np.ndarray, alive: np.ndarray, *, need_second: bool
@@ -368,11 +368,12 @@ class SharedSearch:
     kernel, args
         A kernel whose concurrent calls on the same arguments share the work, chunk by chunk
         (:func:`~swarm_cover_env.core.kernels.lloyd_search_kernel`,
-        :func:`~swarm_cover_env.core.kernels.neighbours_shared_kernel`), and its arguments.
+        :func:`~swarm_cover_env.core.kernels.neighbours_shared_kernel`), and its arguments,
+        the last of which is the ``(1,)`` int64 count of chunks done.
     finish
         Called in the fetching thread once the work is done; gives the result.
-    chunks, finished
-        The number of chunks, and the ``(1,)`` int64 count of chunks done among ``args``.
+    chunks
+        The number of chunks.
     running
         The helper's call if it is already started (by a call that runs several such kernels
         one after the other, :func:`~swarm_cover_env.core.kernels.coverage_aside_kernel`);
@@ -386,11 +387,10 @@ class SharedSearch:
         finish: Callable[[], tuple[np.ndarray, ...]],
         *,
         chunks: int,
-        finished: np.ndarray,
         running: Pending[Any] | None = None,
     ) -> None:
         self._kernel, self._args, self._finish = kernel, args, finish
-        self._chunks, self._finished = chunks, finished
+        self._chunks, self._finished = chunks, args[-1]
         self._running = run_aside(kernel, *args) if running is None else running
         self._spins = SPINS if threads() > 1 else 0  # with one thread, nobody else is at it
         self._value: tuple[np.ndarray, ...] | None = None
@@ -651,7 +651,6 @@ class StepFrame:
             pass_args,
             pass_finish,
             chunks=chunks,
-            finished=pass_args[-1],
             running=running,
         )
         self._lloyd_pending = SharedSearch(
@@ -659,7 +658,6 @@ class StepFrame:
             search_args,
             search_finish,
             chunks=chunks,
-            finished=search_args[-1],
             running=running,
         )
 

@@ -540,12 +540,10 @@ def test_shared_work_falls_back_to_the_helpers_call_when_the_wait_runs_out(monke
     done = np.zeros(1, dtype=np.int64)
     with use_threads(2):
         search = observations.SharedSearch(
-            lambda *args: None, (done,), lambda: ("finished",), chunks=1, finished=done
+            lambda *args: None, (done,), lambda: ("finished",), chunks=1
         )
         assert search.result() == ("finished",)
-        broken = observations.SharedSearch(
-            failing, (done,), lambda: ("finished",), chunks=1, finished=done
-        )
+        broken = observations.SharedSearch(failing, (done,), lambda: ("finished",), chunks=1)
         with pytest.raises(RuntimeError, match="helper failed"):
             broken.result()
 

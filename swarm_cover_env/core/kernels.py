@@ -1253,7 +1253,6 @@ def _grid_neighbours_swarm(
         if not alive[b, i]:
             cell_of[i] = -1
             continue
-        key = 0
         for c in range(dim):
             q = int((agents[b, i, c] - lo[c]) / side)
             q = min(max(q, 0), shape[c] - 1)
