@@ -51,7 +51,13 @@ from swarm_cover_env.core.scenario_files import load_scenario_file
 from swarm_cover_env.core.scenarios import DEFAULT_ALTITUDE, Scenario, pick_uncooperative
 from swarm_cover_env.core.zones import Ball, Box, ConvexPolygon, Disc, Ellipse, TargetZone
 
-__all__ = ["ZONE_KINDS", "available_scenarios", "irregular_zone", "make_scenario"]
+__all__ = [
+    "ZONE_KINDS",
+    "available_scenarios",
+    "irregular_zone",
+    "leader_count_varies",
+    "make_scenario",
+]
 
 
 def _planar(
@@ -339,6 +345,29 @@ _REGISTRY: dict[str, tuple[Callable[..., Scenario], dict[str, Any]]] = {
 def available_scenarios() -> list[str]:
     """Names accepted by :func:`make_scenario`."""
     return sorted(_REGISTRY)
+
+
+def leader_count_varies(name: str | Path) -> bool:
+    """Whether the scenario's formations differ, seed to seed, in their number of leaders.
+
+    True for the scenarios on random hulls (``irregular*``: the boundary agents are the hull's
+    vertices, so N_B, and with it the number of agents a policy controls, varies with the
+    seed); False for the others and for scenario files, whose polygon, polytope and explicit
+    formations keep their boundary.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is neither a known scenario nor a ``.toml`` path.
+    """
+    text = str(name)
+    if text.endswith(".toml"):
+        return False
+    if text not in _REGISTRY:
+        raise ValueError(
+            f"unknown scenario {text!r}; known: {available_scenarios()} (or a path to a .toml file)"
+        )
+    return _REGISTRY[text][0] is _irregular
 
 
 def make_scenario(name: str | Path, seed: int = 0, **overrides: Any) -> Scenario:
