@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import gymnasium
@@ -29,6 +30,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from swarm_cover_env.batch import SwarmBatch, SwarmCoverBatchEnv, batch_infos, check_actions
 from swarm_cover_env.config import config_from_kwargs
+from swarm_cover_env.core.registry import leader_count_varies
 from swarm_cover_env.observations import OBS_BOUND
 
 __all__ = ["SwarmCoverBatchEnv", "SwarmCoverVecEnv"]
@@ -45,6 +47,14 @@ class SwarmCoverVecEnv(VecEnv):
     with its terminal observation; until the reset it is a dead slot: observation zeros,
     reward 0, ``done`` False and ``infos[i]["dead"]`` True (mask those transitions if your
     algorithm can). Returned arrays are copies.
+
+    Each swarm has as many slots as it has controlled agents at the first reset. On random
+    hulls (``irregular*``: :func:`~swarm_cover_env.core.registry.leader_count_varies`), whose
+    number of leaders changes with the formation, it has one per agent but its uncooperative
+    ones, an upper bound for every formation; a reset with fewer controlled agents than slots
+    (a smaller formation, or faults active at reset) fills the swarm's first slots in index
+    order and pads the rest with dead slots until the next reset (their :meth:`slot_infos`
+    are those of a leader of the swarm, ``controlled`` False).
 
     Episode statistics, as SB3's ``Monitor``/``VecMonitor`` would give them: when a slot's
     episode ends (its swarm's, or its agent's when lost), its info carries ``info["episode"]``
@@ -68,7 +78,7 @@ class SwarmCoverVecEnv(VecEnv):
         Reset options of every reset of each swarm, one dict (or None) per swarm, e.g.
         ``[{"faults": []}, {"faults": ["static:0.1:unknown"]}]`` to train under a fault mix;
         options given to one reset by :meth:`set_options` are merged over them. A swarm's
-        options must keep its number of controlled agents (a fixed fault fraction does).
+        options must not give it more controlled agents than it has slots.
     **env_kwargs
         :class:`~swarm_cover_env.config.EnvConfig` fields (or ``config=``).
 
@@ -76,7 +86,7 @@ class SwarmCoverVecEnv(VecEnv):
     ------
     ValueError
         If ``n_envs`` < 1, ``swarm_options`` has another length than ``n_envs``, a scenario
-        has no controlled agent, or a reset changes a swarm's number of controlled agents.
+        has no controlled agent, or a reset gives a swarm more controlled agents than slots.
     """
 
     def __init__(
@@ -105,10 +115,11 @@ class SwarmCoverVecEnv(VecEnv):
             [o or None for o in self._swarm_options],
         )
         ctrl = self.batch.controlled
-        self._per_swarm = ctrl.sum(axis=1)
-        if np.any(self._per_swarm == 0):
+        if np.any(ctrl.sum(axis=1) == 0):
             raise ValueError("the scenario has no controlled agent: nothing to learn")
-        self._slot_flat = np.flatnonzero(ctrl.ravel())
+        self._per_swarm = self._capacity(ctrl)
+        self._firsts = np.concatenate([[0], np.cumsum(self._per_swarm)[:-1]])
+        self._slot_flat, self._padding = self._layout(ctrl)
         self.render_mode = None
         d, n = self.batch.obs_dim, self.batch.dim
         super().__init__(
@@ -123,6 +134,39 @@ class SwarmCoverVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self._fresh = True  # the constructor's reset stands for the first reset()
 
+    def _capacity(self, controlled: np.ndarray) -> np.ndarray:
+        # slots per swarm: its controlled agents now, or, on random hulls whose number of
+        # leaders changes with the formation, every agent but its uncooperative ones
+        config = self.config
+        if (
+            config.randomize_formation
+            and isinstance(config.scenario, str | Path)
+            and leader_count_varies(config.scenario)
+        ):
+            episode = self.batch.running()
+            uncooperative = [len(scen.uncooperative) for scen in episode.scenarios]
+            return self.batch.n_agents - np.array(uncooperative, dtype=np.int64)
+        return controlled.sum(axis=1)
+
+    def _layout(self, controlled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # Each swarm's controlled agents fill its first slots in index order; the rest are
+        # padding, which points at the swarm's first agent not controlled (its infos say so)
+        # and is a dead slot until the next reset.
+        n_agents = self.batch.n_agents
+        rank = np.cumsum(controlled, axis=1) - 1
+        taken = (self._firsts[:, None] + rank)[controlled]
+        filler = np.arange(self.batch.n_envs) * n_agents + np.argmin(controlled, axis=1)
+        flat = np.repeat(filler, self._per_swarm)
+        flat[taken] = np.flatnonzero(controlled.ravel())
+        padding = np.ones(len(flat), dtype=bool)
+        padding[taken] = False
+        return flat, padding
+
+    @property
+    def padding(self) -> np.ndarray:
+        """``(num_slots,)`` bool, slots that no agent fills this episode (dead until reset)."""
+        return self._padding.copy()
+
     @property
     def n_swarms(self) -> int:
         """B, the number of swarms behind the slots."""
@@ -132,9 +176,8 @@ class SwarmCoverVecEnv(VecEnv):
         b = self.batch.n_envs
         seeds: list[int | None] = []
         opts: list[dict[str, Any] | None] = []
-        firsts = np.concatenate([[0], np.cumsum(self._per_swarm)[:-1]])
         for k in range(b):
-            slot = int(firsts[k])
+            slot = int(self._firsts[k])
             given = self._seeds[slot] if self._seeds else None
             if given is None:
                 given = int(self._seed_rng.integers(self._min_seed, 2**31 - 1))
@@ -148,16 +191,17 @@ class SwarmCoverVecEnv(VecEnv):
     def _after_reset(self) -> None:
         ctrl = self.batch.controlled
         counts = ctrl.sum(axis=1)
-        if not np.array_equal(counts, self._per_swarm):
-            k = int(np.flatnonzero(counts != self._per_swarm)[0])
+        if np.any(counts > self._per_swarm):
+            k = int(np.flatnonzero(counts > self._per_swarm)[0])
             raise ValueError(
                 f"env {k}: {int(counts[k])} controlled agents after reset, the VecEnv "
                 f"has {int(self._per_swarm[k])} slots for it"
             )
-        self._slot_flat = np.flatnonzero(ctrl.ravel())
+        self._slot_flat, self._padding = self._layout(ctrl)
         obs = self.batch.observe()
         self._obs[:] = obs.reshape(-1, self.batch.obs_dim)[self._slot_flat]
-        self._dead[:] = False
+        self._obs[self._padding] = 0.0
+        self._dead[:] = self._padding
         self._slot_returns[:] = 0.0
         self._slot_lengths = 0
 
@@ -221,7 +265,8 @@ class SwarmCoverVecEnv(VecEnv):
             raise ValueError("step_wait() without step_async(): call step(actions)")
         batch = self.batch
         full = np.zeros((batch.n_envs * batch.n_agents, batch.dim))
-        full[self._slot_flat] = self._actions
+        used = ~self._padding
+        full[self._slot_flat[used]] = self._actions[used]
         self._actions = None
         obs, rewards, terminated, over = batch.step(full.reshape(batch.n_envs, batch.n_agents, -1))
         slot_obs = obs.reshape(-1, batch.obs_dim)[self._slot_flat]

@@ -117,3 +117,68 @@ def test_swarm_options_apply_to_every_reset_and_merge_with_one_shot_options():
         SwarmCoverVecEnv(n_envs=2, swarm_options=[None], scenario="small")
     with pytest.raises(ValueError, match=r"min_seed must be in \[0, 2\*\*31 - 1\)"):
         SwarmCoverVecEnv(n_envs=1, min_seed=-1, scenario="small")
+
+
+def test_random_hulls_pad_each_swarm_to_a_bound_every_formation_fits():
+    # irregular formations differ in their number of leaders, so in controlled agents: each
+    # swarm keeps N - (its uncooperative agents) slots and pads what a formation leaves free
+    vec = SwarmCoverVecEnv(n_envs=3, seed=4, scenario="irregular-u", mission_time=0.3)
+    n_agents = vec.batch.n_agents
+    assert vec.num_envs == 3 * (n_agents - 3)
+    vec.reset()
+    counts = set()
+    rng = np.random.default_rng(2)
+    for step in range(1, 16):
+        ctrl = vec.batch.controlled
+        counts.update(ctrl.sum(axis=1).tolist())
+        agents = vec.slot_agents()
+        for k in range(3):
+            mine = [name for kk, name in agents[k * (n_agents - 3) : (k + 1) * (n_agents - 3)]]
+            real = [f"uas_{j}" for j in np.flatnonzero(ctrl[k])]
+            assert mine[: len(real)] == real  # controlled agents first, in index order
+        padding = np.concatenate([np.arange(n_agents - 3) >= c for c in ctrl.sum(axis=1)])
+        assert np.array_equal(vec.padding, padding)  # this episode's padding slots
+        assert not vec.slot_infos()["controlled"][padding].any()
+        actions = rng.uniform(-1, 1, (vec.num_envs, 2)).astype(np.float32)
+        obs, rewards, dones, infos = vec.step(actions)
+        if step % 3:  # mid-episode: padding slots are dead
+            assert not obs[padding].any() and not rewards[padding].any()
+            assert not dones[padding].any()
+            assert all(infos[s] == {"dead": True} for s in np.flatnonzero(padding))
+    assert len(counts) > 1  # formations of several sizes flew in the same slots
+
+
+def test_padding_slots_actions_are_ignored():
+    runs = []
+    for fill in (0.0, 1.0):
+        vec = SwarmCoverVecEnv(n_envs=2, seed=9, scenario="irregular", mission_time=1.0)
+        vec.reset()
+        rng = np.random.default_rng(0)
+        seen = []
+        for _ in range(6):
+            actions = rng.uniform(-1, 1, (vec.num_envs, 2))
+            actions[vec.padding] = fill
+            obs, rewards, _, _ = vec.step(actions)
+            seen.append(np.concatenate([obs, rewards[:, None]], axis=1))
+        assert vec.padding.any()
+        runs.append(np.stack(seen))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_a_reset_with_fewer_controlled_agents_pads_and_more_raises():
+    vec = SwarmCoverVecEnv(n_envs=2, seed=0, scenario="small", mission_time=0.3)
+    full = vec.num_envs
+    vec.set_options({"faults": ["static:2"]})  # two agents world-driven from t = 0
+    obs = vec.reset()
+    assert vec.num_envs == full and not obs[vec.padding].any()
+    assert vec.padding.sum() == 2 * 2
+    vec.reset()
+    assert not vec.padding.any()
+    faulty = SwarmCoverVecEnv(
+        n_envs=1, seed=0, scenario="small", swarm_options=[{"faults": ["static:1"]}]
+    )
+    faulty.set_options({"faults": []})
+    with pytest.raises(
+        ValueError, match="env 0: 11 controlled agents after reset, the VecEnv has 10"
+    ):
+        faulty.reset()
