@@ -17,6 +17,7 @@ import numpy as np
 
 from swarm_cover_env.core.episode import DEFAULT_MAX_TILT, EpisodeConfig
 from swarm_cover_env.core.faults import parse_fault_spec
+from swarm_cover_env.core.registry import leader_count_varies
 from swarm_cover_env.core.scenarios import Scenario
 from swarm_cover_env.core.sim import SimConfig
 from swarm_cover_env.core.world import WorldConfig, world_from_settings
@@ -320,6 +321,18 @@ class EnvConfig:
     def max_steps(self) -> int:
         """Env steps per episode."""
         return round(self.mission_time / self.control_period)
+
+    @property
+    def leader_count_varies(self) -> bool:
+        """Whether episodes fly formations with different numbers of leaders (random hulls).
+
+        True when formations are drawn per episode from a scenario whose hulls are random
+        (:func:`~swarm_cover_env.core.registry.leader_count_varies`); a fixed formation (a
+        :class:`Scenario`, or ``randomize_formation`` off) has one count.
+        """
+        if not self.randomize_formation or not isinstance(self.scenario, str | Path):
+            return False
+        return leader_count_varies(self.scenario)
 
 
 def config_from_kwargs(config: EnvConfig | None, kwargs: dict[str, Any]) -> EnvConfig:

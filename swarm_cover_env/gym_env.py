@@ -11,13 +11,11 @@ slot's agent is flying.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import gymnasium
 import numpy as np
 
-from swarm_cover_env.core.registry import leader_count_varies
 from swarm_cover_env.core.roles import Role
 from swarm_cover_env.env import SwarmCoverEnv
 
@@ -67,7 +65,7 @@ class SwarmCoverGymEnv(gymnasium.Env):
         n_agents = self.inner.n_agents
         if n_slots is None:
             n_slots = len(followers)
-            if self._leaders_vary():
+            if self.inner.config.leader_count_varies:
                 n_slots = n_agents - len(self.inner.episode.scenarios[0].uncooperative)
         if isinstance(n_slots, bool) or not isinstance(n_slots, int | np.integer):
             raise TypeError(f"n_slots must be an int, got {type(n_slots).__name__}")
@@ -83,12 +81,6 @@ class SwarmCoverGymEnv(gymnasium.Env):
             -10.0, 10.0, (self.n_slots * obs_dim,), np.float32
         )
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (self.n_slots * dim,), np.float32)
-
-    def _leaders_vary(self) -> bool:
-        config = self.inner.config
-        if not config.randomize_formation or not isinstance(config.scenario, str | Path):
-            return False  # one formation (seed 0, or a Scenario object) for every episode
-        return leader_count_varies(config.scenario)
 
     def _followers(self) -> np.ndarray:
         # the agents a policy controls in this formation when no fault is injected: the

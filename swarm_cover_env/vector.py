@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import gymnasium
@@ -30,7 +29,6 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from swarm_cover_env.batch import SwarmBatch, SwarmCoverBatchEnv, batch_infos, check_actions
 from swarm_cover_env.config import config_from_kwargs
-from swarm_cover_env.core.registry import leader_count_varies
 from swarm_cover_env.observations import OBS_BOUND
 
 __all__ = ["SwarmCoverBatchEnv", "SwarmCoverVecEnv"]
@@ -137,12 +135,7 @@ class SwarmCoverVecEnv(VecEnv):
     def _capacity(self, controlled: np.ndarray) -> np.ndarray:
         # slots per swarm: its controlled agents now, or, on random hulls whose number of
         # leaders changes with the formation, every agent but its uncooperative ones
-        config = self.config
-        if (
-            config.randomize_formation
-            and isinstance(config.scenario, str | Path)
-            and leader_count_varies(config.scenario)
-        ):
+        if self.config.leader_count_varies:
             episode = self.batch.running()
             uncooperative = [len(scen.uncooperative) for scen in episode.scenarios]
             return self.batch.n_agents - np.array(uncooperative, dtype=np.int64)

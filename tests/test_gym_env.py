@@ -134,3 +134,13 @@ def test_leader_count_varies_names_every_scenario_and_rejects_unknown_ones():
     assert not leader_count_varies("my-file.toml")
     with pytest.raises(ValueError, match="unknown scenario 'nope'"):
         leader_count_varies("nope")
+
+
+def test_env_config_knows_when_its_formations_vary_in_leaders():
+    from swarm_cover_env.config import EnvConfig
+    from swarm_cover_env.core.registry import make_scenario
+
+    assert EnvConfig(scenario="irregular-3d").leader_count_varies
+    assert not EnvConfig(scenario="irregular-3d", randomize_formation=False).leader_count_varies
+    assert not EnvConfig(scenario=make_scenario("irregular", seed=3)).leader_count_varies
+    assert not EnvConfig(scenario="paper-s2").leader_count_varies
