@@ -37,7 +37,6 @@ from swarm_cover_env.config import EnvConfig
 from swarm_cover_env.core.episode import Episode
 from swarm_cover_env.core.registry import make_scenario
 from swarm_cover_env.core.workers import use_threads
-from swarm_cover_env.observations import StepFrame
 
 PIECES = ("simulator", "env", "env_one_thread", "lloyd", "neighbours", "observe")
 
@@ -50,27 +49,6 @@ def median_ms(work: Callable[[], Any], repeats: int) -> float:
         work()
         times.append(time.perf_counter() - start)
     return float(np.median(times)) * 1e3
-
-
-def fresh_frame(env: SwarmCoverBatchEnv) -> StepFrame:
-    """A frame of the env's current positions that has computed nothing yet.
-
-    Its neighbour pass is hinted by the env's last frame, as the env's own next frame is.
-    """
-    batch = env.batch
-    config = batch.config
-    return StepFrame(
-        batch.running().sim.positions,
-        batch.alive,
-        batch.dim,
-        (),  # no zone: the pieces timed here do not read which agents are inside
-        config.reward.margin,
-        batch.targets,
-        batch.coverage,
-        plan=(config.observation.k_neighbors, (config.reward.safety_distance,)),
-        hint=batch.frame.planned_neighbours,
-        credit=config.reward.coverage_credit > 0,
-    )
 
 
 def scenario_budget(scenario: str, n_envs: int, rounds: int, steps: int) -> dict[str, Any]:
@@ -100,10 +78,10 @@ def scenario_budget(scenario: str, n_envs: int, rounds: int, steps: int) -> dict
     distance = config.reward.safety_distance
 
     def lloyd() -> None:
-        _ = fresh_frame(env).coverage_cost
+        _ = env.batch.new_frame().coverage_cost
 
     def neighbours() -> None:
-        frame = fresh_frame(env)
+        frame = env.batch.new_frame()
         frame.neighbours_k(k)
         frame.close_counts(distance)
 

@@ -159,7 +159,7 @@ class SwarmBatch:
         self._controlled_key: tuple[np.ndarray, np.ndarray] | None = None
         self._reference_actions_key: tuple[Any, ...] | None = None
         self._zone_groups = zone_groups([s.zone for s in scenarios])
-        self.frame = self._new_frame()
+        self.frame = self.new_frame()
         credit = self.frame.coverage_credit if self.config.reward.coverage_credit > 0 else None
         self.reward_model.reset(self.frame.coverage_cost, credit)
         self.last_actions = np.zeros((B, self.n_agents, self.dim))
@@ -195,7 +195,12 @@ class SwarmBatch:
             raise ValueError("no episode is running: call reset() first")
         return self.episode
 
-    def _new_frame(self) -> StepFrame:
+    def new_frame(self) -> StepFrame:
+        """A :class:`StepFrame` of the current positions that has computed nothing yet.
+
+        Planned as the step plans it (the observation's neighbour count, the reward's safety
+        distance, the coverage credit if rewarded), hinted by the current frame's neighbours.
+        """
         return StepFrame(
             self.running().sim.positions,
             self.alive,
@@ -359,7 +364,7 @@ class SwarmBatch:
         self.step_count += 1
         crashed = episode.crashed()
         newly = crashed & self.alive
-        self.frame = self._new_frame()
+        self.frame = self.new_frame()
         # The neighbour pass and the Lloyd search run aside while the infos' reference actions
         # (the next step's reference with them), the sensing-field read and the observation
         # run here: the observation waits for the first, the reward for the second.
@@ -370,7 +375,7 @@ class SwarmBatch:
         if newly.any():
             # a new array, so that what was handed out of the old one (frames, masks) stays
             self.alive = _frozen(self.alive & ~crashed)
-            self.frame = self._new_frame()
+            self.frame = self.new_frame()
         return obs, rewards, newly, self.step_count >= self.max_cycles
 
     def observe(self) -> np.ndarray:

@@ -16,7 +16,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from swarm_cover_env.core.roles import Role
+from swarm_cover_env.batch import check_actions
+from swarm_cover_env.core.faults import eligible_agents
 from swarm_cover_env.env import SwarmCoverEnv
 
 __all__ = ["SwarmCoverGymEnv"]
@@ -86,9 +87,7 @@ class SwarmCoverGymEnv(gymnasium.Env):
         # the agents a policy controls in this formation when no fault is injected: the
         # followers of the Nominal DNN, but for the scenario's own uncooperative agents
         episode = self.inner.episode
-        follower = episode.nominal_roles[0] == Role.COOPERATIVE
-        follower[list(episode.scenarios[0].uncooperative)] = False
-        return np.flatnonzero(follower)
+        return eligible_agents(episode.nominal_roles[0], episode.scenarios[0].uncooperative)
 
     def _fill_slots(self, followers: np.ndarray) -> None:
         self.slot_agents = np.full(self.n_slots, -1, dtype=np.int64)
@@ -142,11 +141,10 @@ class SwarmCoverGymEnv(gymnasium.Env):
         Raises
         ------
         ValueError
-            On a wrong shape or non-finite entries.
+            On a non-numeric dtype, a wrong shape or a non-finite entry (in any slot).
         """
-        arr = np.asarray(action, dtype=np.float64)
-        if arr.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {arr.shape}")
+        # the whole joint action, ignored slots too: a policy's NaN is never dropped unseen
+        arr = check_actions(action, self.action_space.shape)
         per_slot = arr.reshape(self.n_slots, self.inner.dim)
         ctrl = self.inner.controlled
         live = set(self.inner.agents)

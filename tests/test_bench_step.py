@@ -37,13 +37,13 @@ def test_budget_reports_every_piece_and_the_share_from_its_medians(tmp_path, cap
     assert f"ceiling {case['ceiling']:.0%}" in printed
 
 
-def test_fresh_frame_computes_what_the_env_frame_computed(tmp_path):
+def test_a_new_frame_computes_what_the_env_frame_computed():
     from swarm_cover_env.batch import SwarmCoverBatchEnv
 
     env = SwarmCoverBatchEnv(3, scenario="small")
     env.reset(seed=5)
     env.step(env.action_space.sample())
-    frame = bench_step.fresh_frame(env)
+    frame = env.batch.new_frame()
     assert frame.coverage_cost.tolist() == env.batch.frame.coverage_cost.tolist()
     k = env.batch.config.observation.k_neighbors
     assert frame.neighbours_k(k)[1].tolist() == env.batch.frame.neighbours_k(k)[1].tolist()

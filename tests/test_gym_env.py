@@ -70,6 +70,21 @@ def test_padding_slots_actions_are_ignored():
         assert reward_a == reward_b
 
 
+def test_a_non_finite_action_raises_in_any_slot_padding_included():
+    facade = SwarmCoverGymEnv(scenario="irregular", max_cycles=4)
+    facade.reset(seed=3)
+    padded = np.flatnonzero(facade.slot_agents < 0)
+    assert len(padded)
+    action = np.zeros((facade.n_slots, facade.inner.dim), np.float32)
+    action[padded[0], 1] = np.nan
+    with pytest.raises(ValueError, match="actions are not finite at index"):
+        facade.step(action.ravel())
+    with pytest.raises(ValueError, match=r"actions must have shape \(120,\), got \(3,\)"):
+        facade.step(np.zeros(3))
+    with pytest.raises(ValueError, match="actions must be numeric"):
+        facade.step(np.array(["x"] * facade.action_space.shape[0]))
+
+
 def test_gym_checkers_pass_on_a_random_hull_in_3d():
     from gymnasium.utils.env_checker import check_env as gym_check
     from stable_baselines3.common.env_checker import check_env as sb3_check

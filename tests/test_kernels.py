@@ -654,7 +654,7 @@ def test_observations_with_fewer_mates_than_neighbour_slots_equal_on_both_backen
             alive = np.ones_like(batch.alive)
             alive[0, 3:] = False
             batch.alive = alive
-            batch.frame = batch._new_frame()
+            batch.frame = batch.new_frame()
             results[name] = batch.observe()
     np.testing.assert_array_equal(results["numba"], results["numpy"])
     obs = results["numba"]
